@@ -1,0 +1,5 @@
+"""moprl: model-based preference-based reinforcement learning on TorchRL."""
+
+from __future__ import annotations
+
+__version__ = "0.1.0"

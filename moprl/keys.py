@@ -1,0 +1,75 @@
+"""Every tensordict key that moprl reads or writes, in one place.
+
+Library code never spells a key as a literal string: it imports a constant
+from here, and every component takes its keys as constructor arguments that
+default to these constants.
+
+Conventions:
+    * ``OBS`` is the observation the agent sees (the 2-D position for
+      Maze-LowDim, a ``[1, 64, 64]`` frame for Maze-Image).
+    * In an imagined trajectory (a *candidate item*) of ``H`` steps,
+      ``OBS[t]`` is the state reached after taking ``ACTION[t]``; the reward
+      of step ``t`` is ``r(OBS[t], ACTION[t])``.
+    * ``REWARD`` under ``NEXT`` is the environment's reward. In a real env it
+      is the hidden ground truth and only the labeler and evaluation may read
+      it. In :class:`~moprl.envs.LearnedModelEnv` it is the planning reward.
+
+Examples:
+    >>> from moprl import keys
+    >>> keys.OBS, keys.NEXT_OBS
+    ('observation', ('next', 'observation'))
+"""
+
+from __future__ import annotations
+
+# --- environment ---------------------------------------------------------
+OBS = "observation"
+ACTION = "action"
+NEXT = "next"
+REWARD = "reward"
+DONE = "done"
+TERMINATED = "terminated"
+TRUNCATED = "truncated"
+PIXELS = "pixels"
+#: The true low-dimensional state, written by pixel envs for evaluation only.
+STATE = "state"
+NEXT_OBS = (NEXT, OBS)
+NEXT_REWARD = (NEXT, REWARD)
+NEXT_DONE = (NEXT, DONE)
+NEXT_STATE = (NEXT, STATE)
+STEP_COUNT = "step_count"
+COLLECTOR = "collector"
+TRAJ_IDS = (COLLECTOR, "traj_ids")
+
+# --- learned models --------------------------------------------------------
+#: The dynamics model's uncertainty (std across ensemble members).
+DYN_STD = "dynamics_std"
+#: The reward ensemble's mean prediction.
+REWARD_HAT = "reward_hat"
+#: The reward ensemble's per-member predictions, shape ``[..., E]``.
+REWARD_MEMBERS = "reward_members"
+#: The normalised RND exploration bonus.
+RND_BONUS = "rnd_bonus"
+
+# --- planner candidates ----------------------------------------------------
+CEM_ITER = "cem_iter"
+IS_ELITE = "is_elite"
+MODEL_RETURN = "model_return"
+EPISODE_ID = "episode_id"
+STEP_ID = "step_id"
+START_ID = "start_id"
+START_OBS = "start_observation"
+POLICY_VERSION = "policy_version"
+
+# --- preferences -----------------------------------------------------------
+#: 1.0 when the first trajectory of a pair is preferred, 0.0 the second, 0.5 a tie.
+PREF_LABEL = "label"
+#: True when the pair was answered; skipped pairs are masked out of the loss.
+PREF_MASK = "label_mask"
+PREF_SOURCE = "source"
+PREF_TIME = "timestamp"
+PREF_LABELER = "labeler_id"
+TRUE_RETURN = "true_return"
+INFO_GAIN = "info_gain"
+
+__all__ = [name for name in dir() if name.isupper()]

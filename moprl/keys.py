@@ -70,6 +70,12 @@ PREF_SOURCE = "source"
 PREF_TIME = "timestamp"
 PREF_LABELER = "labeler_id"
 TRUE_RETURN = "true_return"
+#: The γ-weighted return the synthetic labeler judged by, ``[N, 2]``.
+PERCEIVED_RETURN = "perceived_return"
 INFO_GAIN = "info_gain"
+#: The score the query strategy ranked by, ``[N]``.
+QUERY_SCORE = "query_score"
+#: Rows of the candidates each pair was drawn from, ``[N, 2]``.
+CANDIDATE_INDEX = "candidate_index"
 
 __all__ = [name for name in dir() if name.isupper()]

@@ -368,7 +368,6 @@ class MazeEnv(EnvBase):
             obs[self.state_key] = pos_spec
         else:
             obs[self.obs_key] = pos_spec
-        obs[keys.STEP_COUNT] = Bounded(0, self.horizon, shape=(1,), dtype=torch.int64)
         self.observation_spec = Composite(obs)
         self.action_spec = Bounded(-self.f_max, self.f_max, shape=(2,), dtype=torch.float32)
         self.reward_spec = Unbounded(shape=(1,), dtype=torch.float32)
@@ -392,9 +391,9 @@ class MazeEnv(EnvBase):
         gray = rgb.astype(np.float32) @ np.array([0.299, 0.587, 0.114], dtype=np.float32)
         return np.clip(gray + 0.5, 0, 255).astype(np.uint8)
 
-    def _observe(self, steps: int) -> TensorDict:
+    def _observe(self) -> TensorDict:
         pos = torch.as_tensor(self.physics.position(), dtype=torch.float32)
-        out = {keys.STEP_COUNT: torch.tensor([steps], dtype=torch.int64)}
+        out = {}
         if self.from_pixels:
             out[self.obs_key] = torch.from_numpy(self.render_frame()).unsqueeze(0)
             out[self.state_key] = pos
@@ -414,7 +413,7 @@ class MazeEnv(EnvBase):
         self._dm_env.task.reset_to(start)
         self._dm_env.reset()
         self._steps = 0
-        out = self._observe(0)
+        out = self._observe()
         out.update(self.full_done_spec.zero())
         return out
 
@@ -422,7 +421,7 @@ class MazeEnv(EnvBase):
         action = tensordict.get(keys.ACTION)
         ts = self._dm_env.step(action.detach().cpu().double().numpy())
         self._steps += 1
-        out = self._observe(self._steps)
+        out = self._observe()
         out.set(keys.REWARD, torch.tensor([ts.reward], dtype=torch.float32))
         truncated = torch.tensor([self._steps >= self.horizon])
         out.set(keys.TRUNCATED, truncated)

@@ -1,0 +1,454 @@
+"""The persisted, append-only preference dataset.
+
+Every :meth:`PreferenceDataset.append` writes one *chunk file* and returns only
+once it is on disk, so a crash never loses a label that was reported written:
+
+1. the chunk is saved (``torch.save`` of a plain dict of tensors, strings and
+   numbers) to a temporary file ``.chunk-XXXXXXXX.<pid>.<random>.tmp`` in
+   the same directory, flushed and ``fsync``-ed;
+2. it is published under its final name ``chunk-XXXXXXXX.pt`` by an atomic
+   ``os.link`` (which refuses to overwrite an existing chunk; ``os.replace``
+   where links are unsupported), then the directory is ``fsync``-ed.
+
+A crash during step 1 leaves only a temporary file, which is ignored on load
+(and never touches earlier chunks; opening the directory deletes it once its
+writer process is gone); after step 2 the chunk is complete.
+Reopening the directory reloads every chunk in index order (resume). One
+writer per directory at a time; readers may open it at any time.
+
+Stored items use the pairs layout of :mod:`moprl.preferences.query`: batch
+``[N]``, ``OBS [N, 2, H, *obs_shape]``, ``PREF_LABEL [N]`` (float32: 1 first,
+0 second, 0.5 tie) and ``PREF_MASK [N]`` (bool, False = unanswered), plus any
+other tensor entries of the appended pairs. Each label also records:
+
+* ``PREF_SOURCE`` ``[N]`` int64: a code into :data:`SOURCES`
+  (``0 = "synthetic"``, ``1 = "human"``, ``2 = "drex"``; see :data:`SOURCE_CODES`);
+* ``PREF_TIME`` ``[N]`` float64: unix time the label was given (taken from the
+  pairs' ``PREF_TIME`` when present, else the time of the append);
+* ``PREF_LABELER`` ``[N]`` int64 in :meth:`PreferenceDataset.as_tensordict`:
+  an index into :attr:`PreferenceDataset.labeler_ids` (the string is kept in
+  each chunk's metadata, as tensors cannot hold strings).
+
+Examples:
+    >>> import tempfile, torch
+    >>> from tensordict import TensorDict
+    >>> from moprl import keys
+    >>> from moprl.preferences.dataset import PreferenceDataset
+    >>> pairs = TensorDict({
+    ...     keys.OBS: torch.zeros(3, 2, 4, 2),
+    ...     keys.PREF_LABEL: torch.tensor([1.0, 0.0, 0.5]),
+    ...     keys.PREF_MASK: torch.tensor([True, True, False]),
+    ... }, batch_size=[3])
+    >>> with tempfile.TemporaryDirectory() as d:
+    ...     ds = PreferenceDataset(d, horizon=4)
+    ...     _ = ds.append(pairs, source="synthetic", labeler_id="synthetic")
+    ...     again = PreferenceDataset(d)  # resume
+    ...     len(again), again.counts(), again.as_tensordict(answered_only=True).batch_size
+    (3, {'synthetic': 3, 'human': 0, 'drex': 0}, torch.Size([2]))
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import re
+import time
+import uuid
+from collections.abc import Sequence
+from pathlib import Path
+
+import torch
+from tensordict import NestedKey, TensorDict, TensorDictBase
+
+from moprl import keys
+
+__all__ = ["SOURCES", "SOURCE_CODES", "FORMAT", "PreferenceDataset"]
+
+#: The label sources, in code order: ``PREF_SOURCE`` holds the index.
+SOURCES: tuple[str, ...] = ("synthetic", "human", "drex")
+#: Source name -> the int code stored under ``PREF_SOURCE``.
+SOURCE_CODES: dict[str, int] = {name: code for code, name in enumerate(SOURCES)}
+#: The chunk file format tag.
+FORMAT = "moprl.preference_chunk/1"
+
+_CHUNK_RE = re.compile(r"^chunk-(\d{8})\.pt$")
+_TEMP_RE = re.compile(r"^\.chunk-\d{8}\.(\d+)\.[0-9a-f]+\.tmp$")
+
+
+@dataclasses.dataclass
+class _Chunk:
+    index: int
+    source: str
+    labeler_id: str
+    data: TensorDictBase
+
+
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except (PermissionError, OSError):
+        return True
+    return True
+
+
+def _fsync_dir(path: Path) -> None:
+    try:
+        fd = os.open(path, os.O_RDONLY)
+    except OSError:  # pragma: no cover - platforms without directory fds
+        return
+    try:
+        os.fsync(fd)
+    except OSError:  # pragma: no cover
+        pass
+    finally:
+        os.close(fd)
+
+
+class PreferenceDataset:
+    """Append-only preference pairs, persisted chunk by chunk (crash-safe).
+
+    Args:
+        directory: where the chunk files live (created if missing). Reopening
+            the same directory reloads everything written there.
+        horizon: if given, every appended pair must have this many steps.
+        obs_key: the pairs' observation key.
+        action_key: the pairs' action key (its shape is checked when present).
+        label_key: the label key.
+        mask_key: the answered-mask key.
+        source_key: where the source code is stored.
+        time_key: where the label time is stored.
+        labeler_key: where :meth:`as_tensordict` writes the labeler index.
+
+    Examples:
+        >>> import tempfile, torch
+        >>> from tensordict import TensorDict
+        >>> from moprl import keys
+        >>> from moprl.preferences.dataset import PreferenceDataset
+        >>> def pairs(n):
+        ...     return TensorDict({keys.OBS: torch.randn(n, 2, 5, 3), keys.PREF_LABEL: torch.ones(n),
+        ...                        keys.PREF_MASK: torch.ones(n, dtype=torch.bool)}, [n])
+        >>> with tempfile.TemporaryDirectory() as d:
+        ...     ds = PreferenceDataset(d)
+        ...     ds.append(pairs(2), source="drex", labeler_id="drex"), ds.append(pairs(3), "human", "alice")
+        ...     human = ds.as_tensordict(sources=["human"])
+        ...     human.batch_size, human[keys.PREF_SOURCE].tolist(), ds.labeler_ids
+        (0, 1)
+        (torch.Size([3]), [1, 1, 1], ['drex', 'alice'])
+    """
+
+    def __init__(
+        self,
+        directory: str | os.PathLike,
+        horizon: int | None = None,
+        obs_key: NestedKey = keys.OBS,
+        action_key: NestedKey = keys.ACTION,
+        label_key: NestedKey = keys.PREF_LABEL,
+        mask_key: NestedKey = keys.PREF_MASK,
+        source_key: NestedKey = keys.PREF_SOURCE,
+        time_key: NestedKey = keys.PREF_TIME,
+        labeler_key: NestedKey = keys.PREF_LABELER,
+    ) -> None:
+        if horizon is not None and (not isinstance(horizon, int) or horizon < 1):
+            raise ValueError(f"horizon must be a positive int or None, got {horizon!r}")
+        self.directory = Path(directory)
+        if self.directory.exists() and not self.directory.is_dir():
+            raise ValueError(f"directory {str(self.directory)!r} exists and is not a directory")
+        self.directory.mkdir(parents=True, exist_ok=True)
+        self.horizon = horizon
+        self.obs_key = obs_key
+        self.action_key = action_key
+        self.label_key = label_key
+        self.mask_key = mask_key
+        self.source_key = source_key
+        self.time_key = time_key
+        self.labeler_key = labeler_key
+        self._chunks: list[_Chunk] = []
+        self.remove_stale_temp_files()
+        self.reload()
+
+    # ------------------------------------------------------------------ loading
+    def chunk_paths(self) -> list[Path]:
+        """The published chunk files, in index order (temporary files excluded).
+
+        Returns:
+            The paths.
+        """
+        found = []
+        for entry in os.scandir(self.directory):
+            m = _CHUNK_RE.match(entry.name)
+            if m and entry.is_file():
+                found.append((int(m.group(1)), Path(entry.path)))
+        return [p for _, p in sorted(found)]
+
+    def remove_stale_temp_files(self) -> list[str]:
+        """Deletes temporary files left by writers that died mid-append.
+
+        Only files whose writer process (the pid in the name) is gone are
+        removed, so a live writer's file is never touched. They are ignored
+        on load in any case; this only frees disk space.
+
+        Returns:
+            The names removed.
+        """
+        removed = []
+        for entry in os.scandir(self.directory):
+            m = _TEMP_RE.match(entry.name)
+            if m and not _pid_alive(int(m.group(1))):
+                try:
+                    os.unlink(entry.path)
+                    removed.append(entry.name)
+                except OSError:  # pragma: no cover - raced with another cleaner
+                    pass
+        return removed
+
+    def reload(self) -> None:
+        """Re-reads every chunk from disk (what reopening the directory does).
+
+        Raises:
+            RuntimeError: if a published chunk cannot be read (disk corruption:
+                published chunks are always complete).
+        """
+        chunks = []
+        for path in self.chunk_paths():
+            try:
+                blob = torch.load(path, weights_only=True, map_location="cpu")
+            except Exception as err:  # noqa: BLE001 - re-raised with the file name
+                raise RuntimeError(f"cannot read preference chunk {str(path)!r}: {err}") from err
+            if not isinstance(blob, dict) or blob.get("format") != FORMAT:
+                raise RuntimeError(f"{str(path)!r} is not a {FORMAT} chunk")
+            n = int(blob["num_items"])
+            data = TensorDict(blob["data"], batch_size=[n])
+            index = int(_CHUNK_RE.match(path.name).group(1))
+            chunks.append(_Chunk(index, str(blob["source"]), str(blob["labeler_id"]), data))
+        self._chunks = chunks
+        if self.horizon is not None and chunks:
+            stored = chunks[0].data.get(self.obs_key).shape[2]
+            if stored != self.horizon:
+                raise ValueError(f"horizon={self.horizon} but the stored pairs have H={stored}")
+
+    # ------------------------------------------------------------------ writing
+    def _validate(self, pairs: TensorDictBase, source: str, labeler_id: str) -> int:
+        if not isinstance(pairs, TensorDictBase):
+            raise TypeError(f"pairs must be a TensorDict, got {type(pairs)}")
+        if source not in SOURCE_CODES:
+            raise ValueError(f"source must be one of {SOURCES}, got {source!r}")
+        if not isinstance(labeler_id, str) or not labeler_id:
+            raise ValueError(f"labeler_id must be a non-empty str, got {labeler_id!r}")
+        if pairs.batch_dims != 1 or pairs.batch_size[0] < 1:
+            raise ValueError(f"pairs must have a non-empty batch [N], got {tuple(pairs.batch_size)}")
+        n = pairs.batch_size[0]
+        names = pairs.keys(include_nested=True)
+        for key in (self.obs_key, self.label_key, self.mask_key):
+            if key not in names:
+                raise KeyError(f"pairs lack the key {key!r}")
+        obs = pairs.get(self.obs_key)
+        if obs.ndim < 3 or obs.shape[1] != 2:
+            raise ValueError(
+                f"pairs key {self.obs_key!r} must be shaped [N, 2, H, ...], got {tuple(obs.shape)}"
+            )
+        if self.horizon is not None and obs.shape[2] != self.horizon:
+            raise ValueError(
+                f"pairs key {self.obs_key!r} has H={obs.shape[2]}, the dataset's horizon is {self.horizon}"
+            )
+        label, mask = pairs.get(self.label_key), pairs.get(self.mask_key)
+        if label.shape != (n,) or not label.is_floating_point():
+            raise ValueError(
+                f"pairs key {self.label_key!r} must be a float tensor [N]=[{n}], got {label.dtype} {tuple(label.shape)}"
+            )
+        if ((label < 0) | (label > 1) | label.isnan()).any():
+            raise ValueError(f"pairs key {self.label_key!r} must lie in [0, 1]")
+        if mask.shape != (n,) or mask.dtype != torch.bool:
+            raise ValueError(
+                f"pairs key {self.mask_key!r} must be a bool tensor [N]=[{n}], got {mask.dtype} {tuple(mask.shape)}"
+            )
+        if self._chunks:
+            ref = self._chunks[0].data
+            for key in (self.obs_key, self.action_key):
+                if key in ref.keys(include_nested=True) and key in names:
+                    want, got = ref.get(key), pairs.get(key)
+                    if want.shape[1:] != got.shape[1:] or want.dtype != got.dtype:
+                        raise ValueError(
+                            f"pairs key {key!r} has per-pair shape {tuple(got.shape[1:])} and dtype "
+                            f"{got.dtype}, but the dataset holds {tuple(want.shape[1:])} {want.dtype}"
+                        )
+        if self.time_key in names and pairs.get(self.time_key).shape != (n,):
+            raise ValueError(
+                f"pairs key {self.time_key!r} must be shaped [N]=[{n}], got {tuple(pairs.get(self.time_key).shape)}"
+            )
+        return n
+
+    def append(self, pairs: TensorDictBase, source: str, labeler_id: str) -> int:
+        """Persists labelled pairs as a new chunk; returns once it is on disk.
+
+        Args:
+            pairs: labelled pairs, batch ``[N]`` with ``OBS [N, 2, H, ...]``,
+                ``PREF_LABEL [N]`` (stored as float32) and ``PREF_MASK [N]``
+                (bool). Every tensor entry is stored (on CPU). An optional
+                ``PREF_TIME [N]`` gives each label's time, else the append's.
+            source: ``"synthetic"``, ``"human"`` or ``"drex"``.
+            labeler_id: who gave the labels.
+
+        Returns:
+            The index of the chunk written (0, 1, 2, ...).
+
+        Raises:
+            ValueError: on a malformed batch, an unknown source, or pairs whose
+                observation (or action) shape differs from the stored pairs'.
+        """
+        n = self._validate(pairs, source, labeler_id)
+        data = TensorDict(batch_size=[n])
+        for key, val in pairs.items(include_nested=True, leaves_only=True):
+            if isinstance(val, torch.Tensor) and key not in (
+                self.source_key,
+                self.time_key,
+                self.labeler_key,
+            ):
+                data.set(key, val.detach().to("cpu").contiguous().clone())
+        data.set(self.label_key, data.get(self.label_key).to(torch.float32))
+        given = pairs.get(self.time_key) if self.time_key in pairs.keys(include_nested=True) else None
+        if given is not None:
+            stamp = given.detach().to("cpu", torch.float64).clone()
+        else:
+            stamp = torch.full((n,), time.time(), dtype=torch.float64)
+        data.set(self.time_key, stamp)
+        data.set(self.source_key, torch.full((n,), SOURCE_CODES[source], dtype=torch.int64))
+        blob = {
+            "format": FORMAT,
+            "source": source,
+            "labeler_id": labeler_id,
+            "num_items": n,
+            "created": time.time(),
+            "data": data.to_dict(),
+        }
+        index = self._write(blob)
+        self._chunks.append(_Chunk(index, source, labeler_id, data))
+        return index
+
+    def _write(self, blob: dict) -> int:
+        index = max((c.index for c in self._chunks), default=-1) + 1
+        on_disk = self.chunk_paths()
+        if on_disk:
+            index = max(index, int(_CHUNK_RE.match(on_disk[-1].name).group(1)) + 1)
+        tmp = self.directory / f".chunk-{index:08d}.{os.getpid()}.{uuid.uuid4().hex[:8]}.tmp"
+        try:
+            with open(tmp, "wb") as f:
+                torch.save(blob, f)
+                f.flush()
+                os.fsync(f.fileno())
+            while True:
+                final = self.directory / f"chunk-{index:08d}.pt"
+                try:
+                    os.link(tmp, final)  # atomic, never overwrites a chunk
+                except FileExistsError:
+                    index += 1
+                    continue
+                except OSError:  # pragma: no cover - filesystems without hard links
+                    if final.exists():
+                        index += 1
+                        continue
+                    os.replace(tmp, final)
+                break
+        finally:
+            if tmp.exists():
+                tmp.unlink()
+        _fsync_dir(self.directory)
+        return index
+
+    # ------------------------------------------------------------------ reading
+    def __len__(self) -> int:
+        return sum(c.data.batch_size[0] for c in self._chunks)
+
+    @property
+    def num_chunks(self) -> int:
+        """How many chunks (appends) the dataset holds."""
+        return len(self._chunks)
+
+    @property
+    def labeler_ids(self) -> list[str]:
+        """Labeler ids in order of first appearance; ``PREF_LABELER`` indexes this list."""
+        seen: list[str] = []
+        for c in self._chunks:
+            if c.labeler_id not in seen:
+                seen.append(c.labeler_id)
+        return seen
+
+    def counts(self, answered_only: bool = False) -> dict[str, int]:
+        """Number of stored labels per source.
+
+        Args:
+            answered_only: count only answered pairs (mask True).
+
+        Returns:
+            ``{source: count}`` for every source in :data:`SOURCES`.
+        """
+        out = {s: 0 for s in SOURCES}
+        for c in self._chunks:
+            if answered_only:
+                out[c.source] += int(c.data.get(self.mask_key).sum())
+            else:
+                out[c.source] += c.data.batch_size[0]
+        return out
+
+    def as_tensordict(
+        self, sources: Sequence[str] | None = None, answered_only: bool = False
+    ) -> TensorDictBase:
+        """Everything stored (or a filtered part) as one pairs TensorDict.
+
+        Entries are those every selected chunk holds with the same per-pair
+        shape and dtype (so pairs from D-REX, which carry no CEM metadata, and
+        pairs from the planner concatenate to their common keys).
+
+        Args:
+            sources: keep only these sources (``None`` = all), e.g. ``["drex"]``.
+            answered_only: keep only answered pairs (mask True).
+
+        Returns:
+            A TensorDict with batch ``[K]`` in append order, including
+            ``PREF_SOURCE``, ``PREF_TIME`` and ``PREF_LABELER``.
+        """
+        if sources is not None:
+            if isinstance(sources, str):
+                raise ValueError("sources must be a sequence of source names, not a str")
+            unknown = [s for s in sources if s not in SOURCE_CODES]
+            if unknown:
+                raise ValueError(f"unknown sources {unknown}; known: {SOURCES}")
+        chunks = [c for c in self._chunks if sources is None or c.source in sources]
+        if not chunks:
+            if not self._chunks:
+                return TensorDict(batch_size=[0])
+            chunks = [dataclasses.replace(self._chunks[0], data=self._chunks[0].data[:0])]
+        ids = {name: i for i, name in enumerate(self.labeler_ids)}
+        first = chunks[0].data
+        common = []
+        for key, val in first.items(include_nested=True, leaves_only=True):
+            ok = True
+            for c in chunks[1:]:
+                if key not in c.data.keys(include_nested=True):
+                    ok = False
+                    break
+                other = c.data.get(key)
+                if other.shape[1:] != val.shape[1:] or other.dtype != val.dtype:
+                    ok = False
+                    break
+            if ok:
+                common.append(key)
+            elif key in (self.obs_key, self.label_key, self.mask_key):
+                raise RuntimeError(f"stored chunks disagree on the shape or dtype of {key!r}")
+        total = sum(c.data.batch_size[0] for c in chunks)
+        out = TensorDict(batch_size=[total])
+        for key in common:
+            out.set(key, torch.cat([c.data.get(key) for c in chunks], 0))
+        out.set(
+            self.labeler_key,
+            torch.cat(
+                [torch.full((c.data.batch_size[0],), ids[c.labeler_id], dtype=torch.int64) for c in chunks]
+            ),
+        )
+        if answered_only:
+            out = out[out.get(self.mask_key)]
+        return out
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}(directory={str(self.directory)!r}, len={len(self)}, chunks={self.num_chunks})"

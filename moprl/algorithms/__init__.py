@@ -1,0 +1,8 @@
+"""Algorithms composed from moprl's parts."""
+
+from __future__ import annotations
+
+from moprl.algorithms.checkpoint import CheckpointDir
+from moprl.algorithms.mop_rl import MoPRL
+
+__all__ = ["CheckpointDir", "MoPRL"]

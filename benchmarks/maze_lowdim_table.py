@@ -1,0 +1,149 @@
+"""Reproduces Table I (Maze-LowDim) of the MoP-RL paper: success over 16 eval rollouts.
+
+Runs the ``recipes.mop_rl`` recipe once per seed with the paper's budget (1000
+random exploration trajectories, 60 queries in all) and evaluates on the true
+env after 18, 24 and 30 training rollouts. Results are merged into
+``docs/results/maze_lowdim.json`` (one entry per method) and rendered as
+``docs/results/maze_lowdim.md`` (mean ± std over seeds).
+
+Usage:
+    python benchmarks/maze_lowdim_table.py --seeds 0 1 2
+    python benchmarks/maze_lowdim_table.py --seeds 0 --override planner.horizon=20
+
+Final line: ``success_18=A success_24=B success_30=C`` (mean over seeds).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import time
+from pathlib import Path
+
+from hydra import compose, initialize_config_dir
+
+ROOT = Path(__file__).resolve().parents[1]
+RESULTS_JSON = ROOT / "docs" / "results" / "maze_lowdim.json"
+RESULTS_MD = ROOT / "docs" / "results" / "maze_lowdim.md"
+PAPER = {
+    "MoP-RL (w/o demos)": {18: 0.0, 24: 0.563, 30: 1.0},
+    "MoP-RL (w/ 2 demos)": {18: 1.0},
+    "PEBBLE": {50: 0.063, 100: 0.813, 200: 1.0},
+}
+
+
+def run_seed(seed: int, checkpoints: list[int], overrides: list[str], out_root: Path) -> dict:
+    from recipes.mop_rl.main import run
+
+    with initialize_config_dir(config_dir=str(ROOT / "recipes" / "conf"), version_base="1.3"):
+        cfg = compose(
+            "mop_rl",
+            overrides=[
+                f"seed={seed}",
+                f"train.num_episodes={max(checkpoints)}",
+                f"eval.episodes=[{','.join(map(str, checkpoints))}]",
+                f"run_dir={out_root / f'seed{seed}'}",
+                "logger=csv",
+                *overrides,
+            ],
+        )
+    t0 = time.perf_counter()
+    res = run(cfg)
+    res["wall_clock_this_call_s"] = time.perf_counter() - t0
+    return res
+
+
+def _load() -> dict:
+    return json.loads(RESULTS_JSON.read_text()) if RESULTS_JSON.exists() else {}
+
+
+def _fmt(vals: list[float]) -> str:
+    if not vals:
+        return "–"
+    m = statistics.mean(vals)
+    s = statistics.pstdev(vals) if len(vals) > 1 else 0.0
+    return f"{100 * m:.1f} ± {100 * s:.1f} %"
+
+
+def write_markdown(table: dict) -> None:
+    lines = [
+        "# Maze-LowDim: Table I",
+        "",
+        "Success over 16 evaluation rollouts on the true MuJoCo env (RMS distance of the final state to",
+        "the goal < 0.05), mean ± std over seeds. Written by `benchmarks/maze_lowdim_table.py`; rerun it",
+        "to refresh. The paper's figures are given beside ours.",
+        "",
+        "| method | training rollouts | queries | ours | paper | real env steps (expl. + train) | seeds |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for method, entry in table.items():
+        for ck, vals in sorted(entry["success"].items(), key=lambda kv: int(kv[0])):
+            paper = PAPER.get(method, {}).get(int(ck))
+            steps = entry.get("env_steps", {}).get(ck)
+            lines.append(
+                f"| {method} | {ck} | {entry['queries']} | {_fmt(vals)} | "
+                f"{'–' if paper is None else f'{100 * paper:.1f} %'} | "
+                f"{'–' if steps is None else f'{int(steps):,}'} | {len(vals)} |"
+            )
+    lines += ["", "## Runs", ""]
+    for method, entry in table.items():
+        lines.append(f"- **{method}**: seeds {entry['seeds']}; command `{entry['command']}`; "
+                     f"wall clock per seed {entry['wall_clock_s_per_seed']:.0f} s "
+                     f"(2-core CPU, {entry['date']}). Settings: {entry['notes']}")
+    RESULTS_MD.write_text("\n".join(lines) + "\n")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    parser.add_argument("--checkpoints", type=int, nargs="+", default=[18, 24, 30])
+    parser.add_argument("--method", default="MoP-RL (w/o demos)")
+    parser.add_argument("--override", action="append", default=[], help="a hydra override (repeatable)")
+    parser.add_argument("--out", default=str(ROOT / "runs" / "table1"))
+    parser.add_argument("--no-write", action="store_true", help="print only; leave docs/results alone")
+    args = parser.parse_args()
+    os.environ.setdefault("WANDB_MODE", "offline")
+
+    per_seed = []
+    t0 = time.perf_counter()
+    for seed in args.seeds:
+        res = run_seed(seed, args.checkpoints, args.override, Path(args.out) / args.method.replace(" ", "_"))
+        per_seed.append(res)
+        hist = {h["episode"]: h for h in res["history"]}
+        print(f"seed={seed} " + " ".join(
+            f"success_{c}={hist[c]['eval/success_rate']:.3f}" for c in args.checkpoints if c in hist)
+            + f" wall_s={res['wall_clock_this_call_s']:.0f} queries={res['num_queries']}", flush=True)
+    wall = (time.perf_counter() - t0) / len(args.seeds)
+    success = {str(c): [] for c in args.checkpoints}
+    env_steps = {}
+    for res in per_seed:
+        hist = {h["episode"]: h for h in res["history"]}
+        for c in args.checkpoints:
+            if c in hist:
+                success[str(c)].append(hist[c]["eval/success_rate"])
+                env_steps[str(c)] = res["env_steps_exploration"] + hist[c]["budget/env_steps"]
+    entry = {
+        "success": success,
+        "env_steps": env_steps,
+        "queries": per_seed[0]["config"]["train"]["max_queries"],
+        "seeds": args.seeds,
+        "wall_clock_s_per_seed": wall,
+        "date": time.strftime("%Y-%m-%d"),
+        "command": "python benchmarks/maze_lowdim_table.py --seeds "
+                   + " ".join(map(str, args.seeds)) + "".join(f" --override {o}" for o in args.override),
+        "notes": ", ".join(args.override) or "recipe defaults",
+    }
+    if not args.no_write:
+        table = _load()
+        table[args.method] = entry
+        RESULTS_JSON.parent.mkdir(parents=True, exist_ok=True)
+        RESULTS_JSON.write_text(json.dumps(table, indent=2) + "\n")
+        write_markdown(table)
+    means = {c: statistics.mean(v) if v else float("nan") for c, v in success.items()}
+    print(" ".join(f"success_{c}={means[c]:.3f}" for c in success))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,23 @@
+site_name: moprl
+site_description: Model-based preference-based RL (MoP-RL) as TorchRL components
+theme:
+  name: material
+  features:
+    - content.code.copy
+    - navigation.sections
+markdown_extensions:
+  - admonition
+  - tables
+  - toc:
+      permalink: true
+  - pymdownx.highlight
+  - pymdownx.superfences
+nav:
+  - Home: index.md
+  - Getting started: getting-started.md
+  - Concepts: concepts.md
+  - Components:
+      - Environments: components/envs.md
+  - Benchmarks: benchmarks.md
+  - Results:
+      - Maze domain reference: results/maze_reference.md

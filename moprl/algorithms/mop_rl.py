@@ -1,0 +1,353 @@
+"""MoP-RL: the paper's Algorithm 1 as a composition of moprl's parts.
+
+:class:`MoPRL` takes already-built components (the recipe's factories build
+them from a config) and runs the online loop one episode at a time:
+
+1. the :class:`~moprl.collectors.PlanningCollector` plays one episode in the
+   real env with the CEM planner on the learned model, keeping ``m_keep``
+   candidates from every CEM iteration at a random step ``t_keep``;
+2. the :class:`~moprl.preferences.query.QuerySelector` pairs this episode's
+   candidates and ranks the pairs by information gain;
+3. the labeler answers the top ``N`` (within the query budget), and each label
+   is persisted by the :class:`~moprl.preferences.dataset.PreferenceDataset`
+   before anything else happens;
+4. every ``reward_update_every`` episodes the reward ensemble is retrained on
+   all labels, and every ``rnd_update_every`` episodes the RND bonus is updated
+   on the states visited;
+5. a checkpoint is written (models, optimisers, buffers, RNG states, counters).
+
+The ground truth never reaches this loop: the env's reward is stored in the
+transitions buffer as TorchRL does, but nothing here reads it. Only the
+labeler and :meth:`MoPRL.evaluate` do.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from collections.abc import Callable
+from typing import Any
+
+import torch
+from tensordict import TensorDictBase
+from torchrl.data import ReplayBuffer
+from torchrl.envs import EnvBase, SerialEnv
+
+from moprl import keys
+from moprl.algorithms.checkpoint import CheckpointDir
+from moprl.collectors.planning import PlanningCollector
+from moprl.preferences.dataset import PreferenceDataset
+from moprl.preferences.labelers import Labeler
+from moprl.preferences.query import QuerySelector
+
+__all__ = ["MoPRL"]
+
+SuccessFn = Callable[[TensorDictBase], torch.Tensor]
+
+
+def _module_state(module: Any) -> dict[str, Any] | None:
+    return None if module is None else module.state_dict()
+
+
+class MoPRL:
+    """The MoP-RL online loop.
+
+    Args:
+        make_env: makes one real env (the collector's, and each eval env with a seed).
+        planner: the :class:`~moprl.planning.CEMPlanner` over the learned model env.
+        reward_model: the :class:`~moprl.models.RewardEnsemble` the planner uses.
+        reward_trainer: trains ``reward_model`` on the preference dataset
+            (``train(pairs) -> dict``; ``state_dict``/``load_state_dict``).
+        query_selector: picks the pairs to ask.
+        labeler: answers them (synthetic or human).
+        dataset: the persisted preference dataset.
+        candidates: the replay buffer of candidate items.
+        transitions: the replay buffer of real transitions.
+        episode_length: ``T``.
+
+    Keyword Args:
+        rnd: the :class:`~moprl.models.RNDBonus` in the planning reward, or ``None``.
+        dynamics: the dynamics model (checkpointed; not retrained online).
+        m_keep: candidates kept per CEM iteration at ``t_keep``.
+        queries_per_episode: ``N``, the pairs asked per episode.
+        max_queries: the total query budget (labels asked of ``labeler``).
+        reward_update_every: retrain the reward every this many episodes.
+        rnd_update_every: update the RND bonus every this many episodes.
+        rnd_update_steps: gradient steps per RND update.
+        checkpoint_dir: where checkpoints go (``None``: no checkpoints).
+        generator: the generator for ``t_keep`` (seed it).
+        success_fn: maps an eval rollout ``[B, T]`` to per-rollout success
+            ``[B]`` (``None``: evaluation reports returns only).
+        env_seed: the training env's seed (``make_env(seed=env_seed + episode)``
+            when the collector is made, so a resumed run sees fresh starts).
+
+    Examples:
+        See ``recipes/mop_rl`` for the full set-up; ``tests/test_mop_rl.py``
+        builds one on a tiny budget.
+    """
+
+    def __init__(
+        self,
+        make_env: Callable[..., EnvBase],
+        planner: Any,
+        reward_model: Any,
+        reward_trainer: Any,
+        query_selector: QuerySelector,
+        labeler: Labeler,
+        dataset: PreferenceDataset,
+        candidates: ReplayBuffer,
+        transitions: ReplayBuffer,
+        episode_length: int,
+        *,
+        rnd: Any | None = None,
+        dynamics: Any | None = None,
+        m_keep: int = 10,
+        queries_per_episode: int = 10,
+        max_queries: int = 60,
+        reward_update_every: int = 1,
+        rnd_update_every: int = 1,
+        rnd_update_steps: int = 50,
+        checkpoint_dir: str | os.PathLike | None = None,
+        generator: torch.Generator | None = None,
+        success_fn: SuccessFn | None = None,
+        env_seed: int = 0,
+    ) -> None:
+        for name, value in (
+            ("episode_length", episode_length),
+            ("m_keep", m_keep),
+            ("reward_update_every", reward_update_every),
+            ("rnd_update_every", rnd_update_every),
+        ):
+            if not isinstance(value, int) or value < 1:
+                raise ValueError(f"{name} must be an int >= 1, got {value!r}")
+        for name, value in (("queries_per_episode", queries_per_episode), ("max_queries", max_queries),
+                            ("rnd_update_steps", rnd_update_steps)):
+            if not isinstance(value, int) or value < 0:
+                raise ValueError(f"{name} must be an int >= 0, got {value!r}")
+        self.make_env = make_env
+        self.planner = planner
+        self.reward_model = reward_model
+        self.reward_trainer = reward_trainer
+        self.query_selector = query_selector
+        self.labeler = labeler
+        self.dataset = dataset
+        self.candidates = candidates
+        self.transitions = transitions
+        self.episode_length = episode_length
+        self.rnd = rnd
+        self.dynamics = dynamics
+        self.m_keep = m_keep
+        self.queries_per_episode = queries_per_episode
+        self.max_queries = max_queries
+        self.reward_update_every = reward_update_every
+        self.rnd_update_every = rnd_update_every
+        self.rnd_update_steps = rnd_update_steps
+        self.checkpoints = CheckpointDir(checkpoint_dir) if checkpoint_dir is not None else None
+        self.generator = generator if generator is not None else torch.Generator()
+        self.success_fn = success_fn
+        self.env_seed = env_seed
+        self.episode = 0
+        self.env_steps = 0
+        self.model_steps = 0
+        self._collector: PlanningCollector | None = None
+        self._collector_iter = None
+        self._counters: dict[str, int] = {"next_start_id": 0, "policy_version": 0}
+
+    # ------------------------------------------------------------- budgets
+    @property
+    def num_queries(self) -> int:
+        """Labels asked of the labeler so far (persisted in the dataset)."""
+        return self.dataset.counts().get(self.labeler.source, 0)
+
+    @property
+    def num_labels(self) -> int:
+        """Labels answered by the labeler so far (not skipped)."""
+        return self.dataset.counts(answered_only=True).get(self.labeler.source, 0)
+
+    # ----------------------------------------------------------- collection
+    def _make_collector(self) -> PlanningCollector:
+        collector = PlanningCollector(
+            self.make_env(seed=self.env_seed + self.episode),
+            self.planner,
+            frames_per_batch=self.episode_length,
+            total_frames=-1,
+            candidates=self.candidates,
+            transitions=self.transitions,
+            m_keep=self.m_keep,
+            episode_length=self.episode_length,
+            generator=self.generator,
+        )
+        collector.recorder.load_counters(self._counters)
+        return collector
+
+    def _episode_candidates(self, episode_ids: torch.Tensor) -> TensorDictBase:
+        stored = self.candidates[: len(self.candidates)]
+        mask = torch.isin(stored.get(keys.EPISODE_ID)[:, 0] if stored.get(keys.EPISODE_ID).ndim > 1
+                          else stored.get(keys.EPISODE_ID), episode_ids)
+        return stored[mask]
+
+    def train_episode(self) -> dict[str, float]:
+        """Runs one episode of Algorithm 1 and returns its metrics."""
+        t0 = time.perf_counter()
+        if self._collector is None:
+            self._collector = self._make_collector()
+            self._collector_iter = iter(self._collector)
+        self.planner.eval()
+        batch = next(self._collector_iter)
+        t_collect = time.perf_counter() - t0
+        self.env_steps += batch.numel()
+        self.model_steps += batch.numel() * self._model_steps_per_call()
+        self._counters = self._collector.recorder.state_dict_counters()
+        metrics: dict[str, float] = {"time/collect_s": t_collect}
+
+        # queries: pairs of this episode's candidates, ranked by information gain
+        t1 = time.perf_counter()
+        budget = min(self.queries_per_episode, self.max_queries - self.num_queries)
+        if budget > 0:
+            cands = self._episode_candidates(batch.get(keys.TRAJ_IDS).reshape(-1).unique())
+            self.query_selector.num_queries = budget
+            pairs = self.query_selector.select(cands)
+            labelled = self.labeler.label(pairs)
+            self.dataset.append(labelled, source=self.labeler.source, labeler_id=self.labeler.labeler_id)
+            answered = labelled.get(keys.PREF_MASK)
+            metrics["train/queries_asked"] = float(answered.numel())
+            metrics["train/labels_received"] = float(answered.sum())
+            if keys.INFO_GAIN in labelled.keys():
+                metrics["train/info_gain_mean"] = float(labelled.get(keys.INFO_GAIN).mean())
+        metrics["time/query_s"] = time.perf_counter() - t1
+
+        # reward and RND updates
+        t2 = time.perf_counter()
+        self.episode += 1
+        if self.episode % self.reward_update_every == 0:
+            pairs = self.dataset.as_tensordict(answered_only=True)
+            if pairs.batch_size[0] > 0:
+                for k, v in self.reward_trainer.train(pairs).items():
+                    metrics[f"reward/{k}"] = float(v)
+        if self.rnd is not None and self.episode % self.rnd_update_every == 0 and self.rnd_update_steps:
+            visited = batch.get(keys.NEXT_OBS).reshape(-1, *batch.get(keys.NEXT_OBS).shape[batch.ndim:])
+            for k, v in self.rnd.update(visited, num_steps=self.rnd_update_steps).items():
+                metrics[f"rnd/{k}"] = float(v)
+            self.rnd.eval()
+        metrics["time/update_s"] = time.perf_counter() - t2
+        self._collector.recorder.policy_version += 1
+        self._counters = self._collector.recorder.state_dict_counters()
+
+        metrics.update(self.counters())
+        if self.checkpoints is not None:
+            t3 = time.perf_counter()
+            self.save_checkpoint()
+            metrics["time/checkpoint_s"] = time.perf_counter() - t3
+        return metrics
+
+    def _model_steps_per_call(self) -> int:
+        p = self.planner
+        try:
+            return int(p.planning_horizon * p.optim_steps * p.num_candidates)
+        except AttributeError:
+            return 0
+
+    def counters(self) -> dict[str, float]:
+        """The budgets, counted separately."""
+        return {
+            "budget/episodes": float(self.episode),
+            "budget/env_steps": float(self.env_steps),
+            "budget/model_steps": float(self.model_steps),
+            "budget/queries_asked": float(self.num_queries),
+            "budget/labels_received": float(self.num_labels),
+        }
+
+    # ------------------------------------------------------------ evaluation
+    @torch.no_grad()
+    def evaluate(self, num_rollouts: int = 16, seed: int = 10_000) -> dict[str, float]:
+        """Plans ``num_rollouts`` real episodes as one batch and scores them.
+
+        The eval envs are seeded ``seed, seed + 1, ...`` so every evaluation
+        sees the same starts. Success uses ``success_fn``; the true return is
+        the sum of the env's (hidden) reward.
+
+        Returns:
+            ``eval/success_rate`` (if ``success_fn``), ``eval/return`` (mean true
+            return) and ``eval/return_std``.
+        """
+        env = SerialEnv(num_rollouts, [lambda i=i: self.make_env(seed=seed + i) for i in range(num_rollouts)])
+        try:
+            self.planner.eval()
+            reset_ws = getattr(self.planner, "reset_warm_start", None)
+            if reset_ws is not None:
+                reset_ws()
+            td = env.rollout(self.episode_length, self.planner, break_when_any_done=False)
+            if reset_ws is not None:
+                reset_ws()
+        finally:
+            env.close()
+        returns = td.get(keys.NEXT_REWARD).sum((-2, -1))
+        out = {"eval/return": float(returns.mean()), "eval/return_std": float(returns.std(correction=0))}
+        if self.success_fn is not None:
+            out["eval/success_rate"] = float(self.success_fn(td).float().mean())
+        self.last_eval_rollout = td
+        return out
+
+    # ----------------------------------------------------------- checkpoints
+    def state_dict(self) -> dict[str, Any]:
+        """Everything needed to resume, as plain containers."""
+        return {
+            "episode": self.episode,
+            "env_steps": self.env_steps,
+            "model_steps": self.model_steps,
+            "counters": dict(self._counters),
+            "reward_model": self.reward_model.state_dict(),
+            "reward_trainer": self.reward_trainer.state_dict(),
+            "rnd": _module_state(self.rnd),
+            "dynamics": _module_state(self.dynamics),
+            "generator": self.generator.get_state(),
+            "torch_rng": torch.get_rng_state(),
+            "num_labels_at_checkpoint": len(self.dataset),
+        }
+
+    def save_checkpoint(self) -> None:
+        """Writes a checkpoint atomically (see :class:`CheckpointDir`)."""
+        if self.checkpoints is None:
+            raise RuntimeError("no checkpoint_dir was given")
+        self.checkpoints.save(
+            self.episode,
+            self.state_dict(),
+            buffers={"transitions": self.transitions, "candidates": self.candidates},
+        )
+
+    def resume(self) -> bool:
+        """Restores the latest checkpoint, if any. Labels in the dataset are kept.
+
+        Labels written after the checkpoint (by an episode that crashed before it
+        finished) stay in the dataset and count towards the query budget.
+
+        Returns:
+            Whether a checkpoint was found.
+        """
+        if self.checkpoints is None:
+            return False
+        state, path = self.checkpoints.load_latest()
+        if state is None:
+            return False
+        self.episode = int(state["episode"])
+        self.env_steps = int(state["env_steps"])
+        self.model_steps = int(state["model_steps"])
+        self._counters = {k: int(v) for k, v in state["counters"].items()}
+        self.reward_model.load_state_dict(state["reward_model"])
+        self.reward_trainer.load_state_dict(state["reward_trainer"])
+        if self.rnd is not None and state["rnd"] is not None:
+            self.rnd.load_state_dict(state["rnd"])
+        if self.dynamics is not None and state["dynamics"] is not None:
+            self.dynamics.load_state_dict(state["dynamics"])
+        self.generator.set_state(state["generator"])
+        torch.set_rng_state(state["torch_rng"])
+        CheckpointDir.load_buffer(path, "transitions", self.transitions)
+        CheckpointDir.load_buffer(path, "candidates", self.candidates)
+        return True
+
+    def close(self) -> None:
+        """Shuts the collector down."""
+        if self._collector is not None:
+            self._collector.shutdown()
+            self._collector = None
+            self._collector_iter = None

@@ -1,0 +1,1 @@
+"""Recipes: hydra entry points that build moprl components from configs."""

@@ -1,0 +1,2 @@
+# One real env in this process (torchrl Collector).
+backend: single

@@ -1,0 +1,3 @@
+# Dynamics data: uniform random actions in the real env.
+method: random
+num_trajectories: 1000

@@ -1,0 +1,3 @@
+backend: csv
+project: moprl
+mode: offline

@@ -1,0 +1,37 @@
+# MoP-RL (the paper's Algorithm 1). Run: python -m recipes.mop_rl [overrides]
+defaults:
+  - domain: maze_lowdim
+  - exploration: random
+  - dynamics: mlp
+  - reward: ensemble
+  - planner: cem
+  - query: info_gain
+  - labeler: synthetic
+  - collector: single
+  - logger: wandb
+  - _self_
+
+seed: 0
+# where checkpoints, labels, results.json and plots go; rerun with the same run_dir to resume
+run_dir: runs/mop_rl/${domain.name}/seed${seed}
+resume: true
+device: cpu
+threads: 2          # torch.set_num_threads
+
+train:
+  num_episodes: 18          # training rollouts in the real env
+  queries_per_episode: 10   # N
+  max_queries: 60           # the total label budget
+  m_keep: 10                # candidates kept per CEM iteration at t_keep
+  reward_update_every: 1
+  rnd_update_every: 1
+  rnd_update_steps: 50
+
+eval:
+  every: 6                  # episodes between evaluations (and after the last)
+  episodes: []              # or an explicit list, e.g. [18, 24, 30] (overrides `every`)
+  num_rollouts: 16
+  seed: 10000
+  at_start: false
+
+progress: true              # tqdm bars

@@ -1,0 +1,17 @@
+# RewardEnsemble + Bradley-Terry (authors: 3 x MLP 3 x 512 SELU, state only, lr 2e-4, batch 10).
+num_members: 3
+num_cells: 512
+depth: 3
+activation: selu
+use_action: false
+lr: 2.0e-4
+batch_size: 10
+epochs: 50
+l2_penalty: 0.0
+weight_decay: 0.0
+rnd:
+  weight: 0.1            # lambda; 0 disables the bonus
+  num_cells: 128
+  depth: 2
+  out_dim: 64
+  lr: 1.0e-4

@@ -1,0 +1,330 @@
+"""Factories shared by the recipes: config in, moprl objects out.
+
+Library constructors take plain arguments; this module is the only place that
+reads the hydra config. Each factory is small and does one thing.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+import os
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import torch
+from omegaconf import DictConfig, OmegaConf
+from torch import nn
+from torchrl.data import LazyMemmapStorage, LazyTensorStorage, TensorDictReplayBuffer
+from torchrl.envs import EnvBase
+
+from moprl import keys
+from moprl.envs import MazeEnv
+from moprl.envs.ground_truth import maze_reward, maze_success
+
+ACTIVATIONS: dict[str, type[nn.Module]] = {
+    "silu": nn.SiLU,
+    "swish": nn.SiLU,
+    "selu": nn.SELU,
+    "relu": nn.ReLU,
+    "tanh": nn.Tanh,
+    "leaky_relu": nn.LeakyReLU,
+    "elu": nn.ELU,
+}
+
+#: domain name -> (env class, ground-truth reward fn, success fn of final positions)
+DOMAINS: dict[str, dict[str, Any]] = {
+    "maze_lowdim": {"env": MazeEnv, "reward_fn": maze_reward, "success": maze_success},
+}
+
+
+class ConfigError(ValueError):
+    """A config value is wrong; raised before any work starts."""
+
+
+# --------------------------------------------------------------- validation
+def _require(cond: bool, msg: str) -> None:
+    if not cond:
+        raise ConfigError(msg)
+
+
+def _int(cfg: DictConfig, path: str, minimum: int = 0) -> None:
+    v = OmegaConf.select(cfg, path)
+    _require(isinstance(v, int) and not isinstance(v, bool), f"{path} must be an int, got {v!r}")
+    _require(v >= minimum, f"{path} must be >= {minimum}, got {v}")
+
+
+def _num(cfg: DictConfig, path: str, minimum: float | None = 0.0, strict: bool = False) -> None:
+    v = OmegaConf.select(cfg, path)
+    _require(isinstance(v, (int, float)) and not isinstance(v, bool), f"{path} must be a number, got {v!r}")
+    if minimum is not None:
+        ok = v > minimum if strict else v >= minimum
+        _require(ok and not math.isnan(v), f"{path} must be {'>' if strict else '>='} {minimum}, got {v}")
+
+
+def _choice(cfg: DictConfig, path: str, choices) -> None:
+    v = OmegaConf.select(cfg, path)
+    _require(v in choices, f"{path} must be one of {sorted(map(str, choices))}, got {v!r}")
+
+
+def validate_common(cfg: DictConfig) -> None:
+    """Checks the groups every recipe shares (domain, labeler, logger, seed)."""
+    _choice(cfg, "domain.name", DOMAINS)
+    _int(cfg, "seed")
+    _int(cfg, "domain.episode_length", 1)
+    _num(cfg, "domain.env.f_max", 0.0, strict=True)
+    _choice(cfg, "labeler.mode", {"skip", "tie"})
+    _num(cfg, "labeler.threshold")
+    _num(cfg, "labeler.beta", 0.0, strict=True)
+    _num(cfg, "labeler.eps_mistake")
+    _require(OmegaConf.select(cfg, "labeler.eps_mistake") <= 0.5, "labeler.eps_mistake must be <= 0.5")
+    _num(cfg, "labeler.gamma", 0.0, strict=True)
+    _choice(cfg, "logger.backend", {"wandb", "csv", "", None})
+    _choice(cfg, "logger.mode", {"offline", "online", "disabled"})
+    _int(cfg, "threads", 1)
+
+
+def validate_mop_rl(cfg: DictConfig) -> None:
+    """Checks the MoP-RL config up front, with one clear error per problem."""
+    validate_common(cfg)
+    _choice(cfg, "exploration.method", {"random"})
+    _int(cfg, "exploration.num_trajectories", 1)
+    for p in ("dynamics.num_cells", "dynamics.depth", "dynamics.ensemble_size", "dynamics.epochs",
+              "dynamics.batch_size", "dynamics.patience"):
+        _int(cfg, p, 1)
+    _choice(cfg, "dynamics.activation", ACTIVATIONS)
+    _choice(cfg, "dynamics.propagation", {"mean", "random"})
+    _num(cfg, "dynamics.lr", 0.0, strict=True)
+    _num(cfg, "dynamics.weight_decay")
+    _num(cfg, "dynamics.val_fraction", 0.0, strict=True)
+    _require(cfg.dynamics.val_fraction < 1, "dynamics.val_fraction must be < 1")
+    for p in ("reward.num_members", "reward.num_cells", "reward.depth", "reward.batch_size", "reward.epochs"):
+        _int(cfg, p, 1)
+    _choice(cfg, "reward.activation", ACTIVATIONS)
+    _num(cfg, "reward.lr", 0.0, strict=True)
+    _num(cfg, "reward.l2_penalty")
+    _num(cfg, "reward.rnd.weight")
+    for p in ("planner.horizon", "planner.iterations", "planner.population", "planner.elites"):
+        _int(cfg, p, 1)
+    _require(2 <= cfg.planner.elites <= cfg.planner.population,
+             f"planner.elites must be in [2, planner.population], got {cfg.planner.elites}")
+    _num(cfg, "planner.min_std")
+    _num(cfg, "planner.momentum")
+    _require(cfg.planner.momentum < 1, "planner.momentum must be < 1")
+    _choice(cfg, "planner.dtype", {"float32", "bfloat16"})
+    _choice(cfg, "query.strategy", {"info_gain", "disagreement", "random"})
+    _int(cfg, "query.pool_size", 1)
+    _choice(cfg, "collector.backend", {"single"})
+    _int(cfg, "train.num_episodes", 0)
+    _int(cfg, "train.queries_per_episode", 0)
+    _int(cfg, "train.max_queries", 0)
+    _int(cfg, "train.m_keep", 1)
+    _int(cfg, "train.reward_update_every", 1)
+    _int(cfg, "train.rnd_update_every", 1)
+    _int(cfg, "train.rnd_update_steps", 0)
+    _int(cfg, "eval.every", 1)
+    eps = OmegaConf.select(cfg, "eval.episodes")
+    _require(eps is not None and all(isinstance(e, int) and e >= 0 for e in eps),
+             f"eval.episodes must be a list of ints >= 0, got {eps!r}")
+    _int(cfg, "eval.num_rollouts", 1)
+    _int(cfg, "eval.seed", 0)
+
+
+# ---------------------------------------------------------------------- envs
+def make_env_fn(cfg: DictConfig) -> Callable[..., EnvBase]:
+    """A picklable env factory ``make_env(seed=None)`` for the configured domain."""
+    dom = DOMAINS[cfg.domain.name]
+    kwargs = OmegaConf.to_container(cfg.domain.env, resolve=True)
+    return functools.partial(dom["env"], **kwargs)
+
+
+def make_success_fn(cfg: DictConfig) -> Callable:
+    """Per-rollout success of an eval rollout ``[B, T]`` (reads the true final state)."""
+    success = DOMAINS[cfg.domain.name]["success"]
+    key = keys.NEXT_STATE if cfg.domain.env.get("from_pixels", False) else keys.NEXT_OBS
+
+    def success_fn(td):
+        return success(td.get(key)[..., -1, :])
+
+    return success_fn
+
+
+# ------------------------------------------------------------------- buffers
+def make_transitions_buffer(capacity: int, scratch_dir: str | os.PathLike | None = None) -> TensorDictReplayBuffer:
+    """A memmap-backed buffer of real transitions."""
+    storage = LazyMemmapStorage(capacity, scratch_dir=scratch_dir) if scratch_dir else LazyMemmapStorage(capacity)
+    return TensorDictReplayBuffer(storage=storage)
+
+
+def make_candidates_buffer(capacity: int) -> TensorDictReplayBuffer:
+    """The buffer of candidate items (bounded: m_keep x iterations per episode)."""
+    return TensorDictReplayBuffer(storage=LazyTensorStorage(capacity))
+
+
+# -------------------------------------------------------------------- models
+def make_dynamics(cfg: DictConfig):
+    from moprl.models import DynamicsModel
+
+    d = cfg.dynamics
+    return DynamicsModel(
+        cfg.domain.obs_dim,
+        cfg.domain.action_dim,
+        num_cells=d.num_cells,
+        depth=d.depth,
+        activation=ACTIVATIONS[d.activation],
+        ensemble_size=d.ensemble_size,
+        propagation=d.propagation,
+    )
+
+
+def make_dynamics_trainer(cfg: DictConfig, model, generator: torch.Generator, progress=None):
+    from moprl.models import DynamicsTrainer
+
+    d = cfg.dynamics
+    return DynamicsTrainer(
+        model,
+        lr=d.lr,
+        weight_decay=d.weight_decay,
+        epochs=d.epochs,
+        batch_size=d.batch_size,
+        val_fraction=d.val_fraction,
+        patience=d.patience,
+        generator=generator,
+        progress=progress,
+    )
+
+
+def make_reward(cfg: DictConfig):
+    from moprl.models import RewardEnsemble
+
+    r = cfg.reward
+    return RewardEnsemble(
+        cfg.domain.obs_dim,
+        cfg.domain.action_dim if r.use_action else None,
+        num_members=r.num_members,
+        num_cells=r.num_cells,
+        depth=r.depth,
+        activation=ACTIVATIONS[r.activation],
+    )
+
+
+def make_reward_trainer(cfg: DictConfig, reward, generator: torch.Generator):
+    from moprl.preferences.trainer import RewardTrainer
+
+    r = cfg.reward
+    return RewardTrainer(
+        reward,
+        lr=r.lr,
+        batch_size=r.batch_size,
+        epochs=r.epochs,
+        l2_penalty=r.l2_penalty,
+        weight_decay=r.weight_decay,
+        generator=generator,
+    )
+
+
+def make_rnd(cfg: DictConfig):
+    from moprl.models import RNDBonus
+
+    r = cfg.reward.rnd
+    if r.weight == 0:
+        return None
+    return RNDBonus(cfg.domain.obs_dim, num_cells=r.num_cells, depth=r.depth, out_dim=r.out_dim, lr=r.lr)
+
+
+def make_model_env(cfg: DictConfig, dynamics, reward, rnd, action_spec):
+    from moprl.envs.model_env import LearnedModelEnv
+
+    return LearnedModelEnv(
+        dynamics,
+        reward,
+        action_spec=action_spec,
+        rnd=rnd,
+        rnd_weight=cfg.reward.rnd.weight if rnd is not None else 0.0,
+    )
+
+
+def make_planner(cfg: DictConfig, model_env, generator: torch.Generator):
+    from moprl.planning import CEMPlanner
+
+    p = cfg.planner
+    return CEMPlanner(
+        model_env,
+        p.horizon,
+        p.iterations,
+        p.population,
+        p.elites,
+        warm_start=p.warm_start,
+        min_std=p.min_std,
+        momentum=p.momentum,
+        init_std=p.init_std,
+        dtype=p.dtype,
+        generator=generator,
+    )
+
+
+# --------------------------------------------------------------- preferences
+def make_query_selector(cfg: DictConfig, reward, generator: torch.Generator):
+    from moprl.preferences.query import QuerySelector
+
+    return QuerySelector(
+        reward,
+        strategy=cfg.query.strategy,
+        pool_size=cfg.query.pool_size,
+        num_queries=max(1, cfg.train.queries_per_episode),
+        generator=generator,
+    )
+
+
+def make_labeler(cfg: DictConfig, generator: torch.Generator):
+    from moprl.preferences.labelers import SyntheticLabeler
+
+    lab = cfg.labeler
+    return SyntheticLabeler(
+        DOMAINS[cfg.domain.name]["reward_fn"],
+        mode=lab.mode,
+        threshold=lab.threshold,
+        beta=float(lab.beta),
+        eps_mistake=lab.eps_mistake,
+        gamma=lab.gamma,
+        generator=generator,
+    )
+
+
+def make_dataset(run_dir: str | os.PathLike, horizon: int):
+    from moprl.preferences.dataset import PreferenceDataset
+
+    return PreferenceDataset(Path(run_dir) / "preferences", horizon=horizon)
+
+
+# ------------------------------------------------------------------- logging
+def make_logger(cfg: DictConfig, run_dir: str | os.PathLike, exp_name: str):
+    """A torchrl logger (wandb offline by default), or ``None``."""
+    from torchrl.record.loggers import get_logger
+
+    backend = cfg.logger.backend
+    if not backend:
+        return None
+    log_dir = str(Path(run_dir) / "logs")
+    if backend == "wandb":
+        return get_logger(
+            "wandb",
+            logger_name=log_dir,
+            experiment_name=exp_name,
+            wandb_kwargs={
+                "mode": cfg.logger.mode,
+                "project": cfg.logger.project,
+                "config": OmegaConf.to_container(cfg, resolve=True),
+                "save_code": True,
+            },
+        )
+    return get_logger(backend, logger_name=log_dir, experiment_name=exp_name)
+
+
+def log_metrics(logger, metrics: dict[str, float], step: int) -> None:
+    if logger is None:
+        return
+    for k, v in metrics.items():
+        if isinstance(v, (int, float)) and math.isfinite(v):
+            logger.log_scalar(k, float(v), step=step)

@@ -1,0 +1,1 @@
+"""The MoP-RL recipe (``python -m recipes.mop_rl``)."""

@@ -1,0 +1,3 @@
+from recipes.mop_rl.main import main
+
+main()

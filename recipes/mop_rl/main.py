@@ -1,0 +1,232 @@
+"""MoP-RL recipe: explore, fit the dynamics, then the online preference loop.
+
+Usage::
+
+    python -m recipes.mop_rl                          # Maze-LowDim, synthetic labeler
+    python -m recipes.mop_rl seed=1 train.num_episodes=30 logger=csv
+    python -m recipes.mop_rl -m seed=0,1,2            # a local hydra multirun
+
+Rerunning with the same ``run_dir`` resumes from its last checkpoint. The run
+writes ``results.json`` and PNG plots into ``run_dir`` and prints the final
+success rate.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import hydra
+import torch
+from omegaconf import DictConfig, OmegaConf
+from tqdm.auto import tqdm
+
+from moprl import keys
+from moprl.algorithms import MoPRL
+from moprl.models import DynamicsModel
+from moprl.pretrain.exploration import collect_random
+from recipes import factories as F
+from recipes import plots
+
+
+def _write_json(path: Path, obj: Any) -> None:
+    tmp = path.with_suffix(".tmp")
+    tmp.write_text(json.dumps(obj, indent=2, sort_keys=True))
+    os.replace(tmp, path)
+
+
+def _bar(enabled: bool, **kw):
+    return tqdm(disable=not enabled, dynamic_ncols=True, file=sys.stderr, **kw)
+
+
+def explore_and_fit_dynamics(cfg: DictConfig, run_dir: Path, make_env, transitions, gen, logger) -> tuple[Any, int]:
+    """Phase 1: random exploration and the dynamics fit (cached in ``run_dir``)."""
+    dyn_path = run_dir / "dynamics.pt"
+    meta_path = run_dir / "exploration.json"
+    data_path = run_dir / "exploration_buffer"
+    if cfg.resume and dyn_path.exists() and meta_path.exists() and data_path.exists():
+        dynamics = DynamicsModel.load(dyn_path)
+        transitions.loads(data_path)
+        return dynamics, int(json.loads(meta_path.read_text())["env_steps"])
+    n = cfg.exploration.num_trajectories
+    with _bar(cfg.progress, total=n, desc="explore (random)", unit="traj") as bar:
+        buffer, env_steps = collect_random(
+            make_env(seed=cfg.seed + 1_000_000),
+            n,
+            max_steps=cfg.domain.episode_length,
+            seed=cfg.seed,
+            progress=lambda done, _steps: bar.update(done - bar.n),
+        )
+    transitions.extend(buffer[: len(buffer)])
+    tmp = run_dir / ".tmp-exploration_buffer"
+    shutil.rmtree(tmp, ignore_errors=True)
+    transitions.dumps(tmp)
+    shutil.rmtree(data_path, ignore_errors=True)
+    os.replace(tmp, data_path)
+    dynamics = F.make_dynamics(cfg)
+    with _bar(cfg.progress, total=cfg.dynamics.epochs, desc="fit dynamics", unit="epoch") as bar:
+        def progress(epoch: int, m: dict) -> None:
+            bar.update(1)
+            bar.set_postfix(val=f"{m.get('val/loss', float('nan')):.4f}")
+
+        trainer = F.make_dynamics_trainer(cfg, dynamics, gen, progress=progress)
+        t0 = time.perf_counter()
+        metrics = trainer.train(transitions)
+    metrics["time/dynamics_fit_s"] = time.perf_counter() - t0
+    metrics["budget/exploration_env_steps"] = env_steps
+    F.log_metrics(logger, {f"dynamics/{k}" if "/" not in k else k: v for k, v in metrics.items()}, 0)
+    dynamics.save(dyn_path)
+    _write_json(meta_path, {"env_steps": env_steps, "metrics": {k: float(v) for k, v in metrics.items()}})
+    return dynamics, env_steps
+
+
+def _eval_now(cfg: DictConfig, episode: int) -> bool:
+    if cfg.eval.episodes:
+        return episode in set(cfg.eval.episodes) or episode == cfg.train.num_episodes
+    return episode % cfg.eval.every == 0 or episode == cfg.train.num_episodes
+
+
+def run(cfg: DictConfig) -> dict[str, Any]:
+    """Runs the recipe on a composed config; returns the final results dict."""
+    F.validate_mop_rl(cfg)
+    # ---- seeding, once --------------------------------------------------------
+    torch.manual_seed(cfg.seed)
+    torch.set_num_threads(cfg.threads)
+    gens = {name: torch.Generator().manual_seed(cfg.seed * 1000 + i) for i, name in enumerate(
+        ["dynamics", "reward", "planner", "query", "labeler", "t_keep"])}
+    # ---------------------------------------------------------------------------
+    run_dir = Path(cfg.run_dir).absolute()
+    run_dir.mkdir(parents=True, exist_ok=True)
+    exp_name = f"mop_rl__{cfg.domain.name}__seed{cfg.seed}__{time.strftime('%Y%m%d-%H%M%S')}"
+    logger = F.make_logger(cfg, run_dir, exp_name)
+    OmegaConf.save(cfg, run_dir / "config.yaml")
+    t_start = time.perf_counter()
+
+    make_env = F.make_env_fn(cfg)
+    T = cfg.domain.episode_length
+    capacity = (cfg.exploration.num_trajectories + cfg.train.num_episodes) * T
+    transitions = F.make_transitions_buffer(capacity)
+    candidates = F.make_candidates_buffer(
+        max(1, cfg.train.num_episodes) * cfg.train.m_keep * cfg.planner.iterations
+    )
+    dynamics, explore_steps = explore_and_fit_dynamics(cfg, run_dir, make_env, transitions, gens["dynamics"], logger)
+    dynamics.eval()
+
+    probe_env = make_env(seed=cfg.seed)
+    reward = F.make_reward(cfg)
+    rnd = F.make_rnd(cfg)
+    model_env = F.make_model_env(cfg, dynamics, reward, rnd, probe_env.action_spec_unbatched)
+    probe_env.close()
+    planner = F.make_planner(cfg, model_env, gens["planner"])
+    algo = MoPRL(
+        make_env,
+        planner,
+        reward,
+        F.make_reward_trainer(cfg, reward, gens["reward"]),
+        F.make_query_selector(cfg, reward, gens["query"]),
+        F.make_labeler(cfg, gens["labeler"]),
+        F.make_dataset(run_dir, T),
+        candidates,
+        transitions,
+        T,
+        rnd=rnd,
+        dynamics=dynamics,
+        m_keep=cfg.train.m_keep,
+        queries_per_episode=cfg.train.queries_per_episode,
+        max_queries=cfg.train.max_queries,
+        reward_update_every=cfg.train.reward_update_every,
+        rnd_update_every=cfg.train.rnd_update_every,
+        rnd_update_steps=cfg.train.rnd_update_steps,
+        checkpoint_dir=run_dir / "checkpoints",
+        generator=gens["t_keep"],
+        success_fn=F.make_success_fn(cfg),
+        env_seed=cfg.seed,
+    )
+    results_path = run_dir / "results.json"
+    history: list[dict] = []
+    if cfg.resume and algo.resume():
+        if results_path.exists():
+            history = json.loads(results_path.read_text()).get("history", [])
+        history = [h for h in history if h["episode"] <= algo.episode]
+    elif rnd is not None:  # fit the bonus to the exploration data before the first episode
+        rnd.update(transitions[: len(transitions)].get(keys.NEXT_OBS), num_steps=cfg.train.rnd_update_steps)
+        rnd.eval()
+
+    def evaluate() -> dict[str, float]:
+        t0 = time.perf_counter()
+        ev = algo.evaluate(cfg.eval.num_rollouts, seed=cfg.eval.seed)
+        ev["time/eval_s"] = time.perf_counter() - t0
+        ev.update(algo.counters())
+        ev["episode"] = algo.episode
+        history.append(ev)
+        F.log_metrics(logger, ev, algo.episode)
+        plots.plot_eval_trajectories(algo.last_eval_rollout, run_dir / "eval_trajectories.png")
+        plots.plot_learning_curve(history, run_dir / "learning_curve.png")
+        return ev
+
+    def write_results() -> dict[str, Any]:
+        last = history[-1] if history else {}
+        res = {
+            "eval/success_rate": last.get("eval/success_rate"),
+            "eval/return": last.get("eval/return"),
+            "env_steps": explore_steps + algo.env_steps,
+            "env_steps_exploration": explore_steps,
+            "env_steps_training": algo.env_steps,
+            "model_steps": algo.model_steps,
+            "num_queries": algo.num_queries,
+            "num_labels": algo.num_labels,
+            "episodes": algo.episode,
+            "seed": cfg.seed,
+            "wall_clock_s": time.perf_counter() - t_start,
+            "history": history,
+            "config": OmegaConf.to_container(cfg, resolve=True),
+        }
+        _write_json(results_path, res)
+        return res
+
+    if cfg.eval.at_start and not history:
+        evaluate()
+    with _bar(cfg.progress, total=cfg.train.num_episodes, initial=algo.episode, desc="episodes", unit="ep") as bar:
+        while algo.episode < cfg.train.num_episodes:
+            m = algo.train_episode()
+            F.log_metrics(logger, m, algo.episode)
+            bar.update(1)
+            bar.set_postfix(queries=algo.num_queries)
+            if _eval_now(cfg, algo.episode):
+                ev = evaluate()
+                bar.set_postfix(queries=algo.num_queries, success=ev.get("eval/success_rate"))
+            write_results()
+    if not history or history[-1]["episode"] != algo.episode:
+        evaluate()
+    pairs = algo.dataset.as_tensordict()
+    if len(pairs):
+        plots.plot_query_pairs(pairs[-min(6, len(pairs)):], run_dir / "query_pairs.png")
+    res = write_results()
+    algo.close()
+    if logger is not None and hasattr(logger, "experiment") and cfg.logger.backend == "wandb":
+        logger.experiment.finish()
+    return res
+
+
+@hydra.main(version_base="1.3", config_path="../conf", config_name="mop_rl")
+def main(cfg: DictConfig) -> float | None:
+    try:
+        res = run(cfg)
+    except F.ConfigError as err:
+        print(f"config error: {err}", file=sys.stderr)
+        sys.exit(2)
+    sr = res["eval/success_rate"]
+    print(
+        f"success_rate={sr:.3f} episodes={res['episodes']} queries={res['num_queries']} "
+        f"env_steps={res['env_steps']} seed={res['seed']} results={Path(cfg.run_dir).absolute() / 'results.json'}"
+    )
+    return sr
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,142 @@
+"""The MoP-RL loop and recipe: smoke run, ground-truth leak, kill-and-resume, config errors."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import torch
+from hydra import compose, initialize_config_dir
+
+from moprl import keys
+from moprl.envs import MazeEnv
+from recipes import factories as F
+
+ROOT = Path(__file__).resolve().parents[1]
+CONF = str(ROOT / "recipes" / "conf")
+
+TINY = [
+    "exploration.num_trajectories=12",
+    "dynamics.num_cells=32", "dynamics.depth=2", "dynamics.epochs=3", "dynamics.batch_size=64",
+    "reward.num_cells=32", "reward.depth=2", "reward.epochs=3",
+    "planner.horizon=6", "planner.iterations=3", "planner.population=32", "planner.elites=4",
+    "train.num_episodes=3", "train.queries_per_episode=2", "train.max_queries=5", "train.m_keep=3",
+    "train.rnd_update_steps=5", "query.pool_size=10",
+    "eval.every=3", "eval.num_rollouts=2",
+    "domain.env.horizon=6", "logger=csv", "progress=false", "threads=1",
+]
+
+
+def _cfg(run_dir, *extra):
+    with initialize_config_dir(config_dir=CONF, version_base="1.3"):
+        return compose("mop_rl", overrides=[*TINY, f"run_dir={run_dir}", *extra])
+
+
+def _run(cfg):
+    from recipes.mop_rl.main import run
+
+    return run(cfg)
+
+
+def test_smoke_run_writes_results_and_plots(tmp_path):
+    res = _run(_cfg(tmp_path))
+    assert res["episodes"] == 3 and res["num_queries"] == 5  # 2 + 2 + 1: the budget caps it
+    assert 0.0 <= res["eval/success_rate"] <= 1.0
+    assert res["env_steps_training"] == 3 * 6 and res["env_steps_exploration"] == 12 * 6
+    saved = json.loads((tmp_path / "results.json").read_text())
+    for field in ("eval/success_rate", "env_steps", "num_queries", "seed", "config"):
+        assert field in saved
+    for png in ("learning_curve.png", "eval_trajectories.png", "query_pairs.png"):
+        assert (tmp_path / png).stat().st_size > 1000
+    assert (tmp_path / "checkpoints" / "LATEST").exists()
+
+
+class _ZeroRewardMaze(MazeEnv):
+    def _step(self, tensordict):
+        out = super()._step(tensordict)
+        out.set(keys.REWARD, torch.zeros_like(out.get(keys.REWARD)))
+        return out
+
+
+def _learned_state(run_dir):
+    from moprl.algorithms.checkpoint import CheckpointDir
+
+    state, _ = CheckpointDir(run_dir / "checkpoints").load_latest()
+    return state
+
+
+def test_ground_truth_does_not_leak_into_training(tmp_path, monkeypatch):
+    _run(_cfg(tmp_path / "real", "eval.num_rollouts=1"))
+    monkeypatch.setitem(F.DOMAINS["maze_lowdim"], "env", _ZeroRewardMaze)
+    _run(_cfg(tmp_path / "zero", "eval.num_rollouts=1"))
+    a, b = _learned_state(tmp_path / "real"), _learned_state(tmp_path / "zero")
+    for part in ("reward_model", "dynamics", "rnd"):
+        for name, tensor in a[part].items():
+            assert torch.equal(tensor, b[part][name]), f"{part}.{name} differs"
+    from moprl.preferences.dataset import PreferenceDataset
+
+    la = PreferenceDataset(tmp_path / "real" / "preferences").as_tensordict()
+    lb = PreferenceDataset(tmp_path / "zero" / "preferences").as_tensordict()
+    assert torch.equal(la[keys.PREF_LABEL], lb[keys.PREF_LABEL])
+    assert torch.equal(la[keys.OBS], lb[keys.OBS])
+
+
+def _recipe_cmd(run_dir, *extra):
+    return [sys.executable, "-m", "recipes.mop_rl", *TINY, f"run_dir={run_dir}", *extra]
+
+
+def test_sigkill_mid_training_resumes_without_losing_labels(tmp_path):
+    env = dict(os.environ, PYTHONPATH=str(ROOT), WANDB_MODE="offline")
+    extra = ["train.num_episodes=6", "train.max_queries=10", "eval.every=6"]
+    proc = subprocess.Popen(_recipe_cmd(tmp_path, *extra), cwd=ROOT, env=env,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    latest = tmp_path / "checkpoints" / "LATEST"
+    deadline = time.time() + 240
+    while time.time() < deadline and proc.poll() is None:
+        if latest.exists() and "000002" in latest.read_text():
+            break
+        time.sleep(0.05)
+    assert proc.poll() is None, proc.stderr.read().decode()[-2000:]
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    chunks_before = {p.name: p.read_bytes() for p in (tmp_path / "preferences").glob("chunk-*.pt")}
+    assert chunks_before, "no label was written before the kill"
+    out = subprocess.run(_recipe_cmd(tmp_path, *extra), cwd=ROOT, env=env, capture_output=True, text=True,
+                         timeout=300)
+    assert out.returncode == 0, out.stderr[-3000:]
+    assert "success_rate=" in out.stdout
+    for name, data in chunks_before.items():  # every label written before the kill survives unchanged
+        assert (tmp_path / "preferences" / name).read_bytes() == data
+    res = json.loads((tmp_path / "results.json").read_text())
+    assert res["episodes"] == 6 and res["num_queries"] == 10
+
+
+@pytest.mark.parametrize(
+    "override, message",
+    [
+        ("domain.name=nowhere", "domain.name"),
+        ("train.num_episodes=-1", "train.num_episodes"),
+        ("planner.population=abc", "planner.population"),
+        ("labeler.mode=maybe", "labeler.mode"),
+        ("planner.elites=500", "planner.elites"),
+    ],
+)
+def test_bad_config_fails_up_front_with_one_clear_error(tmp_path, override, message):
+    cfg = _cfg(tmp_path, override)
+    with pytest.raises(F.ConfigError, match=message):
+        F.validate_mop_rl(cfg)
+    assert not (tmp_path / "dynamics.pt").exists()
+
+
+def test_recipe_cli_reports_config_error(tmp_path):
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    out = subprocess.run(_recipe_cmd(tmp_path, "train.num_episodes=-3"), cwd=ROOT, env=env,
+                         capture_output=True, text=True, timeout=120)
+    assert out.returncode == 2
+    assert "train.num_episodes must be >= 0" in out.stderr

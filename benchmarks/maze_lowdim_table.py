@@ -35,6 +35,7 @@ PAPER = {
 
 
 def run_seed(seed: int, checkpoints: list[int], overrides: list[str], out_root: Path) -> dict:
+    """Runs the recipe for one seed (resuming if its run folder has a checkpoint)."""
     from recipes.mop_rl.main import run
 
     with initialize_config_dir(config_dir=str(ROOT / "recipes" / "conf"), version_base="1.3"):
@@ -103,19 +104,27 @@ def main() -> None:
     parser.add_argument("--override", action="append", default=[], help="a hydra override (repeatable)")
     parser.add_argument("--out", default=str(ROOT / "runs" / "table1"))
     parser.add_argument("--no-write", action="store_true", help="print only; leave docs/results alone")
+    parser.add_argument("--collect", action="store_true",
+                        help="do not run: read each seed's results.json (e.g. after running seeds in parallel)")
     args = parser.parse_args()
     os.environ.setdefault("WANDB_MODE", "offline")
 
     per_seed = []
     t0 = time.perf_counter()
+    out_root = Path(args.out) / args.method.replace(" ", "_").replace("/", "")
     for seed in args.seeds:
-        res = run_seed(seed, args.checkpoints, args.override, Path(args.out) / args.method.replace(" ", "_"))
+        if args.collect:
+            res = json.loads((out_root / f"seed{seed}" / "results.json").read_text())
+            res["wall_clock_this_call_s"] = res["wall_clock_s"]
+        else:
+            res = run_seed(seed, args.checkpoints, args.override, out_root)
         per_seed.append(res)
         hist = {h["episode"]: h for h in res["history"]}
         print(f"seed={seed} " + " ".join(
             f"success_{c}={hist[c]['eval/success_rate']:.3f}" for c in args.checkpoints if c in hist)
             + f" wall_s={res['wall_clock_this_call_s']:.0f} queries={res['num_queries']}", flush=True)
-    wall = (time.perf_counter() - t0) / len(args.seeds)
+    wall = (sum(r["wall_clock_this_call_s"] for r in per_seed) if args.collect
+            else time.perf_counter() - t0) / len(args.seeds)
     success = {str(c): [] for c in args.checkpoints}
     env_steps = {}
     for res in per_seed:

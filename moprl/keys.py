@@ -73,6 +73,8 @@ TRUE_RETURN = "true_return"
 #: The γ-weighted return the synthetic labeler judged by, ``[N, 2]``.
 PERCEIVED_RETURN = "perceived_return"
 INFO_GAIN = "info_gain"
+#: Each D-REX trajectory's noise level ε (-1 for a demonstration).
+DREX_NOISE = "drex_noise"
 #: The score the query strategy ranked by, ``[N]``.
 QUERY_SCORE = "query_score"
 #: Rows of the candidates each pair was drawn from, ``[N, 2]``.

@@ -89,6 +89,14 @@ def validate_mop_rl(cfg: DictConfig) -> None:
     """Checks the MoP-RL config up front, with one clear error per problem."""
     validate_common(cfg)
     _choice(cfg, "exploration.method", {"random"})
+    _int(cfg, "demos.num", 0)
+    if cfg.demos.num:
+        _num(cfg, "demos.noise_std")
+        _num(cfg, "demos.gain", 0.0, strict=True)
+        _int(cfg, "demos.rollouts_per_level", 1)
+        levels = list(cfg.demos.noise_levels)
+        _require(len(levels) >= 2 and all(0.0 <= float(e) <= 1.0 for e in levels),
+                 f"demos.noise_levels must be >= 2 values in [0, 1], got {levels}")
     _int(cfg, "exploration.num_trajectories", 1)
     for p in ("dynamics.num_cells", "dynamics.depth", "dynamics.ensemble_size", "dynamics.epochs",
               "dynamics.batch_size", "dynamics.patience"):

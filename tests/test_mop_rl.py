@@ -25,7 +25,7 @@ TINY = [
     "exploration.num_trajectories=12",
     "dynamics.num_cells=32", "dynamics.depth=2", "dynamics.epochs=3", "dynamics.batch_size=64",
     "reward.num_cells=32", "reward.depth=2", "reward.epochs=3",
-    "planner.horizon=6", "planner.iterations=3", "planner.population=32", "planner.elites=4",
+    "planner.horizon=5", "planner.iterations=3", "planner.population=32", "planner.elites=4",
     "train.num_episodes=3", "train.queries_per_episode=2", "train.max_queries=5", "train.m_keep=3",
     "train.rnd_update_steps=5", "query.pool_size=10",
     "eval.every=3", "eval.num_rollouts=2",
@@ -140,3 +140,14 @@ def test_recipe_cli_reports_config_error(tmp_path):
                          capture_output=True, text=True, timeout=120)
     assert out.returncode == 2
     assert "train.num_episodes must be >= 0" in out.stderr
+
+
+def test_demos_switch_on_drex_pretraining_without_eating_the_query_budget(tmp_path):
+    res = _run(_cfg(tmp_path, "demos=scripted", "demos.rollouts_per_level=2", "demos.max_pairs=40"))
+    from moprl.preferences.dataset import PreferenceDataset
+
+    counts = PreferenceDataset(tmp_path / "preferences").counts()
+    assert counts["drex"] == 40 and counts["synthetic"] == 5
+    assert res["num_queries"] == 5
+    logged = {p.stem for p in (tmp_path / "logs").rglob("*.csv")}
+    assert any("gt_pair_accuracy" in name for name in logged), logged

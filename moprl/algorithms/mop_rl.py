@@ -312,7 +312,8 @@ class MoPRL:
         self.checkpoints.save(
             self.episode,
             self.state_dict(),
-            buffers={"transitions": self.transitions, "candidates": self.candidates},
+            buffers={name: rb for name, rb in (("transitions", self.transitions), ("candidates", self.candidates))
+                     if len(rb) > 0},
         )
 
     def resume(self) -> bool:

@@ -2,6 +2,7 @@
 defaults:
   - domain: maze_lowdim
   - exploration: random
+  - demos: none
   - dynamics: mlp
   - reward: ensemble
   - planner: cem
@@ -16,7 +17,7 @@ seed: 0
 run_dir: runs/mop_rl/${domain.name}/seed${seed}
 resume: true
 device: cpu
-threads: 2          # torch.set_num_threads
+threads: 1          # torch.set_num_threads (1 is fastest on a loaded 2-core machine)
 
 train:
   num_episodes: 18          # training rollouts in the real env

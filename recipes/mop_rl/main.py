@@ -54,15 +54,20 @@ def explore_and_fit_dynamics(cfg: DictConfig, run_dir: Path, make_env, transitio
         transitions.loads(data_path)
         return dynamics, int(json.loads(meta_path.read_text())["env_steps"])
     n = cfg.exploration.num_trajectories
+    scratch = run_dir / ".tmp-exploration-memmap"
+    shutil.rmtree(scratch, ignore_errors=True)
     with _bar(cfg.progress, total=n, desc="explore (random)", unit="traj") as bar:
         buffer, env_steps = collect_random(
             make_env(seed=cfg.seed + 1_000_000),
             n,
             max_steps=cfg.domain.episode_length,
+            storage_dir=str(scratch),
             seed=cfg.seed,
             progress=lambda done, _steps: bar.update(done - bar.n),
         )
-    transitions.extend(buffer[: len(buffer)])
+    transitions.extend(buffer[: len(buffer)].clone())
+    del buffer
+    shutil.rmtree(scratch, ignore_errors=True)
     tmp = run_dir / ".tmp-exploration_buffer"
     shutil.rmtree(tmp, ignore_errors=True)
     transitions.dumps(tmp)
@@ -83,6 +88,31 @@ def explore_and_fit_dynamics(cfg: DictConfig, run_dir: Path, make_env, transitio
     dynamics.save(dyn_path)
     _write_json(meta_path, {"env_steps": env_steps, "metrics": {k: float(v) for k, v in metrics.items()}})
     return dynamics, env_steps
+
+
+def pretrain_with_demos(cfg: DictConfig, make_env, algo: MoPRL, model_env, gen) -> dict[str, float]:
+    """Model-based D-REX: scripted demos (real env), then BC, noisy model rollouts and ranking."""
+    from moprl.pretrain import ScriptedMazeDemonstrator, collect_demos, ground_truth_pair_accuracy
+    from moprl.pretrain import pretrain_reward_drex
+
+    d = cfg.demos
+    demonstrator = ScriptedMazeDemonstrator(noise_std=d.noise_std, gain=d.gain, f_max=cfg.domain.env.f_max,
+                                            generator=torch.Generator().manual_seed(cfg.seed + 7))
+    demos = collect_demos(make_env, demonstrator, d.num, seed=cfg.seed + 2_000_000)
+    H = cfg.planner.horizon
+    demos = demos[:, :H]  # pairs share the planner's horizon with the online queries
+    t0 = time.perf_counter()
+    metrics = pretrain_reward_drex(
+        algo.reward_trainer, algo.dataset, model_env, None, demos,
+        noise_levels=tuple(d.noise_levels), rollouts_per_level=d.rollouts_per_level, horizon=H,
+        max_pairs=d.max_pairs, generator=gen,
+    )
+    pairs = algo.dataset.as_tensordict(sources=["drex"])
+    metrics["drex/gt_pair_accuracy"] = ground_truth_pair_accuracy(
+        algo.reward_model, pairs, F.DOMAINS[cfg.domain.name]["reward_fn"])
+    metrics["drex/demo_env_steps"] = float(demos.numel())
+    metrics["time/drex_s"] = time.perf_counter() - t0
+    return metrics
 
 
 def _eval_now(cfg: DictConfig, episode: int) -> bool:
@@ -130,7 +160,7 @@ def run(cfg: DictConfig) -> dict[str, Any]:
         F.make_reward_trainer(cfg, reward, gens["reward"]),
         F.make_query_selector(cfg, reward, gens["query"]),
         F.make_labeler(cfg, gens["labeler"]),
-        F.make_dataset(run_dir, T),
+        F.make_dataset(run_dir, cfg.planner.horizon),
         candidates,
         transitions,
         T,
@@ -153,9 +183,14 @@ def run(cfg: DictConfig) -> dict[str, Any]:
         if results_path.exists():
             history = json.loads(results_path.read_text()).get("history", [])
         history = [h for h in history if h["episode"] <= algo.episode]
-    elif rnd is not None:  # fit the bonus to the exploration data before the first episode
-        rnd.update(transitions[: len(transitions)].get(keys.NEXT_OBS), num_steps=cfg.train.rnd_update_steps)
-        rnd.eval()
+    else:
+        if rnd is not None:  # fit the bonus to the exploration data before the first episode
+            rnd.update(transitions[: len(transitions)].get(keys.NEXT_OBS), num_steps=cfg.train.rnd_update_steps)
+            rnd.eval()
+        if cfg.demos.num > 0 and algo.dataset.counts().get("drex", 0) == 0:
+            drex_metrics = pretrain_with_demos(cfg, make_env, algo, model_env, gens["reward"])
+            F.log_metrics(logger, drex_metrics, 0)
+            algo.save_checkpoint()
 
     def evaluate() -> dict[str, float]:
         t0 = time.perf_counter()

@@ -1,6 +1,8 @@
-# DynamicsModel: an MLP predicting the state change on z-scored data (authors: 3 x 512 swish).
-num_cells: 512
-depth: 3
+# DynamicsModel: an MLP predicting the state change on z-scored data.
+# The authors used 3 x 512 swish (num_cells=512 depth=3); 2 x 256 is 4x cheaper to plan with and
+# fits the 2-D maze as well (docs/results/maze_lowdim.md).
+num_cells: 256
+depth: 2
 activation: silu
 ensemble_size: 1
 propagation: mean

@@ -1,5 +1,5 @@
 # CEMPlanner (authors: 5 iterations, population 200, 20 elites).
-horizon: 30
+horizon: 20
 iterations: 5
 population: 200
 elites: 20

@@ -1,7 +1,8 @@
 # RewardEnsemble + Bradley-Terry (authors: 3 x MLP 3 x 512 SELU, state only, lr 2e-4, batch 10).
+# The reward ensemble is most of the planning cost; 2 x 256 keeps the main run under 10 minutes.
 num_members: 3
-num_cells: 512
-depth: 3
+num_cells: 256
+depth: 2
 activation: selu
 use_action: false
 lr: 2.0e-4

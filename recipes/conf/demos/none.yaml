@@ -1,0 +1,2 @@
+# No demonstrations: the reward starts untrained (Table I "w/o demos").
+num: 0

@@ -1,0 +1,41 @@
+# PEBBLE baseline (Lee et al. 2021; rll-research/BPref). Run: python -m recipes.pebble [overrides]
+# Shares the domain, labeler and logger groups with mop_rl.yaml: the same task and the same labeler.
+defaults:
+  - domain: maze_lowdim
+  - sac: default
+  - pebble_reward@reward: default
+  - labeler: synthetic
+  - logger: wandb
+  - _self_
+
+seed: 0
+run_dir: runs/pebble/${domain.name}/seed${seed}
+device: cpu
+threads: 2          # torch.set_num_threads
+
+unsup:
+  num_episodes: 150         # unsupervised rollouts in all (the paper: 150), random ones included
+  random_episodes: 10       # uniform random actions first (BPref: 1000 seed steps)
+  knn_k: 5                  # k of the k-NN state-entropy estimate
+
+train:
+  num_episodes: 200         # training rollouts after pre-training (the paper's 50 / 100 / 200)
+  batch_size: 256           # SAC minibatch
+  updates_per_step: 1       # gradient steps per env step
+  reset_updates: 100        # gradient steps right after the critic reset (BPref: reset_update 100)
+
+feedback:
+  strategy: disagreement    # disagreement | entropy | uniform (the first session is always uniform)
+  segment_len: 30           # BPref: 50; a maze episode is 30 steps: the whole episode
+  queries_per_feed: 10
+  feed_every: 5             # training rollouts between feedback sessions
+  max_queries: 60           # the total label budget
+  large_batch: 10           # candidate pairs per query kept (BPref)
+
+eval:
+  episodes: [50, 100, 200]  # training rollouts at which to evaluate (and after the last)
+  num_rollouts: 16
+  seed: 10000
+
+progress: true              # tqdm bar
+plots: true                 # PNG plots in run_dir at the end

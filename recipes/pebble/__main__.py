@@ -1,0 +1,3 @@
+from recipes.pebble.main import main
+
+main()

@@ -1,0 +1,283 @@
+"""PEBBLE recipe: unsupervised pre-training, then SAC on a preference-learned, relabelled reward.
+
+Usage::
+
+    python -m recipes.pebble                                  # Maze-LowDim, synthetic labeler
+    python -m recipes.pebble seed=1 feedback.strategy=entropy logger=csv
+    python -m recipes.pebble -m seed=0,1,2                    # a local hydra multirun
+
+It uses the same ``domain``, ``labeler`` and ``logger`` groups as
+``recipes.mop_rl``, so ``domain=... labeler.mode=tie`` means the same task and
+teacher for both methods. The run writes ``results.json`` (with the real env
+steps of each phase) and PNG plots into ``run_dir`` and prints the final
+success rate. There is no resume: a rerun starts over.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import hydra
+import torch
+from omegaconf import DictConfig, OmegaConf
+from tqdm.auto import tqdm
+
+from moprl.baselines import PEBBLE, SACAgent, TanhRewardEnsemble
+from moprl.preferences.dataset import PreferenceDataset
+from moprl.preferences.trainer import RewardTrainer
+from recipes import factories as F
+from recipes import plots
+
+STRATEGIES = ("disagreement", "entropy", "uniform")
+
+
+# --------------------------------------------------------------- validation
+def _get(cfg: DictConfig, path: str) -> Any:
+    return OmegaConf.select(cfg, path)
+
+
+def _int(cfg: DictConfig, path: str, minimum: int = 0) -> None:
+    v = _get(cfg, path)
+    if not (isinstance(v, int) and not isinstance(v, bool)):
+        raise F.ConfigError(f"{path} must be an int, got {v!r}")
+    if v < minimum:
+        raise F.ConfigError(f"{path} must be >= {minimum}, got {v}")
+
+
+def _pos(cfg: DictConfig, path: str) -> None:
+    v = _get(cfg, path)
+    if not (isinstance(v, (int, float)) and not isinstance(v, bool) and v > 0 and math.isfinite(v)):
+        raise F.ConfigError(f"{path} must be a number > 0, got {v!r}")
+
+
+def validate_pebble(cfg: DictConfig) -> None:
+    """Checks the PEBBLE config up front, with one clear error per problem."""
+    F.validate_common(cfg)
+    _int(cfg, "unsup.num_episodes", 0)
+    _int(cfg, "unsup.random_episodes", 0)
+    if cfg.unsup.random_episodes > cfg.unsup.num_episodes:
+        raise F.ConfigError(
+            f"unsup.random_episodes must be <= unsup.num_episodes, got {cfg.unsup.random_episodes}"
+        )
+    _int(cfg, "unsup.knn_k", 1)
+    _int(cfg, "train.num_episodes", 0)
+    _int(cfg, "train.batch_size", 1)
+    _int(cfg, "train.updates_per_step", 0)
+    _int(cfg, "train.reset_updates", 0)
+    for p in ("sac.num_cells", "sac.depth"):
+        _int(cfg, p, 1)
+    for p in ("sac.actor_lr", "sac.critic_lr", "sac.alpha_lr", "sac.alpha_init", "sac.tau"):
+        _pos(cfg, p)
+    if cfg.sac.tau > 1:
+        raise F.ConfigError(f"sac.tau must be <= 1, got {cfg.sac.tau}")
+    g = _get(cfg, "sac.gamma")
+    if not (isinstance(g, (int, float)) and 0 <= g <= 1):
+        raise F.ConfigError(f"sac.gamma must be in [0, 1], got {g!r}")
+    for p in ("sac.activation", "reward.activation"):
+        if _get(cfg, p) not in F.ACTIVATIONS:
+            raise F.ConfigError(f"{p} must be one of {sorted(F.ACTIVATIONS)}, got {_get(cfg, p)!r}")
+    for p in ("reward.num_members", "reward.num_cells", "reward.depth", "reward.batch_size", "reward.max_epochs"):
+        _int(cfg, p, 1)
+    _pos(cfg, "reward.lr")
+    acc = _get(cfg, "reward.accuracy_stop")
+    if not (isinstance(acc, (int, float)) and 0 < acc <= 1):
+        raise F.ConfigError(f"reward.accuracy_stop must be in (0, 1], got {acc!r}")
+    if _get(cfg, "feedback.strategy") not in STRATEGIES:
+        raise F.ConfigError(f"feedback.strategy must be one of {list(STRATEGIES)}, got {_get(cfg, 'feedback.strategy')!r}")
+    _int(cfg, "feedback.segment_len", 1)
+    if cfg.feedback.segment_len > cfg.domain.episode_length:
+        raise F.ConfigError(
+            f"feedback.segment_len must be <= domain.episode_length ({cfg.domain.episode_length}), "
+            f"got {cfg.feedback.segment_len}"
+        )
+    for p in ("feedback.queries_per_feed", "feedback.feed_every", "feedback.large_batch"):
+        _int(cfg, p, 1)
+    _int(cfg, "feedback.max_queries", 0)
+    eps = _get(cfg, "eval.episodes")
+    if eps is None or not all(isinstance(e, int) and e >= 0 for e in eps):
+        raise F.ConfigError(f"eval.episodes must be a list of ints >= 0, got {eps!r}")
+    _int(cfg, "eval.num_rollouts", 1)
+    _int(cfg, "eval.seed", 0)
+    if cfg.domain.env.get("from_pixels", False):
+        raise F.ConfigError("domain.env.from_pixels must be false: this PEBBLE recipe is low-dimensional")
+
+
+# --------------------------------------------------------------- factories
+def make_agent(cfg: DictConfig, action_spec) -> SACAgent:
+    s = cfg.sac
+    return SACAgent(
+        cfg.domain.obs_dim,
+        action_spec,
+        num_cells=s.num_cells,
+        depth=s.depth,
+        activation=F.ACTIVATIONS[s.activation],
+        actor_lr=s.actor_lr,
+        critic_lr=s.critic_lr,
+        alpha_lr=s.alpha_lr,
+        alpha_init=s.alpha_init,
+        gamma=s.gamma,
+        tau=s.tau,
+    )
+
+
+def make_reward(cfg: DictConfig) -> TanhRewardEnsemble:
+    r = cfg.reward
+    return TanhRewardEnsemble(
+        cfg.domain.obs_dim,
+        cfg.domain.action_dim if r.use_action else None,
+        num_members=r.num_members,
+        num_cells=r.num_cells,
+        depth=r.depth,
+        activation=F.ACTIVATIONS[r.activation],
+    )
+
+
+def _write_json(path: Path, obj: Any) -> None:
+    tmp = path.with_suffix(".tmp")
+    tmp.write_text(json.dumps(obj, indent=2, sort_keys=True))
+    os.replace(tmp, path)
+
+
+def run(cfg: DictConfig) -> dict[str, Any]:
+    """Runs the recipe on a composed config; returns the final results dict."""
+    validate_pebble(cfg)
+    # ---- seeding, once --------------------------------------------------------
+    torch.manual_seed(cfg.seed)
+    torch.set_num_threads(cfg.threads)
+    gens = {name: torch.Generator().manual_seed(cfg.seed * 1000 + i) for i, name in enumerate(
+        ["reward", "labeler", "buffers"])}
+    # ---------------------------------------------------------------------------
+    run_dir = Path(cfg.run_dir).absolute()
+    run_dir.mkdir(parents=True, exist_ok=True)
+    exp_name = f"pebble__{cfg.domain.name}__seed{cfg.seed}__{time.strftime('%Y%m%d-%H%M%S')}"
+    logger = F.make_logger(cfg, run_dir, exp_name)
+    OmegaConf.save(cfg, run_dir / "config.yaml")
+    t_start = time.perf_counter()
+
+    make_env = F.make_env_fn(cfg)
+    T = cfg.domain.episode_length
+    probe = make_env(seed=cfg.seed)
+    action_spec = probe.action_spec_unbatched
+    probe.close()
+    agent = make_agent(cfg, action_spec)
+    reward = make_reward(cfg)
+    trainer = RewardTrainer(reward, lr=cfg.reward.lr, batch_size=cfg.reward.batch_size, epochs=1,
+                            generator=gens["reward"])
+    prefs_dir = run_dir / "preferences"
+    if prefs_dir.exists() and any(prefs_dir.iterdir()):  # no resume: keep old labels aside, start a fresh set
+        os.replace(prefs_dir, run_dir / f"preferences.old-{time.strftime('%Y%m%d-%H%M%S')}")
+    algo = PEBBLE(
+        make_env,
+        agent,
+        reward,
+        trainer,
+        F.make_labeler(cfg, gens["labeler"]),
+        T,
+        dataset=PreferenceDataset(prefs_dir, horizon=cfg.feedback.segment_len),
+        unsup_episodes=cfg.unsup.num_episodes,
+        random_episodes=cfg.unsup.random_episodes,
+        max_train_episodes=cfg.train.num_episodes,
+        batch_size=cfg.train.batch_size,
+        updates_per_step=cfg.train.updates_per_step,
+        knn_k=cfg.unsup.knn_k,
+        segment_len=cfg.feedback.segment_len,
+        queries_per_feed=cfg.feedback.queries_per_feed,
+        feed_every=cfg.feedback.feed_every,
+        max_queries=cfg.feedback.max_queries,
+        query_strategy=cfg.feedback.strategy,
+        large_batch=cfg.feedback.large_batch,
+        max_reward_epochs=cfg.reward.max_epochs,
+        reward_accuracy_stop=cfg.reward.accuracy_stop,
+        reset_updates=cfg.train.reset_updates,
+        success_fn=F.make_success_fn(cfg),
+        env_seed=cfg.seed,
+        generator=gens["buffers"],
+    )
+    history: list[dict] = []
+    results_path = run_dir / "results.json"
+
+    def evaluate() -> dict[str, float]:
+        t0 = time.perf_counter()
+        ev = algo.evaluate(cfg.eval.num_rollouts, seed=cfg.eval.seed)
+        ev["time/eval_s"] = time.perf_counter() - t0
+        ev.update(algo.counters())
+        ev["episode"] = algo.train_episodes
+        ev["wall_clock_s"] = time.perf_counter() - t_start
+        history.append(ev)
+        F.log_metrics(logger, ev, algo.env_steps)
+        return ev
+
+    def write_results() -> dict[str, Any]:
+        last = history[-1] if history else {}
+        c = algo.counters()
+        res = {
+            "eval/success_rate": last.get("eval/success_rate"),
+            "eval/return": last.get("eval/return"),
+            "env_steps": algo.env_steps,
+            "env_steps_unsup": int(c["budget/env_steps_unsup"]),
+            "env_steps_training": int(c["budget/env_steps_train"]),
+            "num_queries": algo.num_queries,
+            "num_labels": algo.num_labels,
+            "episodes": algo.train_episodes,
+            "unsup_episodes": min(algo.episode, cfg.unsup.num_episodes),
+            "sac_updates": agent.num_updates,
+            "seed": cfg.seed,
+            "wall_clock_s": time.perf_counter() - t_start,
+            "history": history,
+            "config": OmegaConf.to_container(cfg, resolve=True),
+        }
+        _write_json(results_path, res)
+        return res
+
+    total = cfg.unsup.num_episodes + cfg.train.num_episodes
+    eval_at = set(cfg.eval.episodes) | {cfg.train.num_episodes}
+    with tqdm(total=total, desc="pebble", unit="ep", disable=not cfg.progress, dynamic_ncols=True,
+              file=sys.stderr) as bar:
+        while algo.train_episodes < cfg.train.num_episodes or algo.episode < cfg.unsup.num_episodes:
+            m = algo.train_episode()
+            F.log_metrics(logger, m, algo.env_steps)
+            bar.update(1)
+            bar.set_postfix(phase=algo.phase, queries=algo.num_queries)
+            if algo.phase == "training" and algo.episode > cfg.unsup.num_episodes and algo.train_episodes in eval_at:
+                ev = evaluate()
+                bar.set_postfix(phase=algo.phase, queries=algo.num_queries, success=ev.get("eval/success_rate"))
+                write_results()
+    if not history or history[-1]["episode"] != algo.train_episodes:
+        evaluate()
+    if cfg.plots:
+        plots.plot_eval_trajectories(algo.last_eval_rollout, run_dir / "eval_trajectories.png")
+        plots.plot_learning_curve(history, run_dir / "learning_curve.png")
+        pairs = algo.dataset.as_tensordict() if algo.dataset is not None else None
+        if pairs is not None and len(pairs):
+            plots.plot_query_pairs(pairs[-min(6, len(pairs)):], run_dir / "query_pairs.png")
+    res = write_results()
+    algo.close()
+    if logger is not None and hasattr(logger, "experiment") and cfg.logger.backend == "wandb":
+        logger.experiment.finish()
+    return res
+
+
+@hydra.main(version_base="1.3", config_path="../conf", config_name="pebble")
+def main(cfg: DictConfig) -> float | None:
+    try:
+        res = run(cfg)
+    except F.ConfigError as err:
+        print(f"config error: {err}", file=sys.stderr)
+        sys.exit(2)
+    sr = res["eval/success_rate"]
+    print(
+        f"success_rate={sr:.3f} episodes={res['episodes']} queries={res['num_queries']} "
+        f"env_steps={res['env_steps']} (unsup {res['env_steps_unsup']} + train {res['env_steps_training']}) "
+        f"seed={res['seed']} results={Path(cfg.run_dir).absolute() / 'results.json'}"
+    )
+    return sr
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,388 @@
+"""Cross-entropy-method MPC that keeps the candidates the paper queries on.
+
+:class:`CEMPlanner` subclasses TorchRL's
+:class:`~torchrl.modules.planners.CEMPlanner` (and so
+:class:`~torchrl.modules.planners.MPCPlannerBase`) and adds what MoP-RL
+needs: candidate recording from every CEM iteration, an optional warm start,
+a minimum std, momentum, batched planning of many start states, the
+``action_key`` honoured everywhere, an explicit generator, and a precision
+option.
+
+Examples:
+    >>> import torch
+    >>> from tensordict import TensorDict
+    >>> from moprl import keys
+    >>> from moprl.testing import make_toy_model_env
+    >>> env = make_toy_model_env(goal=(1.0, 0.0))
+    >>> planner = CEMPlanner(env, 5, 3, 32, 4, generator=torch.Generator().manual_seed(0))
+    >>> td = planner(TensorDict({keys.OBS: torch.zeros(2)}, []))
+    >>> bool(td[keys.ACTION][0] > 0.5)  # pushes towards the goal at x = 1
+    True
+"""
+
+from __future__ import annotations
+
+import contextlib
+from typing import Literal
+
+import torch
+from tensordict import NestedKey, TensorDict, TensorDictBase
+from torchrl.envs import EnvBase
+from torchrl.modules.planners import CEMPlanner as _TorchRLCEMPlanner
+from torchrl.modules.planners.common import _mask_post_done_reward, _planning_done_keys
+
+from moprl import keys
+
+__all__ = ["CEMPlanner"]
+
+_DTYPES = ("float32", "bfloat16")
+
+
+class _ActionSequenceSetter:
+    """Writes the t-th precomputed action under ``action_key`` (stock writes ``"action"``)."""
+
+    def __init__(self, actions: torch.Tensor, action_key: NestedKey) -> None:
+        self.actions = actions
+        self.action_key = action_key
+        self.step = 0
+
+    def __call__(self, tensordict: TensorDictBase) -> TensorDictBase:
+        if self.step >= self.actions.shape[-2]:
+            raise ValueError("the precomputed action sequence is too short")
+        tensordict.set(self.action_key, self.actions[..., self.step, :])
+        self.step += 1
+        return tensordict
+
+
+class CEMPlanner(_TorchRLCEMPlanner):
+    """CEM model-predictive control with candidate recording.
+
+    Each call plans from every start state in the input batch at once. For
+    ``optim_steps`` iterations it samples ``num_candidates`` action sequences
+    of length ``planning_horizon`` from ``N(mean, std)``, clips them to the
+    action spec's bounds, rolls them out in ``env``, ranks them by their summed
+    reward and refits ``mean`` and ``std`` on the ``top_k`` elites:
+    ``mean <- momentum * mean + (1 - momentum) * elite_mean`` (the same for
+    ``std``), then ``std <- max(std, min_std)``. The action is the first step
+    of the final mean (with ``momentum=0``, the final elite mean), as in the
+    paper. The horizon stays fixed near the end of an episode.
+
+    If ``env`` has an ``imagine(obs0, actions)`` method (as
+    :class:`~moprl.envs.model_env.LearnedModelEnv` does), the whole population
+    is rolled out on plain tensors; otherwise through ``env.rollout``, like
+    the stock planner (rewards after ``done`` are masked).
+
+    **Recording.** After :meth:`record_next_call`, the next call keeps, from
+    each iteration ``i``, ``m_keep`` distinct trajectories per start state,
+    sampled without replacement: non-elites in iterations ``0 .. I-2``, elites
+    in the last one (``min(m_keep, top_k)`` of them; with
+    ``m_keep > num_candidates - top_k`` the earlier iterations keep all their
+    non-elites). :meth:`pop_candidates` returns them. Memory is bounded by
+    ``m_keep * optim_steps`` items per start state, independent of the
+    population.
+
+    **Precision.** ``dtype="bfloat16"`` runs the rollouts under
+    ``torch.autocast(device_type, dtype=torch.bfloat16)``; states, rewards and
+    the CEM statistics stay float32. It pays off only on hardware with fast
+    bf16 matmuls (AMX, AVX512-BF16, GPUs); on an AVX2-only CPU it is several
+    times *slower* than the default ``"float32"``.
+
+    Args:
+        env: the model env (any batch size; not batch-locked).
+        planning_horizon: the length ``H`` of the action sequences.
+        optim_steps: the number of CEM iterations ``I``.
+        num_candidates: the population ``K`` per iteration.
+        top_k: the number of elites (``2 <= top_k <= num_candidates``).
+        reward_key: the reward key in the rollout (slow path only).
+        action_key: the key the planner writes its action to, and the key it
+            sets in the env's input during rollouts.
+
+    Keyword Args:
+        warm_start: start each call from the previous final mean shifted by
+            one step (the last step restarts at the centre of the bounds).
+            Reset it with :meth:`reset_warm_start` at each episode start.
+        min_std: the floor of the sampling std.
+        momentum: the weight of the old statistics in each refit, in ``[0, 1)``.
+        init_std: the initial sampling std; ``None`` means 1.0 (as in the
+            authors' code and the stock planner).
+        dtype: ``"float32"`` or ``"bfloat16"`` (see above).
+        generator: the generator for all sampling; ``None`` uses torch's global RNG.
+        obs_key: the observation key for the fast path; defaults to
+            ``env.obs_key`` or :data:`moprl.keys.OBS`.
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> from moprl import keys
+        >>> from moprl.testing import make_toy_model_env
+        >>> env = make_toy_model_env()
+        >>> planner = CEMPlanner(env, 4, 3, 16, 4, generator=torch.Generator().manual_seed(0))
+        >>> planner.record_next_call(m_keep=2)
+        >>> td = planner(TensorDict({keys.OBS: torch.zeros(5, 2)}, [5]))
+        >>> cands = planner.pop_candidates()
+        >>> cands.batch_size, cands[keys.OBS].shape
+        (torch.Size([5, 6]), torch.Size([5, 6, 4, 2]))
+        >>> cands[keys.CEM_ITER][0].tolist(), cands[keys.IS_ELITE][0].tolist()
+        ([0, 0, 1, 1, 2, 2], [False, False, False, False, True, True])
+    """
+
+    def __init__(
+        self,
+        env: EnvBase,
+        planning_horizon: int,
+        optim_steps: int,
+        num_candidates: int,
+        top_k: int,
+        reward_key: NestedKey = keys.NEXT_REWARD,
+        action_key: NestedKey = keys.ACTION,
+        *,
+        warm_start: bool = False,
+        min_std: float = 0.0,
+        momentum: float = 0.0,
+        init_std: float | None = None,
+        dtype: Literal["float32", "bfloat16"] = "float32",
+        generator: torch.Generator | None = None,
+        obs_key: NestedKey | None = None,
+    ) -> None:
+        if not isinstance(planning_horizon, int) or planning_horizon < 1:
+            raise ValueError(f"planning_horizon must be an int >= 1, got {planning_horizon!r}")
+        if not isinstance(optim_steps, int) or optim_steps < 1:
+            raise ValueError(f"optim_steps must be an int >= 1, got {optim_steps!r}")
+        if not isinstance(num_candidates, int) or num_candidates < 2:
+            raise ValueError(f"num_candidates must be an int >= 2, got {num_candidates!r}")
+        if not isinstance(top_k, int) or not 2 <= top_k <= num_candidates:
+            raise ValueError(f"top_k must be an int in [2, num_candidates], got {top_k!r}")
+        if min_std < 0:
+            raise ValueError(f"min_std must be >= 0, got {min_std}")
+        if not 0.0 <= momentum < 1.0:
+            raise ValueError(f"momentum must be in [0, 1), got {momentum}")
+        if init_std is not None and init_std <= 0:
+            raise ValueError(f"init_std must be > 0, got {init_std}")
+        if dtype not in _DTYPES:
+            raise ValueError(f"dtype must be one of {_DTYPES}, got {dtype!r}")
+        super().__init__(
+            env,
+            planning_horizon=planning_horizon,
+            optim_steps=optim_steps,
+            num_candidates=num_candidates,
+            top_k=top_k,
+            reward_key=reward_key,
+            action_key=action_key,
+        )
+        self.action_key = action_key
+        self.warm_start = bool(warm_start)
+        self.min_std = float(min_std)
+        self.momentum = float(momentum)
+        self.init_std = 1.0 if init_std is None else float(init_std)
+        self.dtype = dtype
+        self.generator = generator
+        self.obs_key = obs_key if obs_key is not None else getattr(env, "obs_key", keys.OBS)
+        self.members_key = getattr(env, "members_key", keys.REWARD_MEMBERS)
+        full = env.full_action_spec
+        spec = full[action_key] if action_key in full.keys(True, True) else env.action_spec
+        # MPCPlannerBase projects onto ``self.action_spec``: use the leaf under action_key
+        self.action_spec = spec
+        if len(spec.shape) != 1:
+            raise ValueError(f"the env's action spec must be 1-D [A], got {tuple(spec.shape)}")
+        space = getattr(spec, "space", None)
+        low = getattr(space, "low", None)
+        high = getattr(space, "high", None)
+        a = spec.shape[-1]
+        low = torch.full((a,), -float("inf")) if low is None else low.detach().float().clone()
+        high = torch.full((a,), float("inf")) if high is None else high.detach().float().clone()
+        self._low = low.expand(a).clone().to(env.device)
+        self._high = high.expand(a).clone().to(env.device)
+        centre = torch.where(
+            torch.isfinite(low) & torch.isfinite(high), (low + high) / 2, torch.zeros_like(low)
+        )
+        self._centre = centre.expand(a).clone().to(env.device)
+        self._prev_mean: torch.Tensor | None = None
+        self._record_m: int | None = None
+        self._candidates: TensorDictBase | None = None
+
+    # ------------------------------------------------------------------ public helpers
+    def register_collector(self, collector) -> None:
+        """A no-op, so that collectors don't store a weakref in the env (which breaks pickling)."""
+        return None
+
+    def reset_warm_start(self) -> None:
+        """Forgets the previous plan; the next call starts from the centre of the bounds."""
+        self._prev_mean = None
+
+    def record_next_call(self, m_keep: int) -> None:
+        """Arms candidate recording for the next call only.
+
+        Args:
+            m_keep: the trajectories kept per CEM iteration and start state.
+        """
+        if not isinstance(m_keep, int) or m_keep < 1:
+            raise ValueError(f"m_keep must be an int >= 1, got {m_keep!r}")
+        self._record_m = m_keep
+        self._candidates = None
+
+    def pop_candidates(self) -> TensorDictBase | None:
+        """Returns the candidates recorded by the last armed call, and forgets them.
+
+        Returns:
+            ``None`` if nothing was recorded, else a TensorDict with batch
+            ``[*B, M]`` (``B`` the planner's input batch, ``M`` the number of
+            kept items per start state, ``m_keep * optim_steps`` unless capped)
+            holding, per item: ``OBS [H, D]`` (``OBS[t]`` follows
+            ``ACTION[t]``), ``ACTION [H, A]``, ``REWARD_HAT [H]`` (the
+            planning reward per step), ``REWARD_MEMBERS [H, E]`` (if the env
+            provides them), ``MODEL_RETURN`` (the summed planning reward the
+            ranking used), ``CEM_ITER`` (int64), ``IS_ELITE`` (bool) and
+            ``START_OBS [D]``. Items are ordered by iteration. Flatten with
+            ``td.reshape(-1)`` before extending a buffer.
+        """
+        out, self._candidates = self._candidates, None
+        return out
+
+    def plan(self, tensordict: TensorDictBase) -> torch.Tensor:
+        """Runs CEM and returns the whole final mean, ``[*B, H, A]``.
+
+        :meth:`forward` executes its first step. It honours warm start and
+        recording like a normal call.
+        """
+        batch = tensordict.batch_size
+        n = batch.numel()
+        h = self.planning_horizon
+        a = self.action_spec.shape[-1]
+        device = self._low.device
+        mean = self._centre.expand(n, h, a).clone()
+        if self.warm_start and self._prev_mean is not None and self._prev_mean.shape == (n, h, a):
+            mean[:, :-1] = self._prev_mean[:, 1:]
+        std = torch.full((n, h, a), self.init_std, device=device)
+        record_m, self._record_m = self._record_m, None
+        kept: list[dict[str, torch.Tensor]] = []
+        fast = callable(getattr(self.env, "imagine", None))
+        obs0 = tensordict.get(self.obs_key) if fast else None
+        if fast:
+            if obs0.shape[: len(batch)] != batch or obs0.ndim != len(batch) + 1:
+                raise ValueError(
+                    f"{self.obs_key!r} must be shaped [*batch, D] with batch {tuple(batch)}, "
+                    f"got {tuple(obs0.shape)}"
+                )
+            obs0 = obs0.reshape(n, obs0.shape[-1]).float()
+        with torch.no_grad():
+            for it in range(self.optim_steps):
+                noise = torch.randn((n, self.num_candidates, h, a), generator=self.generator, device=device)
+                actions = torch.clamp(mean.unsqueeze(1) + std.unsqueeze(1) * noise, self._low, self._high)
+                with self._precision():
+                    if fast:
+                        obs, reward, members = self.env.imagine(obs0, actions)
+                    else:
+                        obs, reward, members = self._rollout(tensordict, actions)
+                reward = reward.float()
+                returns = reward.sum(-1)
+                elite_idx = returns.topk(self.top_k, dim=1).indices
+                elites = actions.gather(1, elite_idx[..., None, None].expand(n, self.top_k, h, a))
+                new_mean = elites.mean(1)
+                new_std = elites.std(1)
+                if self.momentum > 0:
+                    new_mean = self.momentum * mean + (1 - self.momentum) * new_mean
+                    new_std = self.momentum * std + (1 - self.momentum) * new_std
+                mean = new_mean
+                std = new_std.clamp_min(self.min_std)
+                if record_m is not None:
+                    kept.append(self._keep(it, record_m, elite_idx, obs, actions, reward, members, returns))
+        if self.warm_start:
+            self._prev_mean = mean.detach().clone()
+        if record_m is not None:
+            self._candidates = self._assemble(kept, tensordict, batch, obs0)
+        return mean.reshape(*batch, h, a)
+
+    # ------------------------------------------------------------------ MPCPlannerBase hook
+    def planning(self, tensordict: TensorDictBase) -> torch.Tensor:
+        """Returns the first step of the final mean, ``[*B, A]``."""
+        return self.plan(tensordict)[..., 0, :]
+
+    # ------------------------------------------------------------------ internals
+    def _precision(self):
+        if self.dtype == "bfloat16":
+            return torch.autocast(self._low.device.type, dtype=torch.bfloat16)
+        return contextlib.nullcontext()
+
+    def _rollout(
+        self, tensordict: TensorDictBase, actions: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
+        """The generic path through ``env.rollout`` (any EnvBase that takes any batch)."""
+        n, k = actions.shape[:2]
+        start = tensordict.select(*self.in_keys, strict=False).reshape(n)
+        start = start.unsqueeze(-1).expand(n, k).clone()
+        rollout = self.env.rollout(
+            max_steps=self.planning_horizon,
+            policy=_ActionSequenceSetter(actions, self.action_key),
+            auto_reset=False,
+            tensordict=start,
+            break_when_any_done=False,
+        ).contiguous()
+        reward = _mask_post_done_reward(
+            rollout,
+            reward_key=self.reward_key,
+            done_key=_planning_done_keys(self.env),
+            time_dim=2,
+        )
+        obs = rollout.get((keys.NEXT, self.obs_key), None)
+        members = rollout.get((keys.NEXT, self.members_key), None)
+        return obs, reward.reshape(n, k, self.planning_horizon), members
+
+    def _keep(
+        self,
+        it: int,
+        m_keep: int,
+        elite_idx: torch.Tensor,
+        obs: torch.Tensor | None,
+        actions: torch.Tensor,
+        reward: torch.Tensor,
+        members: torch.Tensor | None,
+        returns: torch.Tensor,
+    ) -> dict[str, torch.Tensor]:
+        """Picks distinct items of one iteration: non-elites before the last, elites in it."""
+        n, k = returns.shape
+        last = it == self.optim_steps - 1
+        if last:
+            m = min(m_keep, self.top_k)
+            scores = torch.rand((n, self.top_k), generator=self.generator, device=returns.device)
+            pick = elite_idx.gather(1, scores.argsort(dim=1)[:, :m])
+        else:
+            m = min(m_keep, k - self.top_k)
+            scores = torch.rand((n, k), generator=self.generator, device=returns.device)
+            scores.scatter_(1, elite_idx, float("inf"))  # never pick an elite
+            pick = scores.argsort(dim=1)[:, :m]
+
+        def take(x: torch.Tensor) -> torch.Tensor:
+            idx = pick.reshape(n, m, *([1] * (x.ndim - 2))).expand(n, m, *x.shape[2:])
+            return x.gather(1, idx)
+
+        item = {
+            keys.ACTION: take(actions),
+            keys.REWARD_HAT: take(reward),
+            keys.MODEL_RETURN: take(returns),
+            keys.CEM_ITER: torch.full((n, m), it, dtype=torch.int64, device=returns.device),
+            keys.IS_ELITE: torch.full((n, m), last, dtype=torch.bool, device=returns.device),
+        }
+        if obs is not None:
+            item[self.obs_key] = take(obs.float())
+        if members is not None:
+            item[self.members_key] = take(members.float())
+        return item
+
+    def _assemble(
+        self,
+        kept: list[dict[str, torch.Tensor]],
+        tensordict: TensorDictBase,
+        batch: torch.Size,
+        obs0: torch.Tensor | None,
+    ) -> TensorDictBase:
+        n = batch.numel()
+        fields = {key: torch.cat([k[key] for k in kept], 1) for key in kept[0]}
+        fields[self.action_key] = fields.pop(keys.ACTION)
+        m = fields[keys.CEM_ITER].shape[1]
+        if obs0 is None:
+            start = tensordict.get(self.obs_key, None)
+            obs0 = None if start is None else start.reshape(n, -1).float()
+        if obs0 is not None:
+            fields[keys.START_OBS] = obs0.unsqueeze(1).expand(n, m, obs0.shape[-1]).clone()
+        td = TensorDict(fields, batch_size=[n, m])
+        return td.reshape(*batch, m)

@@ -18,6 +18,13 @@ nav:
   - Concepts: concepts.md
   - Components:
       - Environments: components/envs.md
+      - Learned models: components/models.md
+      - Planning: components/planning.md
+      - Collectors: components/collectors.md
+      - Preferences: components/preferences.md
+      - Pre-training and D-REX: components/pretrain.md
+      - MoP-RL loop: components/algorithms.md
+  - Recipes: recipes.md
   - Benchmarks: benchmarks.md
   - Results:
       - Maze domain reference: results/maze_reference.md

@@ -297,7 +297,7 @@ class MazeEnv(EnvBase):
         >>> td["observation"]
         tensor([0.0000, 0.1000])
         >>> td = env.rand_step(td)
-        >>> env.action_spec.is_in(td["action"])
+        >>> bool(env.action_spec.is_in(td["action"]))
         True
     """
 
@@ -460,8 +460,8 @@ class MazeWaypointController(torch.nn.Module):
         >>> from tensordict import TensorDict
         >>> ctrl = MazeWaypointController()
         >>> td = ctrl(TensorDict({"observation": torch.tensor([[-0.2, 0.0]])}, [1]))
-        >>> td["action"]
-        tensor([[0.5000, -1.2500]])
+        >>> td["action"].tolist()
+        [[0.5, -1.25]]
     """
 
     def __init__(

@@ -18,6 +18,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import re
 import statistics
 import time
 from pathlib import Path
@@ -111,7 +112,7 @@ def main() -> None:
 
     per_seed = []
     t0 = time.perf_counter()
-    out_root = Path(args.out) / args.method.replace(" ", "_").replace("/", "")
+    out_root = Path(args.out) / re.sub(r"[^A-Za-z0-9]+", "_", args.method).strip("_")
     for seed in args.seeds:
         if args.collect:
             res = json.loads((out_root / f"seed{seed}" / "results.json").read_text())

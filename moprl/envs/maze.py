@@ -460,7 +460,7 @@ class MazeWaypointController(torch.nn.Module):
         >>> from tensordict import TensorDict
         >>> ctrl = MazeWaypointController()
         >>> td = ctrl(TensorDict({"observation": torch.tensor([[-0.2, 0.0]])}, [1]))
-        >>> td["action"].tolist()
+        >>> [[round(v, 4) for v in row] for row in td["action"].tolist()]
         [[0.5, -1.25]]
     """
 

@@ -51,6 +51,10 @@ REWARD_MEMBERS = "reward_members"
 #: The normalised RND exploration bonus.
 RND_BONUS = "rnd_bonus"
 
+#: The Gaussian parameters of a stochastic policy (SAC actors).
+LOC = "loc"
+SCALE = "scale"
+
 # --- planner candidates ----------------------------------------------------
 CEM_ITER = "cem_iter"
 IS_ELITE = "is_elite"

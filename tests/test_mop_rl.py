@@ -55,6 +55,7 @@ def test_smoke_run_writes_results_and_plots(tmp_path):
     for png in ("learning_curve.png", "eval_trajectories.png", "query_pairs.png"):
         assert (tmp_path / png).stat().st_size > 1000
     assert (tmp_path / "checkpoints" / "LATEST").exists()
+    assert torch.get_num_threads() == 1  # evaluation's SerialEnv must not change the thread count
 
 
 class _ZeroRewardMaze(MazeEnv):

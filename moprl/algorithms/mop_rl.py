@@ -270,6 +270,7 @@ class MoPRL:
             ``eval/success_rate`` (if ``success_fn``), ``eval/return`` (mean true
             return) and ``eval/return_std``.
         """
+        threads = torch.get_num_threads()  # torchrl's SerialEnv.close() resets the thread count
         env = SerialEnv(num_rollouts, [lambda i=i: self.make_env(seed=seed + i) for i in range(num_rollouts)])
         try:
             self.planner.eval()
@@ -281,6 +282,7 @@ class MoPRL:
                 reset_ws()
         finally:
             env.close()
+            torch.set_num_threads(threads)
         returns = td.get(keys.NEXT_REWARD).sum((-2, -1))
         out = {"eval/return": float(returns.mean()), "eval/return_std": float(returns.std(correction=0))}
         if self.success_fn is not None:

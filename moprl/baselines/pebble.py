@@ -1,0 +1,684 @@
+"""PEBBLE (Lee et al. 2021): SAC with unsupervised pre-training and preference-based reward learning.
+
+Built on moprl's public API (the reward ensemble, the Bradley-Terry trainer,
+the labelers, the query scores) and TorchRL (``SACLoss``, ``Collector``,
+``TensorDictReplayBuffer`` with ``SliceSampler``). The reference code is
+rll-research/BPref; the facts used here are its defaults:
+
+1. **Unsupervised pre-training.** ``random_episodes`` rollouts of uniform
+   random actions, then SAC maximising the state entropy: the intrinsic
+   reward of a sampled transition is the distance of its state to its
+   ``k``-th nearest neighbour (k = 5) among all the states in the buffer
+   (:func:`knn_state_entropy`), divided by a running std
+   (:class:`RunningMeanStd`). ``unsup_episodes`` rollouts in all.
+2. **Reward learning.** Query pairs are segments of ``segment_len`` steps
+   drawn from the *real* replay buffer by a TorchRL
+   :class:`~torchrl.data.SliceSampler` (:func:`sample_segment_pairs`). The
+   first feedback session draws them uniformly; later ones draw
+   ``large_batch × queries`` pairs and keep the ``queries`` with the highest
+   ensemble disagreement (std of the members' Bradley-Terry probabilities) or
+   entropy (the members' mean binary entropy) (:func:`select_queries`). The
+   labeler answers them, and the :class:`~moprl.preferences.trainer.RewardTrainer`
+   fits the ensemble (3 members, 3 × 256 LeakyReLU, tanh output:
+   :class:`TanhRewardEnsemble`) for up to ``max_reward_epochs`` epochs,
+   stopping once its training accuracy exceeds ``reward_accuracy_stop``
+   (0.97).
+3. **Relabelling.** After every reward update the rewards of every
+   transition in the buffer are recomputed (:func:`relabel_rewards`).
+4. **Critic reset.** After pre-training the critics are re-initialised and
+   the agent takes ``reset_updates`` (100) gradient steps on the relabelled
+   buffer before collecting with the learned reward.
+
+Keys. Per moprl's key convention, a segment's ``OBS[t]`` is the state
+*reached* after ``ACTION[t]``, so a transition's learned reward is
+``r(NEXT_OBS, ACTION)`` and query segments carry ``NEXT_OBS`` under ``OBS``.
+The learned reward is stored under ``("next", REWARD_HAT)``; the env's hidden
+reward ``("next", "reward")`` is dropped before data reaches the buffer, so
+no learning code can read it. Only the labeler (which scores states with the
+domain's ground truth) and :meth:`PEBBLE.evaluate` see the ground truth.
+
+Examples:
+    >>> import torch
+    >>> from moprl.baselines.pebble import knn_state_entropy
+    >>> clustered = torch.zeros(20, 2) + 0.01 * torch.arange(20.0).unsqueeze(-1)
+    >>> spread = torch.arange(20.0).unsqueeze(-1).expand(20, 2) * 0.1
+    >>> bool(knn_state_entropy(spread, spread).mean() > knn_state_entropy(clustered, clustered).mean())
+    True
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from collections.abc import Callable
+from typing import Any, Literal
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+from tensordict.utils import NestedKey
+from torchrl.collectors import Collector
+from torchrl.data import LazyTensorStorage, SliceSampler, TensorDictReplayBuffer
+from torchrl.envs import EnvBase, SerialEnv
+from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+from moprl import keys
+from moprl.baselines.sac import SACAgent
+from moprl.models import RewardEnsemble
+from moprl.preferences.dataset import PreferenceDataset
+from moprl.preferences.labelers import Labeler
+from moprl.preferences.query import binary_entropy, disagreement_scores, preference_probabilities
+from moprl.preferences.trainer import RewardTrainer
+
+__all__ = [
+    "PEBBLE",
+    "QueryStrategy",
+    "RunningMeanStd",
+    "TanhRewardEnsemble",
+    "knn_state_entropy",
+    "predict_rewards",
+    "relabel_rewards",
+    "sample_segment_pairs",
+    "select_queries",
+]
+
+logger = logging.getLogger(__name__)
+
+QueryStrategy = Literal["uniform", "disagreement", "entropy"]
+_STRATEGIES = ("uniform", "disagreement", "entropy")
+#: Where the learned reward lives in the replay buffer (never the env's hidden reward).
+LEARNED_REWARD = (keys.NEXT, keys.REWARD_HAT)
+
+
+def _check_pos_int(value: Any, name: str, minimum: int = 1) -> None:
+    if not (isinstance(value, int) and not isinstance(value, bool) and value >= minimum):
+        raise ValueError(f"{name} must be an int >= {minimum}, got {value!r}")
+
+
+# ------------------------------------------------------------- state entropy
+@torch.no_grad()
+def knn_state_entropy(
+    states: torch.Tensor, reference: torch.Tensor, k: int = 5, exclude_self: bool = True, chunk_size: int = 2048
+) -> torch.Tensor:
+    """The k-NN particle estimate of state entropy: each state's distance to its k-th neighbour.
+
+    The distance is Euclidean, to the ``k``-th nearest state of ``reference``.
+    With ``exclude_self`` (the states are drawn from ``reference``, as in
+    BPref), the nearest match (the state itself, at distance 0) is skipped:
+    the ``(k+1)``-th smallest distance is taken.
+
+    Args:
+        states: ``[B, D]``.
+        reference: ``[M, D]``, with ``M > k`` (``M > k + 1`` with ``exclude_self``).
+        k: the neighbour rank (PEBBLE: 5).
+        exclude_self: skip the closest match.
+        chunk_size: reference rows per distance block (bounds memory).
+
+    Returns:
+        ``[B]`` distances (higher: the state lies in a sparser region).
+
+    Examples:
+        >>> import torch
+        >>> ref = torch.tensor([[0.0], [1.0], [3.0]])
+        >>> knn_state_entropy(torch.tensor([[0.0]]), ref, k=1)
+        tensor([1.])
+    """
+    if states.ndim != 2 or reference.ndim != 2 or states.shape[-1] != reference.shape[-1]:
+        raise ValueError(
+            f"states and reference must be [B, D] and [M, D], got {tuple(states.shape)} and {tuple(reference.shape)}"
+        )
+    _check_pos_int(k, "k")
+    rank = k + 1 if exclude_self else k
+    if reference.shape[0] < rank:
+        raise ValueError(f"reference needs at least {rank} states for k={k}, got {reference.shape[0]}")
+    states, reference = states.float(), reference.float()
+    dists = torch.cat([torch.cdist(states, reference[i : i + chunk_size]) for i in range(0, reference.shape[0], chunk_size)], -1)
+    return torch.kthvalue(dists, rank, dim=-1).values
+
+
+class RunningMeanStd:
+    """Running mean and variance over batches (parallel-variance update, as BPref normalises the entropy).
+
+    Args:
+        epsilon: the initial pseudo-count (keeps the first std finite).
+
+    Examples:
+        >>> import torch
+        >>> rms = RunningMeanStd()
+        >>> rms.update(torch.tensor([1.0, 3.0]))
+        >>> round(rms.mean, 3), round(rms.std, 3)
+        (2.0, 1.0)
+    """
+
+    def __init__(self, epsilon: float = 1e-4) -> None:
+        self.mean, self.var, self.count = 0.0, 1.0, float(epsilon)
+
+    def update(self, x: torch.Tensor) -> None:
+        """Fold a batch of values into the statistics."""
+        x = x.detach().double().flatten()
+        if x.numel() == 0:
+            return
+        b_mean, b_var, b_count = float(x.mean()), float(x.var(correction=0)), float(x.numel())
+        delta = b_mean - self.mean
+        tot = self.count + b_count
+        m2 = self.var * self.count + b_var * b_count + delta**2 * self.count * b_count / tot
+        self.mean, self.var, self.count = self.mean + delta * b_count / tot, m2 / tot, tot
+
+    @property
+    def std(self) -> float:
+        """The running standard deviation."""
+        return math.sqrt(max(self.var, 1e-12))
+
+    def state_dict(self) -> dict[str, float]:
+        """Mean, variance and count."""
+        return {"mean": self.mean, "var": self.var, "count": self.count}
+
+
+# ---------------------------------------------------------------- the reward
+class TanhRewardEnsemble(RewardEnsemble):
+    """A :class:`~moprl.models.RewardEnsemble` whose members' outputs pass through ``tanh``.
+
+    BPref's reward nets end in ``tanh`` (rewards in ``(-1, 1)``). Every
+    constructor argument is :class:`~moprl.models.RewardEnsemble`'s.
+
+    Examples:
+        >>> import torch
+        >>> r = TanhRewardEnsemble(2, action_dim=2, num_cells=8, depth=1)
+        >>> out = r.members(100 * torch.randn(5, 2), 100 * torch.randn(5, 2))
+        >>> out.shape, bool((out.abs() <= 1).all())
+        (torch.Size([5, 3]), True)
+    """
+
+    def members(self, obs: torch.Tensor, action: torch.Tensor | None = None) -> torch.Tensor:
+        """Per-member per-step rewards ``[..., E]`` in ``(-1, 1)``."""
+        return torch.tanh(super().members(obs, action))
+
+    def members_each(self, obs: torch.Tensor, action: torch.Tensor | None = None) -> torch.Tensor:
+        """Member ``k`` on its own batch ``obs[k]``, squashed by ``tanh``."""
+        return torch.tanh(super().members_each(obs, action))
+
+
+def _reward_inputs(reward_model: RewardEnsemble, td: TensorDictBase, obs_key: NestedKey, action_key: NestedKey):
+    obs = td.get(obs_key, None)
+    if obs is None:
+        raise KeyError(f"the transitions have no key {obs_key!r}")
+    action = None
+    if reward_model.uses_action:
+        action = td.get(action_key, None)
+        if action is None:
+            raise KeyError(f"the transitions have no key {action_key!r}")
+    return obs, action
+
+
+@torch.no_grad()
+def predict_rewards(
+    reward_model: RewardEnsemble,
+    transitions: TensorDictBase,
+    obs_key: NestedKey = keys.NEXT_OBS,
+    action_key: NestedKey = keys.ACTION,
+) -> torch.Tensor:
+    """The ensemble-mean learned reward ``r(NEXT_OBS, ACTION)`` of each transition, ``[B, 1]``.
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> from moprl import keys
+        >>> r = TanhRewardEnsemble(2, num_cells=8, depth=1)
+        >>> predict_rewards(r, TensorDict({keys.NEXT_OBS: torch.zeros(4, 2)}, [4])).shape
+        torch.Size([4, 1])
+    """
+    obs, action = _reward_inputs(reward_model, transitions, obs_key, action_key)
+    return reward_model.members(obs, action).mean(-1, keepdim=True)
+
+
+@torch.no_grad()
+def relabel_rewards(
+    buffer: TensorDictReplayBuffer,
+    reward_model: RewardEnsemble,
+    obs_key: NestedKey = keys.NEXT_OBS,
+    action_key: NestedKey = keys.ACTION,
+    out_key: NestedKey = LEARNED_REWARD,
+    chunk_size: int = 4096,
+) -> int:
+    """Rewrites every stored transition's learned reward with the current reward model.
+
+    Reads only ``obs_key`` and ``action_key`` (never the env reward) and writes
+    ``out_key`` ``[N, 1]`` in place (the buffer's length and cursor are untouched).
+
+    Args:
+        buffer: a replay buffer whose items already hold ``out_key``.
+        reward_model: the reward ensemble (its members' mean is written).
+        obs_key: the state the reward reads (the state reached: ``NEXT_OBS``).
+        action_key: the action key.
+        out_key: where the learned reward is stored.
+        chunk_size: transitions per forward pass.
+
+    Returns:
+        The number of transitions relabelled.
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
+        >>> from moprl import keys
+        >>> rb = TensorDictReplayBuffer(storage=LazyTensorStorage(10))
+        >>> _ = rb.extend(TensorDict({keys.NEXT_OBS: torch.ones(3, 2), ("next", keys.REWARD_HAT): torch.zeros(3, 1)}, [3]))
+        >>> relabel_rewards(rb, TanhRewardEnsemble(2, num_cells=8, depth=1)), len(rb)
+        (3, 3)
+        >>> bool((rb[:][("next", keys.REWARD_HAT)] != 0).all())
+        True
+    """
+    n = len(buffer)
+    for start in range(0, n, chunk_size):
+        idx = torch.arange(start, min(n, start + chunk_size))
+        chunk = buffer.storage.get(idx)
+        if out_key not in chunk.keys(include_nested=True):
+            raise KeyError(f"the buffer's items have no {out_key!r} to relabel")
+        chunk.set(out_key, predict_rewards(reward_model, chunk, obs_key, action_key).to(chunk.get(out_key).dtype))
+        buffer.storage[idx] = chunk  # set_cursor=False: length and cursor unchanged
+    return n
+
+
+# ----------------------------------------------------------------- queries
+def sample_segment_pairs(
+    segments: TensorDictReplayBuffer,
+    num_pairs: int,
+    segment_len: int,
+    obs_key: NestedKey = keys.NEXT_OBS,
+    action_key: NestedKey = keys.ACTION,
+) -> TensorDict:
+    """Draws ``num_pairs`` pairs of real segments from a buffer with a :class:`~torchrl.data.SliceSampler`.
+
+    Args:
+        segments: a replay buffer whose sampler is ``SliceSampler(slice_len=segment_len, ...)``.
+        num_pairs: ``N``.
+        segment_len: ``H`` (the sampler's ``slice_len``).
+        obs_key: the state stored as the segment's ``OBS`` (the state reached
+            after each action, per the key convention).
+        action_key: the action key.
+
+    Returns:
+        Pairs ``[N]`` with ``OBS [N, 2, H, D]`` and ``ACTION [N, 2, H, A]``.
+    """
+    _check_pos_int(num_pairs, "num_pairs")
+    _check_pos_int(segment_len, "segment_len")
+    flat = segments.sample(2 * num_pairs * segment_len)
+    out = {keys.OBS: flat.get(obs_key).reshape(num_pairs, 2, segment_len, -1),
+           keys.ACTION: flat.get(action_key).reshape(num_pairs, 2, segment_len, -1)}
+    return TensorDict(out, batch_size=[num_pairs])
+
+
+@torch.no_grad()
+def select_queries(
+    reward_model: RewardEnsemble, pairs: TensorDictBase, num_queries: int, strategy: QueryStrategy = "disagreement"
+) -> TensorDictBase:
+    """Keeps the ``num_queries`` pairs with the highest score (BPref's query sampling).
+
+    * ``uniform``: the first ``num_queries`` pairs (they are drawn at random);
+    * ``disagreement``: the std over members of ``σ(R_k(a) − R_k(b))``;
+    * ``entropy``: the members' mean binary entropy of that probability.
+
+    Args:
+        reward_model: the ensemble.
+        pairs: ``[N]`` pairs with ``OBS [N, 2, H, D]`` (and ``ACTION``).
+        num_queries: how many to keep (``<= N``).
+        strategy: the score.
+
+    Returns:
+        The kept pairs, with ``QUERY_SCORE [n]``.
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> from moprl import keys
+        >>> pairs = TensorDict({keys.OBS: torch.randn(8, 2, 4, 2)}, [8])
+        >>> select_queries(TanhRewardEnsemble(2, num_cells=8, depth=1), pairs, 3, "entropy").batch_size
+        torch.Size([3])
+    """
+    if strategy not in _STRATEGIES:
+        raise ValueError(f"strategy must be one of {_STRATEGIES}, got {strategy!r}")
+    n = pairs.batch_size[0]
+    if not 1 <= num_queries <= n:
+        raise ValueError(f"num_queries must be in [1, {n}], got {num_queries}")
+    obs, action = _reward_inputs(reward_model, pairs, keys.OBS, keys.ACTION)
+    returns = reward_model.members(obs, action).sum(-2)  # [N, 2, E]
+    ra, rb = returns[:, 0], returns[:, 1]
+    if strategy == "uniform":
+        score = torch.zeros(n)
+        idx = torch.arange(num_queries)
+    else:
+        if strategy == "disagreement":
+            score = disagreement_scores(ra, rb)
+        else:
+            score = binary_entropy(preference_probabilities(ra, rb)).mean(-1)
+        idx = torch.argsort(score, descending=True)[:num_queries]
+    out = pairs[idx]
+    out.set(keys.QUERY_SCORE, score[idx].float())
+    return out
+
+
+# ----------------------------------------------------------------- the loop
+class PEBBLE:
+    """The PEBBLE loop: unsupervised pre-training, then SAC on a learned, relabelled reward.
+
+    One call of :meth:`train_episode` collects one real episode. The first
+    ``unsup_episodes`` are pre-training (of which the first ``random_episodes``
+    take uniform random actions); the rest are *training episodes*, counted by
+    :attr:`train_episodes`. Feedback sessions happen at the start of training
+    episodes ``0, feed_every, 2 feed_every, ...`` until ``max_queries`` queries
+    have been asked; each asks ``queries_per_feed``. Agent updates follow each
+    episode: ``updates_per_step`` gradient steps per env step, on minibatches
+    of ``batch_size`` transitions.
+
+    Args:
+        make_env: ``make_env(seed=...)`` returns the real env (batch ``[]``).
+        agent: the SAC agent (its reward key must be ``REWARD_HAT``).
+        reward_model: the reward ensemble.
+        reward_trainer: its trainer; each of its ``train`` calls is one epoch here
+            (build it with ``epochs=1``).
+        labeler: answers the queries (the synthetic labeler scores the states).
+        episode_length: ``T``.
+        dataset: persists every labelled pair (optional).
+        unsup_episodes: pre-training episodes, random ones included (the paper: 150).
+        random_episodes: uniform-random episodes at the very start (BPref: 1000 steps).
+        buffer_capacity: replay capacity in transitions (default: everything).
+        max_train_episodes: the training episodes the default capacity must hold.
+        batch_size: SAC minibatch size.
+        updates_per_step: gradient steps per env step.
+        knn_k: the ``k`` of the state-entropy estimate.
+        segment_len: query segment length ``H <= T`` (BPref: 50; the maze: the whole 30-step episode).
+        queries_per_feed: queries per feedback session.
+        feed_every: training episodes between feedback sessions.
+        max_queries: the total query budget.
+        query_strategy: ``"disagreement"`` or ``"entropy"`` (or ``"uniform"``)
+            for every session after the first, which is uniform (BPref).
+        large_batch: candidate pairs drawn per query kept (BPref: 10).
+        max_reward_epochs: the cap on reward epochs per session (BPref: 200).
+        reward_accuracy_stop: stop reward training above this training accuracy (BPref: 0.97).
+        reset_updates: gradient steps right after the critic reset (BPref: 100).
+        success_fn: per-rollout success of an eval rollout ``[B, T]``.
+        env_seed: the training env's seed.
+        generator: seeds the segment sampler and the SAC replay sampler.
+
+    Examples:
+        >>> import torch
+        >>> from moprl.baselines.pebble import PEBBLE, TanhRewardEnsemble
+        >>> from moprl.baselines.sac import SACAgent
+        >>> from moprl.envs import MazeEnv
+        >>> from moprl.envs.ground_truth import maze_reward
+        >>> from moprl.preferences import RewardTrainer, SyntheticLabeler
+        >>> _ = torch.manual_seed(0)
+        >>> make_env = lambda seed=None: MazeEnv(seed=seed, stepping="coarse", horizon=5)
+        >>> env = make_env()
+        >>> agent = SACAgent(2, env.action_spec_unbatched, num_cells=16, depth=1)
+        >>> reward = TanhRewardEnsemble(2, 2, num_cells=16, depth=1)
+        >>> algo = PEBBLE(make_env, agent, reward, RewardTrainer(reward, epochs=1), SyntheticLabeler(maze_reward),
+        ...               episode_length=5, unsup_episodes=3, random_episodes=1, batch_size=8, segment_len=5,
+        ...               queries_per_feed=2, feed_every=1, max_queries=3, max_reward_epochs=2, reset_updates=2)
+        >>> for _ in range(5):
+        ...     _ = algo.train_episode()
+        >>> algo.train_episodes, algo.num_queries, algo.env_steps
+        (2, 3, 25)
+        >>> algo.close()
+    """
+
+    def __init__(
+        self,
+        make_env: Callable[..., EnvBase],
+        agent: SACAgent,
+        reward_model: RewardEnsemble,
+        reward_trainer: RewardTrainer,
+        labeler: Labeler,
+        episode_length: int,
+        *,
+        dataset: PreferenceDataset | None = None,
+        unsup_episodes: int = 150,
+        random_episodes: int = 10,
+        buffer_capacity: int | None = None,
+        max_train_episodes: int = 200,
+        batch_size: int = 256,
+        updates_per_step: int = 1,
+        knn_k: int = 5,
+        segment_len: int = 30,
+        queries_per_feed: int = 10,
+        feed_every: int = 5,
+        max_queries: int = 60,
+        query_strategy: QueryStrategy = "disagreement",
+        large_batch: int = 10,
+        max_reward_epochs: int = 200,
+        reward_accuracy_stop: float = 0.97,
+        reset_updates: int = 100,
+        success_fn: Callable[[TensorDictBase], torch.Tensor] | None = None,
+        env_seed: int = 0,
+        generator: torch.Generator | None = None,
+    ) -> None:
+        if not isinstance(agent, SACAgent):
+            raise ValueError(f"agent must be a SACAgent, got {type(agent).__name__}")
+        if agent.reward_key != keys.REWARD_HAT:
+            raise ValueError(f"agent.reward_key must be {keys.REWARD_HAT!r} (the learned reward), got {agent.reward_key!r}")
+        if not isinstance(reward_model, RewardEnsemble):
+            raise ValueError(f"reward_model must be a RewardEnsemble, got {type(reward_model).__name__}")
+        if not isinstance(labeler, Labeler):
+            raise ValueError(f"labeler must be a Labeler, got {type(labeler).__name__}")
+        _check_pos_int(episode_length, "episode_length")
+        _check_pos_int(unsup_episodes, "unsup_episodes", 0)
+        _check_pos_int(random_episodes, "random_episodes", 0)
+        if random_episodes > unsup_episodes:
+            raise ValueError(f"random_episodes ({random_episodes}) must be <= unsup_episodes ({unsup_episodes})")
+        _check_pos_int(max_train_episodes, "max_train_episodes", 0)
+        _check_pos_int(batch_size, "batch_size")
+        _check_pos_int(updates_per_step, "updates_per_step", 0)
+        _check_pos_int(knn_k, "knn_k")
+        _check_pos_int(segment_len, "segment_len")
+        if segment_len > episode_length:
+            raise ValueError(f"segment_len ({segment_len}) must be <= episode_length ({episode_length})")
+        _check_pos_int(queries_per_feed, "queries_per_feed")
+        _check_pos_int(feed_every, "feed_every")
+        _check_pos_int(max_queries, "max_queries", 0)
+        if query_strategy not in _STRATEGIES:
+            raise ValueError(f"query_strategy must be one of {_STRATEGIES}, got {query_strategy!r}")
+        _check_pos_int(large_batch, "large_batch")
+        _check_pos_int(max_reward_epochs, "max_reward_epochs")
+        if not 0.0 < reward_accuracy_stop <= 1.0:
+            raise ValueError(f"reward_accuracy_stop must be in (0, 1], got {reward_accuracy_stop!r}")
+        _check_pos_int(reset_updates, "reset_updates", 0)
+        if generator is not None and not isinstance(generator, torch.Generator):
+            raise ValueError(f"generator must be a torch.Generator or None, got {type(generator).__name__}")
+        self.make_env = make_env
+        self.agent = agent
+        self.reward_model = reward_model
+        self.reward_trainer = reward_trainer
+        self.labeler = labeler
+        self.dataset = dataset
+        self.episode_length = episode_length
+        self.unsup_episodes, self.random_episodes = unsup_episodes, random_episodes
+        self.batch_size, self.updates_per_step, self.knn_k = batch_size, updates_per_step, knn_k
+        self.segment_len = segment_len
+        self.queries_per_feed, self.feed_every, self.max_queries = queries_per_feed, feed_every, max_queries
+        self.query_strategy: QueryStrategy = query_strategy
+        self.large_batch = large_batch
+        self.max_reward_epochs, self.reward_accuracy_stop = max_reward_epochs, float(reward_accuracy_stop)
+        self.reset_updates = reset_updates
+        self.success_fn = success_fn
+        gen = generator if generator is not None else torch.Generator().manual_seed(env_seed)
+        seeds = torch.randint(0, 2**62, (2,), generator=gen).tolist()
+        capacity = buffer_capacity or (unsup_episodes + max_train_episodes + 1) * episode_length
+        _check_pos_int(capacity, "buffer_capacity")
+        storage = LazyTensorStorage(capacity)
+        self.buffer = TensorDictReplayBuffer(storage=storage, batch_size=batch_size,
+                                             generator=torch.Generator().manual_seed(seeds[0]))
+        self.segments = TensorDictReplayBuffer(
+            storage=storage,
+            sampler=SliceSampler(slice_len=segment_len, traj_key=keys.TRAJ_IDS, strict_length=True),
+            generator=torch.Generator().manual_seed(seeds[1]),
+        )
+        self.collector = Collector(
+            make_env(seed=env_seed),
+            agent.actor,
+            frames_per_batch=episode_length,
+            total_frames=-1,
+            init_random_frames=random_episodes * episode_length,
+            exploration_type=ExplorationType.RANDOM,
+            auto_register_policy_transforms=False,
+        )
+        self._iter = iter(self.collector)
+        self.entropy_stats = RunningMeanStd()
+        self._states = torch.empty(0, reward_model.obs_dim)
+        self._pairs: list[TensorDictBase] = []
+        self.episode = 0
+        self.env_steps = 0
+        self.num_queries = 0
+        self.num_labels = 0
+        self.num_reward_updates = 0
+        self.last_eval_rollout: TensorDictBase | None = None
+
+    # ------------------------------------------------------------ counters
+    @property
+    def phase(self) -> Literal["unsupervised", "training"]:
+        """``"unsupervised"`` during pre-training, then ``"training"``."""
+        return "unsupervised" if self.episode < self.unsup_episodes else "training"
+
+    @property
+    def train_episodes(self) -> int:
+        """Training episodes (after pre-training) collected so far."""
+        return max(0, self.episode - self.unsup_episodes)
+
+    def counters(self) -> dict[str, float]:
+        """The budgets, for logging: env steps per phase, queries, labels, updates."""
+        unsup_steps = min(self.episode, self.unsup_episodes) * self.episode_length
+        return {
+            "budget/env_steps": float(self.env_steps),
+            "budget/env_steps_unsup": float(unsup_steps),
+            "budget/env_steps_train": float(self.env_steps - unsup_steps),
+            "budget/queries": float(self.num_queries),
+            "budget/labels": float(self.num_labels),
+            "budget/sac_updates": float(self.agent.num_updates),
+            "budget/reward_updates": float(self.num_reward_updates),
+            "train/episode": float(self.episode),
+            "train/train_episodes": float(self.train_episodes),
+        }
+
+    # -------------------------------------------------------------- pieces
+    def _collect(self) -> TensorDictBase:
+        data = next(self._iter)
+        data = data.exclude(keys.NEXT_REWARD)  # the hidden true reward never reaches the buffer
+        if self.phase == "training" and self.num_reward_updates > 0:
+            r = predict_rewards(self.reward_model, data)
+        else:
+            r = torch.zeros(*data.batch_size, 1)
+        data.set(LEARNED_REWARD, r)
+        self.buffer.extend(data)
+        self._states = torch.cat([self._states, data.get(keys.NEXT_OBS).float()], 0)
+        self.env_steps += data.numel()
+        self.episode += 1
+        return data
+
+    def _sac_updates(self, num: int, intrinsic: bool) -> dict[str, float]:
+        if len(self.buffer) < self.batch_size or num == 0:
+            return {}
+        totals: dict[str, float] = {}
+        for _ in range(num):
+            batch = self.buffer.sample()
+            if intrinsic:
+                ent = knn_state_entropy(batch.get(keys.NEXT_OBS), self._states, k=self.knn_k)
+                self.entropy_stats.update(ent)
+                batch.set(LEARNED_REWARD, (ent / self.entropy_stats.std).unsqueeze(-1))
+                totals["train/state_entropy"] = totals.get("train/state_entropy", 0.0) + float(ent.mean())
+            for k, v in self.agent.update(batch).items():
+                totals[f"sac/{k}"] = totals.get(f"sac/{k}", 0.0) + v
+        self.collector.update_policy_weights_()
+        return {k: v / num for k, v in totals.items()}
+
+    def feed(self, strategy: QueryStrategy) -> dict[str, float]:
+        """One feedback session: sample segments, select queries, label them, fit the reward, relabel."""
+        n = min(self.queries_per_feed, self.max_queries - self.num_queries)
+        if n <= 0:
+            return {}
+        t0 = time.perf_counter()
+        pool = n if strategy == "uniform" else n * self.large_batch
+        pairs = sample_segment_pairs(self.segments, pool, self.segment_len)
+        pairs = select_queries(self.reward_model, pairs, n, strategy)
+        labelled = self.labeler.label(pairs)
+        # the labeler's bookkeeping of true returns stays out of anything the learner reads
+        labelled = labelled.exclude(keys.TRUE_RETURN, keys.PERCEIVED_RETURN)
+        self.num_queries += n
+        answered = labelled.get(keys.PREF_MASK)
+        self.num_labels += int(answered.sum())
+        if self.dataset is not None:
+            self.dataset.append(labelled, source=self.labeler.source, labeler_id=self.labeler.labeler_id)
+        self._pairs.append(labelled.select(keys.OBS, keys.ACTION, keys.PREF_LABEL, keys.PREF_MASK))
+        out: dict[str, float] = {"reward/queries_this_feed": float(n), "reward/answered_this_feed": float(answered.sum())}
+        out.update(self.learn_reward())
+        out["time/feed_s"] = time.perf_counter() - t0
+        return out
+
+    def learn_reward(self) -> dict[str, float]:
+        """Fits the reward on every label so far (early stop above the accuracy threshold), then relabels."""
+        pairs = torch.cat(self._pairs, 0)
+        if not bool(pairs.get(keys.PREF_MASK).any()):
+            return {"reward/epochs": 0.0}
+        metrics: dict[str, float] = {}
+        epochs = 0
+        for epochs in range(1, self.max_reward_epochs + 1):
+            metrics = self.reward_trainer.train(pairs)
+            if metrics["train/accuracy"] > self.reward_accuracy_stop:
+                break
+        self.num_reward_updates += 1
+        relabel_rewards(self.buffer, self.reward_model)
+        out = {f"reward/{k.split('/', 1)[-1]}": v for k, v in metrics.items()}
+        out["reward/epochs"] = float(epochs)
+        return out
+
+    # ----------------------------------------------------------- one episode
+    def train_episode(self) -> dict[str, float]:
+        """Collects one real episode and runs the updates that follow it (see the class docstring)."""
+        t0 = time.perf_counter()
+        metrics: dict[str, float] = {}
+        if self.phase == "unsupervised":
+            self._collect()
+            if self.episode > self.random_episodes:
+                metrics.update(self._sac_updates(self.episode_length * self.updates_per_step, intrinsic=True))
+        else:
+            e = self.train_episodes
+            if e % self.feed_every == 0 and self.num_queries < self.max_queries:
+                first = self.num_reward_updates == 0
+                metrics.update(self.feed("uniform" if first else self.query_strategy))
+                if first:  # BPref: reset the critics after pre-training, then a burst of updates
+                    self.agent.reset_critic()
+                    metrics.update(self._sac_updates(self.reset_updates, intrinsic=False))
+            self._collect()
+            metrics.update(self._sac_updates(self.episode_length * self.updates_per_step, intrinsic=False))
+        metrics.update(self.counters())
+        metrics["time/episode_s"] = time.perf_counter() - t0
+        return metrics
+
+    # ------------------------------------------------------------ evaluation
+    @torch.no_grad()
+    def evaluate(self, num_rollouts: int = 16, seed: int = 10_000) -> dict[str, float]:
+        """Deterministic-policy rollouts in fresh real envs seeded ``seed, seed + 1, ...``.
+
+        Returns:
+            ``eval/return`` (mean true return), ``eval/return_std`` and, with a
+            ``success_fn``, ``eval/success_rate``.
+        """
+        _check_pos_int(num_rollouts, "num_rollouts")
+        # SerialEnv.close() calls torch.set_num_threads (torchrl 0.14); on an oversubscribed CPU the changed
+        # thread count made every later SAC update ~10x slower, so the caller's setting is restored.
+        threads = torch.get_num_threads()
+        env = SerialEnv(num_rollouts, [lambda i=i: self.make_env(seed=seed + i) for i in range(num_rollouts)])
+        try:
+            with set_exploration_type(ExplorationType.DETERMINISTIC):
+                td = env.rollout(self.episode_length, self.agent.actor, break_when_any_done=False)
+        finally:
+            env.close()
+            torch.set_num_threads(threads)
+        returns = td.get(keys.NEXT_REWARD).sum((-2, -1))
+        out = {"eval/return": float(returns.mean()), "eval/return_std": float(returns.std(correction=0))}
+        if self.success_fn is not None:
+            out["eval/success_rate"] = float(self.success_fn(td).float().mean())
+        self.last_eval_rollout = td
+        return out
+
+    def close(self) -> None:
+        """Shuts the collector down."""
+        self.collector.shutdown()

@@ -1,0 +1,267 @@
+"""The PEBBLE baseline: state entropy, relabelling, query selection, ground-truth leak, recipe smoke run, config errors."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import pytest
+import torch
+from hydra import compose, initialize_config_dir
+from tensordict import TensorDict
+from torchrl.data import Bounded, LazyTensorStorage, SliceSampler, TensorDictReplayBuffer
+
+from moprl import keys
+from moprl.baselines import (
+    PEBBLE,
+    RunningMeanStd,
+    SACAgent,
+    TanhRewardEnsemble,
+    knn_state_entropy,
+    predict_rewards,
+    relabel_rewards,
+    sample_segment_pairs,
+    select_queries,
+)
+from moprl.envs import MazeEnv
+from moprl.envs.ground_truth import maze_reward
+from moprl.preferences import RewardTrainer, SyntheticLabeler
+from recipes import factories as F
+
+ROOT = Path(__file__).resolve().parents[1]
+CONF = str(ROOT / "recipes" / "conf")
+
+TINY = [
+    "unsup.num_episodes=4", "unsup.random_episodes=2",
+    "train.num_episodes=4", "train.batch_size=16", "train.reset_updates=3",
+    "sac.num_cells=16", "sac.depth=1", "reward.num_cells=16", "reward.depth=1", "reward.max_epochs=3",
+    "feedback.queries_per_feed=3", "feedback.feed_every=2", "feedback.max_queries=5", "feedback.segment_len=6",
+    "domain.env.horizon=6", "eval.episodes=[2]", "eval.num_rollouts=2",
+    "logger=csv", "progress=false", "threads=1",
+]
+
+
+def _cfg(run_dir, *extra):
+    with initialize_config_dir(config_dir=CONF, version_base="1.3"):
+        return compose("pebble", overrides=[*TINY, f"run_dir={run_dir}", *extra])
+
+
+def _run(cfg):
+    from recipes.pebble.main import run
+
+    return run(cfg)
+
+
+# ------------------------------------------------------------ state entropy
+def test_knn_entropy_is_higher_for_spread_out_states():
+    g = torch.Generator().manual_seed(0)
+    clustered = 0.01 * torch.randn(200, 2, generator=g)
+    spread = 0.3 * (2 * torch.rand(200, 2, generator=g) - 1)
+    ent_c = knn_state_entropy(clustered, clustered, k=5)
+    ent_s = knn_state_entropy(spread, spread, k=5)
+    assert ent_c.shape == (200,)
+    assert ent_s.mean() > 5 * ent_c.mean()
+    # one state moved far from a cluster gets the highest bonus
+    mixed = torch.cat([clustered[:50], torch.tensor([[0.25, -0.25]])])
+    assert int(knn_state_entropy(mixed, mixed).argmax()) == 50
+
+
+def test_knn_entropy_matches_hand_computation():
+    ref = torch.tensor([[0.0, 0.0], [3.0, 4.0], [1.0, 0.0], [0.0, 2.0]])
+    # from (0, 0): distances 0 (itself), 1, 2, 5 -> k=2 skipping itself is 2
+    assert knn_state_entropy(ref[:1], ref, k=2).item() == pytest.approx(2.0)
+    assert knn_state_entropy(ref[:1], ref, k=2, exclude_self=False).item() == pytest.approx(1.0)
+    with pytest.raises(ValueError, match="reference"):
+        knn_state_entropy(ref[:1], ref[:2], k=2)
+
+
+def test_running_std_matches_the_batch_statistics():
+    x = torch.randn(1000, generator=torch.Generator().manual_seed(1)) * 3 + 2
+    rms = RunningMeanStd(epsilon=1e-8)
+    for chunk in x.split(100):
+        rms.update(chunk)
+    assert rms.mean == pytest.approx(float(x.mean()), abs=1e-4)
+    assert rms.std == pytest.approx(float(x.std(correction=0)), rel=1e-4)
+
+
+# ---------------------------------------------------------------- relabelling
+def _buffer_with_rewards(n=50):
+    g = torch.Generator().manual_seed(0)
+    rb = TensorDictReplayBuffer(storage=LazyTensorStorage(100))
+    rb.extend(TensorDict({
+        keys.OBS: torch.rand(n, 2, generator=g),
+        keys.ACTION: torch.rand(n, 2, generator=g),
+        keys.NEXT: {keys.OBS: torch.rand(n, 2, generator=g), keys.REWARD_HAT: torch.zeros(n, 1),
+                    keys.REWARD: torch.full((n, 1), float("nan"))},  # a poisoned env reward
+    }, [n]))
+    return rb
+
+
+def test_relabel_changes_buffer_rewards_and_never_reads_the_env_reward():
+    torch.manual_seed(0)
+    rb = _buffer_with_rewards()
+    reward = TanhRewardEnsemble(2, action_dim=2, num_cells=16, depth=2)
+    assert relabel_rewards(rb, reward) == 50
+    assert len(rb) == 50  # length and cursor untouched
+    data = rb[:].clone()
+    new = data.get((keys.NEXT, keys.REWARD_HAT))
+    assert torch.isfinite(new).all() and (new != 0).all()  # the NaN env reward was never read
+    expected = reward.members(data.get(keys.NEXT_OBS), data.get(keys.ACTION)).mean(-1, keepdim=True)
+    torch.testing.assert_close(new, expected)
+    # a changed reward model changes the stored rewards
+    with torch.no_grad():
+        for p in reward.parameters():
+            p.mul_(-1.0)
+    relabel_rewards(rb, reward)
+    assert not torch.allclose(rb[:].get((keys.NEXT, keys.REWARD_HAT)), new)
+    torch.testing.assert_close(rb[:].get(keys.NEXT_OBS), data.get(keys.NEXT_OBS))
+
+
+def test_tanh_reward_is_bounded():
+    r = TanhRewardEnsemble(2, num_cells=8, depth=1)
+    out = predict_rewards(r, TensorDict({keys.NEXT_OBS: 1e3 * torch.randn(10, 2)}, [10]))
+    assert out.shape == (10, 1) and (out.abs() <= 1).all()
+
+
+# -------------------------------------------------------------------- queries
+class _Members(TanhRewardEnsemble):
+    """Members reward the first coordinate with weights (1, 1, -1): pairs differing in it are disputed."""
+
+    def members(self, obs, action=None):
+        return obs[..., :1] * torch.tensor([1.0, 1.0, -1.0])
+
+
+def test_disagreement_and_entropy_pick_the_disputed_pairs():
+    obs = torch.zeros(6, 2, 4, 2)
+    obs[2, 0, :, 0] = 1.0  # pair 2: members disagree strongly
+    obs[4, 1, :, 0] = 0.5  # pair 4: less so
+    pairs = TensorDict({keys.OBS: obs}, [6])
+    model = _Members(2, num_cells=4, depth=1)
+    top = select_queries(model, pairs, 2, "disagreement")
+    assert torch.equal(top[keys.OBS], obs[[2, 4]])
+    assert top[keys.QUERY_SCORE][0] > top[keys.QUERY_SCORE][1] > 0
+    # the members' mean entropy is highest where every member is unsure: the undisputed, equal-return pairs
+    ent = select_queries(model, pairs, 1, "entropy")
+    assert ent[keys.QUERY_SCORE].item() == pytest.approx(math.log(2), rel=1e-5)
+    assert torch.equal(select_queries(model, pairs, 3, "uniform")[keys.OBS], obs[:3])
+    with pytest.raises(ValueError, match="strategy"):
+        select_queries(model, pairs, 1, "bald")
+
+
+def test_segments_are_real_contiguous_steps_of_one_trajectory():
+    n_traj, T = 4, 6
+    traj = torch.arange(n_traj).repeat_interleave(T)
+    step = torch.arange(T).repeat(n_traj).float()
+    storage = LazyTensorStorage(100)
+    rb = TensorDictReplayBuffer(storage=storage,
+                                sampler=SliceSampler(slice_len=3, traj_key=keys.TRAJ_IDS),
+                                generator=torch.Generator().manual_seed(0))
+    rb.extend(TensorDict({
+        keys.ACTION: torch.stack([step, step], -1),
+        keys.TRAJ_IDS: traj,
+        keys.NEXT: {keys.OBS: torch.stack([traj.float(), step + 1], -1)},
+    }, [n_traj * T]))
+    pairs = sample_segment_pairs(rb, 5, 3)
+    obs = pairs[keys.OBS]
+    assert obs.shape == (5, 2, 3, 2) and pairs[keys.ACTION].shape == (5, 2, 3, 2)
+    assert (obs[..., 0] == obs[..., :1, 0]).all()  # one trajectory per segment
+    assert (obs[..., 1:, 1] - obs[..., :-1, 1] == 1).all()  # consecutive steps
+    assert torch.equal(obs[..., 1], pairs[keys.ACTION][..., 0] + 1)  # OBS[t] is the state after ACTION[t]
+
+
+# ------------------------------------------------------------------ SAC reset
+def test_reset_critic_reinitialises_the_critics_and_keeps_the_actor():
+    torch.manual_seed(0)
+    agent = SACAgent(2, Bounded(-2.0, 2.0, shape=(2,)), num_cells=16, depth=1)
+    actor = [p.clone() for p in agent.actor.parameters()]
+    q = [p.clone() for p in agent.loss.qvalue_network_params.values(True, True)]
+    agent.reset_critic()
+    assert all(torch.equal(a, b) for a, b in zip(actor, agent.actor.parameters()))
+    assert all(not torch.equal(a, b) for a, b in zip(q, agent.loss.qvalue_network_params.values(True, True)))
+    with pytest.raises(KeyError, match="reward_hat"):
+        agent.update(TensorDict({keys.OBS: torch.zeros(2, 2)}, [2]))
+
+
+# ---------------------------------------------------------------- the loop
+class _ZeroRewardMaze(MazeEnv):
+    def _step(self, tensordict):
+        out = super()._step(tensordict)
+        out.set(keys.REWARD, torch.zeros_like(out.get(keys.REWARD)))
+        return out
+
+
+def _tiny_pebble(env_cls, seed=0):
+    torch.manual_seed(seed)
+    make_env = lambda seed=None: env_cls(seed=seed, stepping="coarse", horizon=5)  # noqa: E731
+    agent = SACAgent(2, make_env().action_spec_unbatched, num_cells=16, depth=1)
+    reward = TanhRewardEnsemble(2, 2, num_cells=16, depth=1)
+    algo = PEBBLE(make_env, agent, reward, RewardTrainer(reward, epochs=1, batch_size=8,
+                                                         generator=torch.Generator().manual_seed(1)),
+                  SyntheticLabeler(maze_reward), episode_length=5, unsup_episodes=4, random_episodes=1,
+                  batch_size=8, segment_len=5, queries_per_feed=3, feed_every=1, max_queries=5,
+                  max_reward_epochs=3, reset_updates=2, generator=torch.Generator().manual_seed(2))
+    return algo
+
+
+def test_training_never_sees_the_env_reward():
+    rewards_hat, algos = [], []
+    for env_cls in (MazeEnv, _ZeroRewardMaze):  # built and run one after the other: the same RNG stream
+        algo = _tiny_pebble(env_cls)
+        algos.append(algo)
+        for _ in range(6):
+            algo.train_episode()
+        data = algo.buffer[:]
+        assert keys.NEXT_REWARD not in data.keys(include_nested=True)
+        assert algo.num_queries == 5 and algo.num_reward_updates == 2
+        rewards_hat.append(data.get((keys.NEXT, keys.REWARD_HAT)))
+        algo.close()
+    a, b = algos
+    for pa, pb in zip(a.reward_model.parameters(), b.reward_model.parameters()):
+        assert torch.equal(pa, pb)
+    for pa, pb in zip(a.agent.loss.parameters(), b.agent.loss.parameters()):
+        assert torch.equal(pa, pb)
+    assert torch.equal(rewards_hat[0], rewards_hat[1])
+    # relabelling after the last reward update: the stored rewards are the model's predictions
+    torch.testing.assert_close(rewards_hat[0], predict_rewards(a.reward_model, a.buffer[:]))
+
+
+def test_smoke_run_writes_results_with_env_steps(tmp_path):
+    res = _run(_cfg(tmp_path))
+    assert torch.get_num_threads() == 1  # evaluation (SerialEnv.close) must not change the thread count
+    assert res["episodes"] == 4 and res["num_queries"] == 5
+    assert res["env_steps_unsup"] == 4 * 6 and res["env_steps_training"] == 4 * 6
+    assert 0.0 <= res["eval/success_rate"] <= 1.0
+    assert [h["episode"] for h in res["history"]] == [2, 4]
+    assert res["history"][0]["budget/env_steps"] == (4 + 2) * 6
+    saved = json.loads((tmp_path / "results.json").read_text())
+    for field in ("eval/success_rate", "env_steps", "num_queries", "seed", "config"):
+        assert field in saved
+    assert (tmp_path / "learning_curve.png").stat().st_size > 1000
+    assert len(list((tmp_path / "preferences").glob("chunk-*.pt"))) == 2
+
+
+def test_pebble_config_shares_the_mop_rl_groups():
+    with initialize_config_dir(config_dir=CONF, version_base="1.3"):
+        pebble = compose("pebble", overrides=["labeler.mode=tie"])
+        mop = compose("mop_rl", overrides=["labeler.mode=tie"])
+    for group in ("domain", "labeler", "logger"):
+        assert pebble[group] == mop[group]
+
+
+@pytest.mark.parametrize(
+    "override, message",
+    [
+        ("domain.name=nowhere", "domain.name"),
+        ("train.num_episodes=-1", "train.num_episodes"),
+        ("feedback.strategy=bald", "feedback.strategy"),
+        ("feedback.segment_len=40", "feedback.segment_len"),
+        ("unsup.random_episodes=9", "unsup.random_episodes"),
+        ("reward.activation=gelu", "reward.activation"),
+        ("sac.tau=2.0", "sac.tau"),
+    ],
+)
+def test_bad_config_fails_up_front(tmp_path, override, message):
+    with pytest.raises(F.ConfigError, match=message):
+        _run(_cfg(tmp_path / "run", override))
+    assert not (tmp_path / "run").exists()

@@ -28,3 +28,4 @@ nav:
   - Benchmarks: benchmarks.md
   - Results:
       - Maze domain reference: results/maze_reference.md
+      - Maze-LowDim Table I: results/maze_lowdim.md

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from moprl.algorithms.checkpoint import CheckpointDir
+from moprl.algorithms.evaluation import evaluate_policy
 from moprl.algorithms.mop_rl import MoPRL
 
-__all__ = ["CheckpointDir", "MoPRL"]
+__all__ = ["CheckpointDir", "MoPRL", "evaluate_policy"]

@@ -31,10 +31,11 @@ from typing import Any
 import torch
 from tensordict import TensorDictBase
 from torchrl.data import ReplayBuffer
-from torchrl.envs import EnvBase, SerialEnv
+from torchrl.envs import EnvBase
 
 from moprl import keys
 from moprl.algorithms.checkpoint import CheckpointDir
+from moprl.algorithms.evaluation import evaluate_policy
 from moprl.collectors.planning import PlanningCollector
 from moprl.preferences.dataset import PreferenceDataset
 from moprl.preferences.labelers import Labeler
@@ -270,23 +271,16 @@ class MoPRL:
             ``eval/success_rate`` (if ``success_fn``), ``eval/return`` (mean true
             return) and ``eval/return_std``.
         """
-        threads = torch.get_num_threads()  # torchrl's SerialEnv.close() resets the thread count
-        env = SerialEnv(num_rollouts, [lambda i=i: self.make_env(seed=seed + i) for i in range(num_rollouts)])
+        self.planner.eval()
+        reset_ws = getattr(self.planner, "reset_warm_start", None)
+        if reset_ws is not None:
+            reset_ws()
         try:
-            self.planner.eval()
-            reset_ws = getattr(self.planner, "reset_warm_start", None)
-            if reset_ws is not None:
-                reset_ws()
-            td = env.rollout(self.episode_length, self.planner, break_when_any_done=False)
-            if reset_ws is not None:
-                reset_ws()
+            out, td = evaluate_policy(self.make_env, self.planner, num_rollouts, self.episode_length, seed,
+                                      self.success_fn)
         finally:
-            env.close()
-            torch.set_num_threads(threads)
-        returns = td.get(keys.NEXT_REWARD).sum((-2, -1))
-        out = {"eval/return": float(returns.mean()), "eval/return_std": float(returns.std(correction=0))}
-        if self.success_fn is not None:
-            out["eval/success_rate"] = float(self.success_fn(td).float().mean())
+            if reset_ws is not None:
+                reset_ws()
         self.last_eval_rollout = td
         return out
 

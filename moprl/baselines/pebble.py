@@ -59,10 +59,11 @@ from tensordict import TensorDict, TensorDictBase
 from tensordict.utils import NestedKey
 from torchrl.collectors import Collector
 from torchrl.data import LazyTensorStorage, SliceSampler, TensorDictReplayBuffer
-from torchrl.envs import EnvBase, SerialEnv
+from torchrl.envs import EnvBase
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from moprl import keys
+from moprl.algorithms.evaluation import evaluate_policy
 from moprl.baselines.sac import SACAgent
 from moprl.models import RewardEnsemble
 from moprl.preferences.dataset import PreferenceDataset
@@ -662,20 +663,9 @@ class PEBBLE:
             ``success_fn``, ``eval/success_rate``.
         """
         _check_pos_int(num_rollouts, "num_rollouts")
-        # SerialEnv.close() calls torch.set_num_threads (torchrl 0.14); on an oversubscribed CPU the changed
-        # thread count made every later SAC update ~10x slower, so the caller's setting is restored.
-        threads = torch.get_num_threads()
-        env = SerialEnv(num_rollouts, [lambda i=i: self.make_env(seed=seed + i) for i in range(num_rollouts)])
-        try:
-            with set_exploration_type(ExplorationType.DETERMINISTIC):
-                td = env.rollout(self.episode_length, self.agent.actor, break_when_any_done=False)
-        finally:
-            env.close()
-            torch.set_num_threads(threads)
-        returns = td.get(keys.NEXT_REWARD).sum((-2, -1))
-        out = {"eval/return": float(returns.mean()), "eval/return_std": float(returns.std(correction=0))}
-        if self.success_fn is not None:
-            out["eval/success_rate"] = float(self.success_fn(td).float().mean())
+        with set_exploration_type(ExplorationType.DETERMINISTIC):
+            out, td = evaluate_policy(self.make_env, self.agent.actor, num_rollouts, self.episode_length, seed,
+                                      self.success_fn)
         self.last_eval_rollout = td
         return out
 

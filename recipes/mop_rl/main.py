@@ -32,12 +32,7 @@ from moprl.models import DynamicsModel
 from moprl.pretrain.exploration import collect_random
 from recipes import factories as F
 from recipes import plots
-
-
-def _write_json(path: Path, obj: Any) -> None:
-    tmp = path.with_suffix(".tmp")
-    tmp.write_text(json.dumps(obj, indent=2, sort_keys=True))
-    os.replace(tmp, path)
+from recipes.common import cli, finish_logger, write_json
 
 
 def _bar(enabled: bool, **kw):
@@ -86,14 +81,18 @@ def explore_and_fit_dynamics(cfg: DictConfig, run_dir: Path, make_env, transitio
     metrics["budget/exploration_env_steps"] = env_steps
     F.log_metrics(logger, {f"dynamics/{k}" if "/" not in k else k: v for k, v in metrics.items()}, 0)
     dynamics.save(dyn_path)
-    _write_json(meta_path, {"env_steps": env_steps, "metrics": {k: float(v) for k, v in metrics.items()}})
+    write_json(meta_path, {"env_steps": env_steps, "metrics": {k: float(v) for k, v in metrics.items()}})
     return dynamics, env_steps
 
 
 def pretrain_with_demos(cfg: DictConfig, make_env, algo: MoPRL, model_env, gen) -> dict[str, float]:
     """Model-based D-REX: scripted demos (real env), then BC, noisy model rollouts and ranking."""
-    from moprl.pretrain import ScriptedMazeDemonstrator, collect_demos, ground_truth_pair_accuracy
-    from moprl.pretrain import pretrain_reward_drex
+    from moprl.pretrain import (
+        ScriptedMazeDemonstrator,
+        collect_demos,
+        ground_truth_pair_accuracy,
+        pretrain_reward_drex,
+    )
 
     d = cfg.demos
     demonstrator = ScriptedMazeDemonstrator(noise_std=d.noise_std, gain=d.gain, f_max=cfg.domain.env.f_max,
@@ -221,7 +220,7 @@ def run(cfg: DictConfig) -> dict[str, Any]:
             "history": history,
             "config": OmegaConf.to_container(cfg, resolve=True),
         }
-        _write_json(results_path, res)
+        write_json(results_path, res)
         return res
 
     if cfg.eval.at_start and not history:
@@ -243,24 +242,13 @@ def run(cfg: DictConfig) -> dict[str, Any]:
         plots.plot_query_pairs(pairs[-min(6, len(pairs)):], run_dir / "query_pairs.png")
     res = write_results()
     algo.close()
-    if logger is not None and hasattr(logger, "experiment") and cfg.logger.backend == "wandb":
-        logger.experiment.finish()
+    finish_logger(logger, cfg)
     return res
 
 
 @hydra.main(version_base="1.3", config_path="../conf", config_name="mop_rl")
 def main(cfg: DictConfig) -> float | None:
-    try:
-        res = run(cfg)
-    except F.ConfigError as err:
-        print(f"config error: {err}", file=sys.stderr)
-        sys.exit(2)
-    sr = res["eval/success_rate"]
-    print(
-        f"success_rate={sr:.3f} episodes={res['episodes']} queries={res['num_queries']} "
-        f"env_steps={res['env_steps']} seed={res['seed']} results={Path(cfg.run_dir).absolute() / 'results.json'}"
-    )
-    return sr
+    return cli(run, cfg)
 
 
 if __name__ == "__main__":

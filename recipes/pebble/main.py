@@ -15,7 +15,6 @@ success rate. There is no resume: a rerun starts over.
 
 from __future__ import annotations
 
-import json
 import math
 import os
 import sys
@@ -33,6 +32,7 @@ from moprl.preferences.dataset import PreferenceDataset
 from moprl.preferences.trainer import RewardTrainer
 from recipes import factories as F
 from recipes import plots
+from recipes.common import cli, finish_logger, write_json
 
 STRATEGIES = ("disagreement", "entropy", "uniform")
 
@@ -138,12 +138,6 @@ def make_reward(cfg: DictConfig) -> TanhRewardEnsemble:
     )
 
 
-def _write_json(path: Path, obj: Any) -> None:
-    tmp = path.with_suffix(".tmp")
-    tmp.write_text(json.dumps(obj, indent=2, sort_keys=True))
-    os.replace(tmp, path)
-
-
 def run(cfg: DictConfig) -> dict[str, Any]:
     """Runs the recipe on a composed config; returns the final results dict."""
     validate_pebble(cfg)
@@ -232,7 +226,7 @@ def run(cfg: DictConfig) -> dict[str, Any]:
             "history": history,
             "config": OmegaConf.to_container(cfg, resolve=True),
         }
-        _write_json(results_path, res)
+        write_json(results_path, res)
         return res
 
     total = cfg.unsup.num_episodes + cfg.train.num_episodes
@@ -258,25 +252,13 @@ def run(cfg: DictConfig) -> dict[str, Any]:
             plots.plot_query_pairs(pairs[-min(6, len(pairs)):], run_dir / "query_pairs.png")
     res = write_results()
     algo.close()
-    if logger is not None and hasattr(logger, "experiment") and cfg.logger.backend == "wandb":
-        logger.experiment.finish()
+    finish_logger(logger, cfg)
     return res
 
 
 @hydra.main(version_base="1.3", config_path="../conf", config_name="pebble")
 def main(cfg: DictConfig) -> float | None:
-    try:
-        res = run(cfg)
-    except F.ConfigError as err:
-        print(f"config error: {err}", file=sys.stderr)
-        sys.exit(2)
-    sr = res["eval/success_rate"]
-    print(
-        f"success_rate={sr:.3f} episodes={res['episodes']} queries={res['num_queries']} "
-        f"env_steps={res['env_steps']} (unsup {res['env_steps_unsup']} + train {res['env_steps_training']}) "
-        f"seed={res['seed']} results={Path(cfg.run_dir).absolute() / 'results.json'}"
-    )
-    return sr
+    return cli(run, cfg, " (unsup {env_steps_unsup} + train {env_steps_training})")
 
 
 if __name__ == "__main__":

@@ -1,0 +1,68 @@
+"""Evaluation on the true environment: rollouts planned (or acted) as one batch.
+
+Examples:
+    >>> import functools
+    >>> from torchrl.envs.utils import RandomPolicy
+    >>> from moprl.envs import MazeEnv
+    >>> make_env = functools.partial(MazeEnv, stepping="coarse", horizon=3)
+    >>> policy = RandomPolicy(make_env().action_spec)
+    >>> out, td = evaluate_policy(make_env, policy, num_rollouts=2, episode_length=3)
+    >>> td.batch_size, sorted(out)
+    (torch.Size([2, 3]), ['eval/return', 'eval/return_std'])
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import torch
+from tensordict import TensorDictBase
+from torchrl.envs import EnvBase, SerialEnv
+
+from moprl import keys
+
+__all__ = ["evaluate_policy"]
+
+
+@torch.no_grad()
+def evaluate_policy(
+    make_env: Callable[..., EnvBase],
+    policy: Callable[[TensorDictBase], TensorDictBase],
+    num_rollouts: int,
+    episode_length: int,
+    seed: int = 10_000,
+    success_fn: Callable[[TensorDictBase], torch.Tensor] | None = None,
+    reward_key=keys.NEXT_REWARD,
+) -> tuple[dict[str, float], TensorDictBase]:
+    """Runs ``num_rollouts`` real episodes in one ``SerialEnv`` batch and scores them.
+
+    The envs are made as ``make_env(seed=seed + i)``, so every evaluation sees
+    the same starts. The true return is the sum of the env's (hidden) reward;
+    evaluation is one of the two places allowed to read it.
+
+    Args:
+        make_env: makes one real env; takes a ``seed`` keyword.
+        policy: the policy (a planner plans all rollouts in one call).
+        num_rollouts: how many episodes.
+        episode_length: steps per episode.
+        seed: the first env's seed.
+        success_fn: maps the rollout ``[B, T]`` to per-rollout success ``[B]``.
+        reward_key: the true reward key.
+
+    Returns:
+        ``({"eval/return", "eval/return_std"[, "eval/success_rate"]}, rollout)``.
+    """
+    if not isinstance(num_rollouts, int) or num_rollouts < 1:
+        raise ValueError(f"num_rollouts must be an int >= 1, got {num_rollouts!r}")
+    threads = torch.get_num_threads()  # torchrl 0.14's SerialEnv.close() resets the thread count
+    env = SerialEnv(num_rollouts, [lambda i=i: make_env(seed=seed + i) for i in range(num_rollouts)])
+    try:
+        td = env.rollout(episode_length, policy, break_when_any_done=False)
+    finally:
+        env.close()
+        torch.set_num_threads(threads)
+    returns = td.get(reward_key).sum((-2, -1))
+    out = {"eval/return": float(returns.mean()), "eval/return_std": float(returns.std(correction=0))}
+    if success_fn is not None:
+        out["eval/success_rate"] = float(success_fn(td).float().mean())
+    return out, td

@@ -24,6 +24,7 @@ nav:
       - Preferences: components/preferences.md
       - Pre-training and D-REX: components/pretrain.md
       - MoP-RL loop: components/algorithms.md
+      - Baselines: components/baselines.md
   - Recipes: recipes.md
   - Benchmarks: benchmarks.md
   - Results:

@@ -152,3 +152,4 @@ def test_demos_switch_on_drex_pretraining_without_eating_the_query_budget(tmp_pa
     assert res["num_queries"] == 5
     logged = {p.stem for p in (tmp_path / "logs").rglob("*.csv")}
     assert any("gt_pair_accuracy" in name for name in logged), logged
+

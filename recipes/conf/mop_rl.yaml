@@ -29,7 +29,7 @@ train:
   rnd_update_steps: 50
 
 eval:
-  every: 6                  # episodes between evaluations (and after the last)
+  every: 18                 # episodes between evaluations (and after the last); 16 rollouts cost 16 episodes of planning
   episodes: []              # or an explicit list, e.g. [18, 24, 30] (overrides `every`)
   num_rollouts: 16
   seed: 10000

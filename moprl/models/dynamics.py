@@ -329,26 +329,12 @@ class DynamicsModel(TensorDictModuleBase):
 
     def save(self, path: str | os.PathLike) -> None:
         """Save the config, weights and normaliser statistics atomically (temp file + ``os.replace``)."""
-        atomic_save(
-            {
-                "format": _CHECKPOINT_FORMAT,
-                "class": type(self).__name__,
-                "config": self.config,
-                "state_dict": self.state_dict(),
-            },
-            path,
-        )
+        save_model_checkpoint(self, path)
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> DynamicsModel:
         """Rebuild a model saved by :meth:`save` (``torch.load(..., weights_only=True)``)."""
-        ckpt = torch.load(path, weights_only=True, map_location="cpu")
-        if ckpt.get("class") != cls.__name__:
-            raise ValueError(f"{path} holds a {ckpt.get('class')!r}, not a {cls.__name__}")
-        cfg = dict(ckpt["config"])
-        cfg["activation"] = _activation_from_name(cfg["activation"])
-        for k in ("obs_key", "action_key", "out_key", "std_key"):
-            cfg[k] = _as_key(cfg[k])
+        cfg, ckpt = read_model_checkpoint(cls, path, ("obs_key", "action_key", "out_key", "std_key"))
         model = cls(**cfg)
         model.load_state_dict(ckpt["state_dict"])
         return model
@@ -356,3 +342,36 @@ class DynamicsModel(TensorDictModuleBase):
 
 def _as_key(key: str | Sequence[str]) -> NestedKey:
     return key if isinstance(key, str) else tuple(key)
+
+
+def save_model_checkpoint(module: nn.Module, path: str | os.PathLike, **extra: Any) -> None:
+    """Saves ``module.config`` and ``module.state_dict()`` (plus ``extra``) atomically."""
+    atomic_save(
+        {
+            "format": _CHECKPOINT_FORMAT,
+            "class": type(module).__name__,
+            "config": module.config,
+            "state_dict": module.state_dict(),
+            **extra,
+        },
+        path,
+    )
+
+
+def read_model_checkpoint(
+    cls: type, path: str | os.PathLike, key_args: Sequence[str]
+) -> tuple[dict[str, Any], dict[str, Any]]:
+    """Loads a :func:`save_model_checkpoint` file (``weights_only=True``) for ``cls``.
+
+    Returns:
+        ``(constructor kwargs, raw checkpoint)``: the activation is turned back
+        into its ``torch.nn`` class and the ``key_args`` into tensordict keys.
+    """
+    ckpt = torch.load(path, weights_only=True, map_location="cpu")
+    if ckpt.get("class") != cls.__name__:
+        raise ValueError(f"{path} holds a {ckpt.get('class')!r}, not a {cls.__name__}")
+    cfg = dict(ckpt["config"])
+    cfg["activation"] = _activation_from_name(cfg["activation"])
+    for k in key_args:
+        cfg[k] = _as_key(cfg[k])
+    return cfg, ckpt

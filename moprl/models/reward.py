@@ -40,12 +40,12 @@ from torch import nn
 from moprl import keys
 from moprl.models.dynamics import (
     MLPEnsemble,
-    _activation_from_name,
     _activation_name,
-    _as_key,
     check_positive_int,
+    read_model_checkpoint,
+    save_model_checkpoint,
 )
-from moprl.models.normalizer import atomic_save, check_features
+from moprl.models.normalizer import check_features
 
 __all__ = ["RewardEnsemble", "stack_frames"]
 
@@ -255,20 +255,12 @@ class RewardEnsemble(TensorDictModuleBase):
 
     def save(self, path: str | os.PathLike) -> None:
         """Save config and weights atomically (temp file + ``os.replace``)."""
-        atomic_save(
-            {"class": type(self).__name__, "config": self.config, "state_dict": self.state_dict()}, path
-        )
+        save_model_checkpoint(self, path)
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> RewardEnsemble:
         """Rebuild a model saved by :meth:`save` (``torch.load(..., weights_only=True)``)."""
-        ckpt = torch.load(path, weights_only=True, map_location="cpu")
-        if ckpt.get("class") != cls.__name__:
-            raise ValueError(f"{path} holds a {ckpt.get('class')!r}, not a {cls.__name__}")
-        cfg = dict(ckpt["config"])
-        cfg["activation"] = _activation_from_name(cfg["activation"])
-        for k in ("obs_key", "action_key", "out_key", "members_key"):
-            cfg[k] = _as_key(cfg[k])
+        cfg, ckpt = read_model_checkpoint(cls, path, ("obs_key", "action_key", "out_key", "members_key"))
         model = cls(**cfg)
         model.load_state_dict(ckpt["state_dict"])
         return model

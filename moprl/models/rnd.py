@@ -43,8 +43,13 @@ from torchrl.modules import MLP
 from torchrl.objectives import RNDLoss
 
 from moprl import keys
-from moprl.models.dynamics import _activation_from_name, _activation_name, _as_key, check_positive_int
-from moprl.models.normalizer import atomic_save, check_features, check_finite_rows
+from moprl.models.dynamics import (
+    _activation_name,
+    check_positive_int,
+    read_model_checkpoint,
+    save_model_checkpoint,
+)
+from moprl.models.normalizer import check_features, check_finite_rows
 
 __all__ = ["RNDBonus"]
 
@@ -273,26 +278,12 @@ class RNDBonus(TensorDictModuleBase):
 
     def save(self, path: str | os.PathLike) -> None:
         """Save config, networks, running statistics and the optimiser atomically."""
-        atomic_save(
-            {
-                "class": type(self).__name__,
-                "config": self.config,
-                "state_dict": self.state_dict(),
-                "optimizer": self.optimizer.state_dict(),
-            },
-            path,
-        )
+        save_model_checkpoint(self, path, optimizer=self.optimizer.state_dict())
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> RNDBonus:
         """Rebuild a bonus saved by :meth:`save` (``torch.load(..., weights_only=True)``)."""
-        ckpt = torch.load(path, weights_only=True, map_location="cpu")
-        if ckpt.get("class") != cls.__name__:
-            raise ValueError(f"{path} holds a {ckpt.get('class')!r}, not a {cls.__name__}")
-        cfg = dict(ckpt["config"])
-        cfg["activation"] = _activation_from_name(cfg["activation"])
-        cfg["obs_key"] = _as_key(cfg["obs_key"])
-        cfg["out_key"] = _as_key(cfg["out_key"])
+        cfg, ckpt = read_model_checkpoint(cls, path, ("obs_key", "out_key"))
         obs_dim = cfg.pop("obs_dim")
         model = cls(obs_dim, **cfg)
         model.load_state_dict(ckpt["state_dict"])

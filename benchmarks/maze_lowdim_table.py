@@ -9,8 +9,13 @@ env after 18, 24 and 30 training rollouts. Results are merged into
 Usage:
     python benchmarks/maze_lowdim_table.py --seeds 0 1 2
     python benchmarks/maze_lowdim_table.py --seeds 0 --override planner.horizon=20
+    # Table I "w/ 2 demos": model-based D-REX pre-training; checkpoint 0 is the
+    # pre-trained reward alone (evaluated before any query)
+    python benchmarks/maze_lowdim_table.py --method "MoP-RL (w/ 2 demos)" \
+        --checkpoints 0 10 18 24 30 --override demos=scripted
 
-Final line: ``success_18=A success_24=B success_30=C`` (mean over seeds).
+Final line: ``success_18=A success_24=B success_30=C`` (mean over seeds); for the
+demo rows ``demo_success_10=A demo_success_18=B ... pretrain_only_success=C``.
 """
 
 from __future__ import annotations
@@ -30,14 +35,29 @@ RESULTS_JSON = ROOT / "docs" / "results" / "maze_lowdim.json"
 RESULTS_MD = ROOT / "docs" / "results" / "maze_lowdim.md"
 PAPER = {
     "MoP-RL (w/o demos)": {18: 0.0, 24: 0.563, 30: 1.0},
-    "MoP-RL (w/ 2 demos)": {18: 1.0},
+    "MoP-RL (w/ 2 demos)": {18: 1.0, 24: 1.0, 30: 1.0},
     "PEBBLE": {50: 0.063, 100: 0.813, 200: 1.0},
 }
 
 
+def final_line(method: str, means: dict[str, float]) -> str:
+    """``success_18=...`` (``demo_success_...`` for demo rows; checkpoint 0 is ``pretrain_only_success``)."""
+    prefix = "demo_success" if "w/ " in method and "demo" in method else "success"
+    parts = [f"{prefix}_{c}={m:.3f}" for c, m in means.items() if c != "0"]
+    if "0" in means:
+        parts.append(f"pretrain_only_success={means['0']:.3f}")
+    return " ".join(parts)
+
+
 def run_seed(seed: int, checkpoints: list[int], overrides: list[str], out_root: Path) -> dict:
-    """Runs the recipe for one seed (resuming if its run folder has a checkpoint)."""
+    """Runs the recipe for one seed (resuming if its run folder has a checkpoint).
+
+    Checkpoint 0 means an evaluation before the first training rollout
+    (``eval.at_start``): with demos, the D-REX pre-trained reward alone.
+    """
     from recipes.mop_rl.main import run
+
+    later = [c for c in checkpoints if c > 0]
 
     with initialize_config_dir(config_dir=str(ROOT / "recipes" / "conf"), version_base="1.3"):
         cfg = compose(
@@ -45,7 +65,8 @@ def run_seed(seed: int, checkpoints: list[int], overrides: list[str], out_root: 
             overrides=[
                 f"seed={seed}",
                 f"train.num_episodes={max(checkpoints)}",
-                f"eval.episodes=[{','.join(map(str, checkpoints))}]",
+                f"eval.episodes=[{','.join(map(str, later))}]",
+                f"eval.at_start={str(0 in checkpoints).lower()}",
                 f"run_dir={out_root / f'seed{seed}'}",
                 "logger=csv",
                 *overrides,
@@ -84,8 +105,9 @@ def write_markdown(table: dict) -> None:
         for ck, vals in sorted(entry["success"].items(), key=lambda kv: int(kv[0])):
             paper = PAPER.get(method, {}).get(int(ck))
             steps = entry.get("env_steps", {}).get(ck)
+            label = f"{ck} (pre-training only)" if int(ck) == 0 else ck
             lines.append(
-                f"| {method} | {ck} | {entry['queries']} | {_fmt(vals)} | "
+                f"| {method} | {label} | {0 if int(ck) == 0 else entry['queries']} | {_fmt(vals)} | "
                 f"{'–' if paper is None else f'{100 * paper:.1f} %'} | "
                 f"{'–' if steps is None else f'{int(steps):,}'} | {len(vals)} |"
             )
@@ -152,7 +174,7 @@ def main() -> None:
         RESULTS_JSON.write_text(json.dumps(table, indent=2) + "\n")
         write_markdown(table)
     means = {c: statistics.mean(v) if v else float("nan") for c, v in success.items()}
-    print(" ".join(f"success_{c}={means[c]:.3f}" for c in success))
+    print(final_line(args.method, means))
 
 
 if __name__ == "__main__":

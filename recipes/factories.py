@@ -129,6 +129,8 @@ def validate_mop_rl(cfg: DictConfig) -> None:
     _int(cfg, "train.max_queries", 0)
     _int(cfg, "train.m_keep", 1)
     _int(cfg, "train.reward_update_every", 1)
+    _require(isinstance(OmegaConf.select(cfg, "train.retrain_on_same_labels"), bool),
+             f"train.retrain_on_same_labels must be a bool, got {OmegaConf.select(cfg, 'train.retrain_on_same_labels')!r}")
     _int(cfg, "train.rnd_update_every", 1)
     _int(cfg, "train.rnd_update_steps", 0)
     _int(cfg, "eval.every", 1)

@@ -73,6 +73,10 @@ class MoPRL:
         queries_per_episode: ``N``, the pairs asked per episode.
         max_queries: the total query budget (labels asked of ``labeler``).
         reward_update_every: retrain the reward every this many episodes.
+        retrain_on_same_labels: retrain at an update episode even when no new
+            label arrived since the last fit. Off by default: once the query
+            budget is spent, further passes over the same labels only
+            overfit them (and cost time).
         rnd_update_every: update the RND bonus every this many episodes.
         rnd_update_steps: gradient steps per RND update.
         checkpoint_dir: where checkpoints go (``None``: no checkpoints).
@@ -106,6 +110,7 @@ class MoPRL:
         queries_per_episode: int = 10,
         max_queries: int = 60,
         reward_update_every: int = 1,
+        retrain_on_same_labels: bool = False,
         rnd_update_every: int = 1,
         rnd_update_steps: int = 50,
         checkpoint_dir: str | os.PathLike | None = None,
@@ -141,6 +146,10 @@ class MoPRL:
         self.queries_per_episode = queries_per_episode
         self.max_queries = max_queries
         self.reward_update_every = reward_update_every
+        if not isinstance(retrain_on_same_labels, bool):
+            raise ValueError(f"retrain_on_same_labels must be a bool, got {retrain_on_same_labels!r}")
+        self.retrain_on_same_labels = retrain_on_same_labels
+        self._pairs_at_last_fit = -1
         self.rnd_update_every = rnd_update_every
         self.rnd_update_steps = rnd_update_steps
         self.checkpoints = CheckpointDir(checkpoint_dir) if checkpoint_dir is not None else None
@@ -222,9 +231,11 @@ class MoPRL:
         self.episode += 1
         if self.episode % self.reward_update_every == 0:
             pairs = self.dataset.as_tensordict(answered_only=True)
-            if pairs.batch_size[0] > 0:
+            n_pairs = pairs.batch_size[0]
+            if n_pairs > 0 and (self.retrain_on_same_labels or n_pairs != self._pairs_at_last_fit):
                 for k, v in self.reward_trainer.train(pairs).items():
                     metrics[f"reward/{k}"] = float(v)
+                self._pairs_at_last_fit = n_pairs
         if self.rnd is not None and self.episode % self.rnd_update_every == 0 and self.rnd_update_steps:
             visited = batch.get(keys.NEXT_OBS).reshape(-1, *batch.get(keys.NEXT_OBS).shape[batch.ndim:])
             for k, v in self.rnd.update(visited, num_steps=self.rnd_update_steps).items():
@@ -299,6 +310,7 @@ class MoPRL:
             "generator": self.generator.get_state(),
             "torch_rng": torch.get_rng_state(),
             "num_labels_at_checkpoint": len(self.dataset),
+            "pairs_at_last_fit": self._pairs_at_last_fit,
         }
 
     def save_checkpoint(self) -> None:
@@ -329,6 +341,7 @@ class MoPRL:
         self.episode = int(state["episode"])
         self.env_steps = int(state["env_steps"])
         self.model_steps = int(state["model_steps"])
+        self._pairs_at_last_fit = int(state.get("pairs_at_last_fit", -1))
         self._counters = {k: int(v) for k, v in state["counters"].items()}
         self.reward_model.load_state_dict(state["reward_model"])
         self.reward_trainer.load_state_dict(state["reward_trainer"])

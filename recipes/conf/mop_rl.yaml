@@ -21,10 +21,11 @@ threads: 1          # torch.set_num_threads (1 is fastest on a loaded 2-core mac
 
 train:
   num_episodes: 18          # training rollouts in the real env
-  queries_per_episode: 10   # N
+  queries_per_episode: 4    # N (authors: 10; 4 spreads the 60 labels over 15 episodes, see docs/results)
   max_queries: 60           # the total label budget
   m_keep: 10                # candidates kept per CEM iteration at t_keep
   reward_update_every: 1
+  retrain_on_same_labels: false   # true: also refit when no new label arrived (authors' loop)
   rnd_update_every: 1
   rnd_update_steps: 50
 

@@ -169,6 +169,7 @@ def run(cfg: DictConfig) -> dict[str, Any]:
         queries_per_episode=cfg.train.queries_per_episode,
         max_queries=cfg.train.max_queries,
         reward_update_every=cfg.train.reward_update_every,
+        retrain_on_same_labels=cfg.train.retrain_on_same_labels,
         rnd_update_every=cfg.train.rnd_update_every,
         rnd_update_steps=cfg.train.rnd_update_steps,
         checkpoint_dir=run_dir / "checkpoints",

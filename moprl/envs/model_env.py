@@ -56,15 +56,26 @@ class _WorldModel(nn.Module):
         action: torch.Tensor,
         generator: torch.Generator | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        next_obs = self.transition(obs, action, generator=generator)
+        reward, members = self.score(next_obs, action)
+        return next_obs, reward, members
+
+    def transition(
+        self, obs: torch.Tensor, action: torch.Tensor, generator: torch.Generator | None = None
+    ) -> torch.Tensor:
+        """The predicted next state, in float32."""
         next_obs, _ = self.dynamics.predict(obs, action, generator=generator)
         # Keep the state in float32 even under a bf16 autocast: the rollout
         # accumulates H steps and rounding would compound.
-        next_obs = next_obs.float()
+        return next_obs.float()
+
+    def score(self, next_obs: torch.Tensor, action: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """The planning reward ``[...]`` and the per-member rewards ``[..., E]`` of reached states."""
         members = self.reward.members(next_obs, action if self.reward_uses_action else None).float()
         reward = members.mean(-1)
         if self.rnd is not None and self.rnd_weight != 0.0:
             reward = reward + self.rnd_weight * self.rnd.bonus(next_obs).float()
-        return next_obs, reward, members
+        return reward, members
 
 
 class LearnedModelEnv(ModelBasedEnvBase):
@@ -254,7 +265,8 @@ class LearnedModelEnv(ModelBasedEnvBase):
         """Rolls action sequences out in the model, on plain tensors.
 
         The loop runs over the horizon only; each step is one batched call of
-        the dynamics, the reward ensemble and the bonus over all sequences.
+        the dynamics over all sequences, and the reward ensemble and the bonus
+        then score all reached states in one call.
         It runs under whatever autocast the caller sets; states and rewards
         come back in float32.
 
@@ -300,16 +312,18 @@ class LearnedModelEnv(ModelBasedEnvBase):
         obs = obs.expand(*lead, self.obs_dim).reshape(-1, self.obs_dim)
         flat_actions = actions.reshape(-1, horizon, action_dim)
         gen = self.generator if generator is None else generator
-        states, rewards, members = [], [], []
+        # The dynamics must run step by step; the reward and the bonus of all
+        # H reached states are then one batched call (larger matmuls, fewer calls).
+        states = []
         for t in range(horizon):
-            obs, rew, mem = self.world_model(obs, flat_actions[:, t], generator=gen)
+            obs = self.world_model.transition(obs, flat_actions[:, t], generator=gen)
             states.append(obs)
-            rewards.append(rew)
-            members.append(mem)
+        states_t = torch.stack(states, 1)  # [N, H, D]
+        reward, members = self.world_model.score(states_t, flat_actions)
         return (
-            torch.stack(states, 1).reshape(*lead, horizon, self.obs_dim),
-            torch.stack(rewards, 1).reshape(*lead, horizon),
-            torch.stack(members, 1).reshape(*lead, horizon, self.num_members),
+            states_t.reshape(*lead, horizon, self.obs_dim),
+            reward.reshape(*lead, horizon),
+            members.reshape(*lead, horizon, self.num_members),
         )
 
     def _set_seed(self, seed: int | None) -> None:

@@ -116,6 +116,15 @@ def test_sigkill_mid_training_resumes_without_losing_labels(tmp_path):
         assert (tmp_path / "preferences" / name).read_bytes() == data
     res = json.loads((tmp_path / "results.json").read_text())
     assert res["episodes"] == 6 and res["num_queries"] == 10
+    # candidates keep one episode id per real episode across the resume (a fresh collector's
+    # trajectory ids restart at 0; the checkpointed counter offsets them)
+    from moprl.algorithms.checkpoint import CheckpointDir
+
+    _, path = CheckpointDir(tmp_path / "checkpoints").load_latest()
+    cands = F.make_candidates_buffer(6 * 3 * 3)  # num_episodes x m_keep x CEM iterations, as the recipe sizes it
+    assert CheckpointDir.load_buffer(path, "candidates", cands)
+    stored = cands[: len(cands)]
+    assert stored.get(keys.EPISODE_ID).unique().numel() == stored.get(keys.START_ID).unique().numel() == 6
 
 
 @pytest.mark.parametrize(

@@ -36,6 +36,7 @@ from torchrl.envs import EnvBase
 from moprl import keys
 from moprl.algorithms.checkpoint import CheckpointDir
 from moprl.algorithms.evaluation import evaluate_policy
+from moprl.collectors.distributed import BACKENDS, make_planning_collector, push_planner_weights
 from moprl.collectors.planning import PlanningCollector
 from moprl.preferences.dataset import PreferenceDataset
 from moprl.preferences.labelers import Labeler
@@ -85,6 +86,20 @@ class MoPRL:
             ``[B]`` (``None``: evaluation reports returns only).
         env_seed: the training env's seed (``make_env(seed=env_seed + episode)``
             when the collector is made, so a resumed run sees fresh starts).
+        backend: the collector backend, one of
+            :data:`moprl.collectors.distributed.BACKENDS` (``"single"``,
+            ``"multiprocess"``, ``"distributed"``, ``"ray"``).
+        num_workers: envs planned at once (1 for ``"single"``). With ``N``
+            workers one :meth:`train_episode` plays one *batch* of ``N`` real
+            episodes (one per worker); :attr:`episode` counts batches,
+            :attr:`env_steps` counts every real step.
+        sync: multi-worker backends: wait for all workers each batch (``True``),
+            or take the first ``N`` episodes that finish while the others go on
+            collecting with the previous weights (``False``).
+        collector_options: more keyword arguments for
+            :func:`~moprl.collectors.distributed.make_planning_collector`
+            (``ray_init_config``, ``ray_remote_config``, ``launcher``,
+            ``slurm_kwargs``, ``tcp_port``).
 
     Examples:
         See ``recipes/mop_rl`` for the full set-up; ``tests/test_mop_rl.py``
@@ -117,7 +132,19 @@ class MoPRL:
         generator: torch.Generator | None = None,
         success_fn: SuccessFn | None = None,
         env_seed: int = 0,
+        backend: str = "single",
+        num_workers: int = 1,
+        sync: bool = True,
+        collector_options: dict[str, Any] | None = None,
     ) -> None:
+        if backend not in BACKENDS:
+            raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
+        if not isinstance(num_workers, int) or isinstance(num_workers, bool) or num_workers < 1:
+            raise ValueError(f"num_workers must be an int >= 1, got {num_workers!r}")
+        if backend == "single" and num_workers != 1:
+            raise ValueError(f"backend 'single' runs one worker, got num_workers={num_workers}")
+        if not isinstance(sync, bool):
+            raise ValueError(f"sync must be a bool, got {sync!r}")
         for name, value in (
             ("episode_length", episode_length),
             ("m_keep", m_keep),
@@ -156,6 +183,11 @@ class MoPRL:
         self.generator = generator if generator is not None else torch.Generator()
         self.success_fn = success_fn
         self.env_seed = env_seed
+        self.backend = backend
+        self.num_workers = num_workers
+        self.sync = sync
+        self.collector_options = dict(collector_options or {})
+        self.real_episodes = 0
         self.episode = 0
         self.env_steps = 0
         self.model_steps = 0
@@ -175,20 +207,38 @@ class MoPRL:
         return self.dataset.counts(answered_only=True).get(self.labeler.source, 0)
 
     # ----------------------------------------------------------- collection
-    def _make_collector(self) -> PlanningCollector:
-        collector = PlanningCollector(
-            self.make_env(seed=self.env_seed + self.episode),
+    def _make_collector(self) -> Any:
+        # the workers' generator seed comes from the (checkpointed) t_keep generator
+        seed = 0 if self.backend == "single" else int(torch.randint(2**31, (1,), generator=self.generator))
+        return make_planning_collector(
+            self.backend,
+            self.make_env,
             self.planner,
-            frames_per_batch=self.episode_length,
-            total_frames=-1,
             candidates=self.candidates,
             transitions=self.transitions,
-            m_keep=self.m_keep,
             episode_length=self.episode_length,
+            m_keep=self.m_keep,
+            num_workers=self.num_workers,
+            sync=self.sync,
+            seed=seed,
+            env_seed=self.env_seed + self.episode,
             generator=self.generator,
+            counters=self._counters,
+            **self.collector_options,
         )
-        collector.recorder.load_counters(self._counters)
-        return collector
+
+    def _collector_counters(self) -> dict[str, int]:
+        col = self._collector
+        if isinstance(col, PlanningCollector):
+            return col.recorder.state_dict_counters()
+        return {**col.sink.state_dict(), "policy_version": col.recorder.policy_version}
+
+    def _next_batch(self) -> TensorDictBase:
+        """One batch: one episode per worker (async: the first ``num_workers`` to finish)."""
+        batch = next(self._collector_iter)
+        if self.backend == "single" or self.sync or self.num_workers == 1:
+            return batch
+        return torch.stack([batch, *(next(self._collector_iter) for _ in range(self.num_workers - 1))], 0)
 
     def _episode_candidates(self, episode_ids: torch.Tensor) -> TensorDictBase:
         stored = self.candidates[: len(self.candidates)]
@@ -203,18 +253,24 @@ class MoPRL:
             self._collector = self._make_collector()
             self._collector_iter = iter(self._collector)
         self.planner.eval()
-        batch = next(self._collector_iter)
+        batch = self._next_batch()
         t_collect = time.perf_counter() - t0
         self.env_steps += batch.numel()
         self.model_steps += batch.numel() * self._model_steps_per_call()
-        self._counters = self._collector.recorder.state_dict_counters()
-        metrics: dict[str, float] = {"time/collect_s": t_collect}
+        self._counters = self._collector_counters()
+        episode_key = keys.EPISODE_ID if keys.EPISODE_ID in batch.keys() else keys.TRAJ_IDS
+        episode_ids = batch.get(episode_key).reshape(-1).unique()
+        self.real_episodes += int(episode_ids.numel())
+        metrics: dict[str, float] = {"time/collect_s": t_collect,
+                                     "train/real_episodes_in_batch": float(episode_ids.numel())}
+        if keys.PLAN_TIME in batch.keys():  # multi-worker backends: planning time per worker episode
+            metrics["time/plan_per_worker_s"] = float(batch.get(keys.PLAN_TIME).sum()) / self.num_workers
 
         # queries: pairs of this episode's candidates, ranked by information gain
         t1 = time.perf_counter()
         budget = min(self.queries_per_episode, self.max_queries - self.num_queries)
         if budget > 0:
-            cands = self._episode_candidates(batch.get(keys.TRAJ_IDS).reshape(-1).unique())
+            cands = self._episode_candidates(episode_ids)
             self.query_selector.num_queries = budget
             pairs = self.query_selector.select(cands)
             labelled = self.labeler.label(pairs)
@@ -243,7 +299,8 @@ class MoPRL:
             self.rnd.eval()
         metrics["time/update_s"] = time.perf_counter() - t2
         self._collector.recorder.policy_version += 1
-        self._counters = self._collector.recorder.state_dict_counters()
+        push_planner_weights(self._collector)  # the workers plan with the new weights from here on
+        self._counters = self._collector_counters()
 
         metrics.update(self.counters())
         if self.checkpoints is not None:
@@ -263,6 +320,7 @@ class MoPRL:
         """The budgets, counted separately."""
         return {
             "budget/episodes": float(self.episode),
+            "budget/real_episodes": float(self.real_episodes),
             "budget/env_steps": float(self.env_steps),
             "budget/model_steps": float(self.model_steps),
             "budget/queries_asked": float(self.num_queries),
@@ -300,6 +358,7 @@ class MoPRL:
         """Everything needed to resume, as plain containers."""
         return {
             "episode": self.episode,
+            "real_episodes": self.real_episodes,
             "env_steps": self.env_steps,
             "model_steps": self.model_steps,
             "counters": dict(self._counters),
@@ -339,6 +398,7 @@ class MoPRL:
         if state is None:
             return False
         self.episode = int(state["episode"])
+        self.real_episodes = int(state.get("real_episodes", self.episode))
         self.env_steps = int(state["env_steps"])
         self.model_steps = int(state["model_steps"])
         self._pairs_at_last_fit = int(state.get("pairs_at_last_fit", -1))
@@ -356,8 +416,10 @@ class MoPRL:
         return True
 
     def close(self) -> None:
-        """Shuts the collector down."""
+        """Shuts the collector (and its workers, if any) down."""
         if self._collector is not None:
+            threads = torch.get_num_threads()
             self._collector.shutdown()
+            torch.set_num_threads(threads)  # torchrl's multi-process shutdown hands the workers' threads back
             self._collector = None
             self._collector_iter = None

@@ -2,6 +2,23 @@
 
 from __future__ import annotations
 
+from moprl.collectors.distributed import (
+    BACKENDS,
+    CandidateSink,
+    EmittingCandidateRecorder,
+    WorkerIdTransform,
+    make_planning_collector,
+    push_planner_weights,
+)
 from moprl.collectors.planning import CandidateRecorder, PlanningCollector
 
-__all__ = ["CandidateRecorder", "PlanningCollector"]
+__all__ = [
+    "BACKENDS",
+    "CandidateRecorder",
+    "CandidateSink",
+    "EmittingCandidateRecorder",
+    "PlanningCollector",
+    "WorkerIdTransform",
+    "make_planning_collector",
+    "push_planner_weights",
+]

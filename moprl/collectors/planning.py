@@ -11,8 +11,9 @@ recorded during the batch go to the candidates buffer.
 The candidates buffer holds *candidate items* (``../DESIGN.md``): batch ``[]``
 per item, with ``OBS [H, D]``, ``ACTION [H, A]``, ``REWARD_HAT [H]``,
 ``CEM_ITER``, ``IS_ELITE``, ``MODEL_RETURN``, ``START_OBS [D]`` from the planner,
-plus ``EPISODE_ID`` (the collector's trajectory id), ``STEP_ID`` (0-based step
-of the episode), ``START_ID`` (one id per env and planning call: candidates
+plus ``EPISODE_ID`` (the collector's trajectory id, offset by the checkpointed
+episode counter so that it stays unique across resumes), ``STEP_ID`` (0-based
+step of the episode), ``START_ID`` (one id per env and planning call: candidates
 with the same ``START_ID`` share their start state) and ``POLICY_VERSION``.
 """
 
@@ -96,16 +97,29 @@ class CandidateRecorder(TensorDictModuleBase):
         self._t_keep: torch.Tensor | None = None
         self._pending: list[TensorDictBase] = []
         self._next_start_id = 0
+        self.episode_offset = 0
+        self._next_episode_id = 0
         self.num_recorded_calls = 0
 
     def state_dict_counters(self) -> dict[str, int]:
-        """Counters to checkpoint (the next start id and the policy version)."""
-        return {"next_start_id": self._next_start_id, "policy_version": self.policy_version}
+        """Counters to checkpoint (the next start id, the next episode id and the policy version)."""
+        return {"next_start_id": self._next_start_id, "policy_version": self.policy_version,
+                "next_episode_id": self._next_episode_id}
 
     def load_counters(self, counters: dict[str, int]) -> None:
-        """Restores :meth:`state_dict_counters`."""
+        """Restores :meth:`state_dict_counters` into a fresh collector's recorder.
+
+        ``EPISODE_ID`` is the collector's trajectory id plus ``next_episode_id``,
+        so the ids of a resumed run's episodes continue after the stored ones
+        (a new collector's trajectory ids start again at 0).
+        """
         self._next_start_id = int(counters["next_start_id"])
         self.policy_version = int(counters["policy_version"])
+        self.episode_offset = self._next_episode_id = int(counters.get("next_episode_id", 0))
+
+    def episode_ids(self, traj_ids: torch.Tensor) -> torch.Tensor:
+        """The global episode ids (``EPISODE_ID``) of the collector's trajectory ids."""
+        return traj_ids + self.episode_offset
 
     def _track(self, traj: torch.Tensor) -> torch.Tensor:
         if self._last_traj is None or self._last_traj.shape != traj.shape:
@@ -127,6 +141,8 @@ class CandidateRecorder(TensorDictModuleBase):
             traj = torch.zeros(batch, dtype=torch.int64)
         traj = traj.reshape(-1)
         new = self._track(traj)
+        if traj.numel():
+            self._next_episode_id = max(self._next_episode_id, int(self.episode_ids(traj).max()) + 1)
         if new.any() and hasattr(self.planner, "reset_warm_start"):
             self.planner.reset_warm_start()
         record = self._step == self._t_keep
@@ -141,7 +157,7 @@ class CandidateRecorder(TensorDictModuleBase):
             b, m = per_env.shape
             start_ids = torch.arange(self._next_start_id, self._next_start_id + b)
             self._next_start_id += b
-            per_env.set(keys.EPISODE_ID, traj[record].unsqueeze(-1).expand(b, m).clone())
+            per_env.set(keys.EPISODE_ID, self.episode_ids(traj[record]).unsqueeze(-1).expand(b, m).clone())
             per_env.set(keys.STEP_ID, self._step[record].unsqueeze(-1).expand(b, m).clone())
             per_env.set(keys.START_ID, start_ids.unsqueeze(-1).expand(b, m).clone())
             per_env.set(
@@ -248,4 +264,6 @@ class PlanningCollector(Collector):
         cands = self.recorder.pop_pending()
         if cands is not None:
             self.candidates.extend(cands)
+        # the global episode ids, as in the candidates (they survive a resume)
+        batch.set(keys.EPISODE_ID, self.recorder.episode_ids(batch.get(keys.TRAJ_IDS)))
         return batch

@@ -1,0 +1,575 @@
+"""Planning collection on many workers, on TorchRL's multi-process, torch.distributed and Ray engines.
+
+:func:`make_planning_collector` returns a TorchRL collector for one of four
+backends:
+
+``single``
+    :class:`~moprl.collectors.PlanningCollector`, one env in this process.
+``multiprocess``
+    :class:`~torchrl.collectors.MultiSyncCollector` (``sync=True``) or
+    :class:`~torchrl.collectors.MultiAsyncCollector`, one worker process per env.
+``distributed``
+    :class:`~torchrl.collectors.distributed.DistributedCollector` with
+    ``launcher="mp"`` and the ``gloo`` backend on this machine (or
+    ``launcher="submitit"`` on Slurm).
+``ray``
+    :class:`~torchrl.collectors.distributed.RayCollector`, one Ray actor per env
+    (a local ``ray.init`` or an existing cluster).
+
+**Data path.** Every worker runs a plain :class:`torchrl.collectors.Collector`
+whose policy is an :class:`EmittingCandidateRecorder`: the planner, plus the
+``t_keep`` bookkeeping of :class:`~moprl.collectors.CandidateRecorder`. Instead
+of writing to a buffer from inside the worker, it puts the candidates recorded
+at a real step into that step of the batch (``keys.CANDIDATES``, ``[M]`` items
+per step, with ``keys.CANDIDATE_MASK`` true at ``t_keep``). The batch travels to
+the main process through the engine's own transport (shared memory, gloo or Ray
+object store), and there a :class:`CandidateSink`, installed as the collector's
+``postproc``, moves the recorded candidates into the one candidate buffer and
+the real steps into the one transitions buffer. The main process is the only
+writer, so a worker that dies mid-collection cannot leave a half-written item:
+its batch never arrives, and the buffers keep only whole batches.
+
+**Ids.** Each worker's env carries a :class:`WorkerIdTransform` that writes
+``keys.WORKER_ID`` into every step. The sink gives every episode a global
+``EPISODE_ID`` (one per ``(worker, trajectory)`` pair, also written into each
+step of the returned batch) and every planning call a global ``START_ID``
+(candidates with the same ``START_ID`` share their start state), so neither
+collides across workers. The recorder reseeds its generators from ``seed`` and
+its worker id, so workers do not plan with the same noise.
+
+**Weights.** The collector plans with a private copy of the planner. After an
+update of the reward, dynamics or RND model, :func:`push_planner_weights` sends
+the live planner's parameters and buffers to every worker through the engine's
+weight-sync scheme (``collector.update_policy_weights_(weights)``). The version
+counter :attr:`EmittingCandidateRecorder.policy_version` is a registered buffer,
+so it travels with the weights and lands in every candidate as
+``keys.POLICY_VERSION``.
+"""
+
+from __future__ import annotations
+
+import copy
+import time
+from collections.abc import Callable
+from typing import Any, Literal
+
+import torch
+from tensordict import NestedKey, TensorDict, TensorDictBase
+from tensordict.nn import TensorDictModuleBase
+from torchrl.collectors import Collector, MultiAsyncCollector, MultiSyncCollector
+from torchrl.data import ReplayBuffer, Unbounded
+from torchrl.envs import EnvBase, Transform, TransformedEnv
+
+from moprl import keys
+from moprl.collectors.planning import CandidateRecorder, PlanningCollector
+
+__all__ = [
+    "BACKENDS",
+    "CandidateSink",
+    "EmittingCandidateRecorder",
+    "WorkerIdTransform",
+    "make_planning_collector",
+    "push_planner_weights",
+]
+
+Backend = Literal["single", "multiprocess", "distributed", "ray"]
+#: The backends :func:`make_planning_collector` knows.
+BACKENDS: tuple[str, ...] = ("single", "multiprocess", "distributed", "ray")
+_SEED_STRIDE = 1_000_003
+# DistributedCollector and RayCollector loop `while frames < total_frames` (no -1 = endless)
+_ENDLESS = 2**62
+
+
+class WorkerIdTransform(Transform):
+    """Writes a constant worker id into every reset and step of an env.
+
+    Args:
+        worker_id: the id (an int >= 0).
+        out_key: where it goes.
+
+    Examples:
+        >>> from torchrl.envs import TransformedEnv
+        >>> from moprl import keys
+        >>> from moprl.envs import MazeEnv
+        >>> env = TransformedEnv(MazeEnv(seed=0, stepping="coarse", horizon=3), WorkerIdTransform(4))
+        >>> env.rollout(2)[keys.WORKER_ID].tolist()
+        [4, 4]
+    """
+
+    def __init__(self, worker_id: int, out_key: NestedKey = keys.WORKER_ID) -> None:
+        if not isinstance(worker_id, int) or isinstance(worker_id, bool) or worker_id < 0:
+            raise ValueError(f"worker_id must be an int >= 0, got {worker_id!r}")
+        super().__init__(in_keys=[], out_keys=[out_key])
+        self.worker_id = worker_id
+
+    def _value(self, td: TensorDictBase) -> torch.Tensor:
+        return torch.full(td.batch_size, self.worker_id, dtype=torch.int64, device=td.device)
+
+    def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:
+        next_tensordict.set(self.out_keys[0], self._value(next_tensordict))
+        return next_tensordict
+
+    def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
+        return self._call(tensordict_reset)
+
+    def transform_observation_spec(self, observation_spec):
+        observation_spec[self.out_keys[0]] = Unbounded(
+            shape=observation_spec.shape, dtype=torch.int64, device=observation_spec.device
+        )
+        return observation_spec
+
+
+class _WorkerEnvFactory:
+    """A picklable ``make_env`` for worker ``worker_id``: its own seed and a :class:`WorkerIdTransform`."""
+
+    def __init__(self, make_env: Callable[..., EnvBase], worker_id: int, seed: int | None) -> None:
+        self.make_env = make_env
+        self.worker_id = worker_id
+        self.seed = seed
+
+    def __call__(self, **kwargs: Any) -> EnvBase:
+        if self.seed is not None:
+            kwargs.setdefault("seed", self.seed)
+        return TransformedEnv(self.make_env(**kwargs), WorkerIdTransform(self.worker_id))
+
+
+class EmittingCandidateRecorder(CandidateRecorder):
+    """A :class:`~moprl.collectors.CandidateRecorder` that puts its candidates into the batch.
+
+    At every call it writes ``candidates_key`` (a sub-tensordict of batch
+    ``[*B, M]`` holding one planning call's kept items, zeros where nothing was
+    recorded) and ``mask_key`` (``[*B]``, true at ``t_keep``). A TorchRL
+    collector carries both to the main process with the rest of the batch,
+    where a :class:`CandidateSink` stores them. ``M`` is fixed by the planner
+    (``m_keep`` per CEM iteration). The first call, which is the collector's
+    dry run, plans once with recording on to learn ``M`` and the item layout.
+    It counts as no episode step and emits nothing.
+
+    It also writes ``time_key``: the wall time of the planning call, in
+    seconds, for the per-step planning time of remote workers.
+
+    The policy version is a registered buffer, so a weight sync carries it.
+
+    Args:
+        planner: a planner with ``record_next_call`` / ``pop_candidates``.
+        m_keep: trajectories kept per CEM iteration at ``t_keep``.
+        episode_length: ``T``; ``t_keep`` is drawn uniformly in ``{1..T}``.
+        generator: the generator for ``t_keep`` (replaced once the worker id is known).
+
+    Keyword Args:
+        seed: the base seed of the per-worker generators: on the first call that
+            carries ``worker_key``, ``t_keep`` and the planner's noise are reseeded
+            from ``seed`` and the worker id.
+        traj_key: the collector's trajectory-id key.
+        worker_key: the worker-id key in the input (see :class:`WorkerIdTransform`).
+        candidates_key: where the candidates go.
+        mask_key: where the recording mask goes.
+        time_key: where the planning wall time goes.
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> from moprl import keys
+        >>> from moprl.planning import CEMPlanner
+        >>> from moprl.testing import make_toy_model_env
+        >>> rec = EmittingCandidateRecorder(CEMPlanner(make_toy_model_env(), 3, 2, 16, 4), 2, 1)
+        >>> td = TensorDict({keys.OBS: torch.zeros(3, 2), keys.TRAJ_IDS: torch.arange(3)}, [3])
+        >>> _ = rec(td.clone())  # the first call is the dry run
+        >>> out = rec(td)
+        >>> out[keys.CANDIDATES].batch_size, out[keys.CANDIDATE_MASK].tolist()
+        (torch.Size([3, 4]), [True, True, True])
+        >>> rec.policy_version += 1  # a buffer: weight syncs carry it to the workers
+        >>> td[keys.TRAJ_IDS] = torch.arange(3, 6)  # new episodes, recorded at their first step again
+        >>> int(rec.version), rec(td)[keys.CANDIDATES][keys.POLICY_VERSION][0, 0].item()
+        (1, 1)
+    """
+
+    def __init__(
+        self,
+        planner: TensorDictModuleBase,
+        m_keep: int,
+        episode_length: int,
+        generator: torch.Generator | None = None,
+        *,
+        seed: int = 0,
+        traj_key: NestedKey = keys.TRAJ_IDS,
+        worker_key: NestedKey = keys.WORKER_ID,
+        candidates_key: NestedKey = keys.CANDIDATES,
+        mask_key: NestedKey = keys.CANDIDATE_MASK,
+        time_key: NestedKey = keys.PLAN_TIME,
+    ) -> None:
+        if not isinstance(seed, int) or isinstance(seed, bool):
+            raise TypeError(f"seed must be an int, got {seed!r}")
+        super().__init__(planner, m_keep, episode_length, generator, traj_key)
+        self.seed = seed
+        self.worker_key = worker_key
+        self.candidates_key = candidates_key
+        self.mask_key = mask_key
+        self.time_key = time_key
+        self.out_keys = [*self.out_keys, candidates_key, mask_key, time_key]
+        self.worker_id: int | None = None
+        self._template: TensorDictBase | None = None
+
+    @property
+    def policy_version(self) -> int:
+        """The version of the weights this recorder plans with (the ``version`` buffer)."""
+        return int(self.version)
+
+    @policy_version.setter
+    def policy_version(self, value: int) -> None:
+        if "version" not in self._buffers:
+            self.register_buffer("version", torch.tensor(int(value), dtype=torch.int64))
+        else:
+            self.version.fill_(int(value))
+
+    def _maybe_fork(self, tensordict: TensorDictBase) -> None:
+        wid = tensordict.get(self.worker_key, None)
+        if wid is None:
+            return
+        w = int(wid.reshape(-1)[0])
+        if w == self.worker_id:
+            return
+        self.worker_id = w
+        base = self.seed * _SEED_STRIDE + 2 * w
+        self.generator = torch.Generator().manual_seed(base % 2**63)
+        if hasattr(self.planner, "generator"):
+            self.planner.generator = torch.Generator().manual_seed((base + 1) % 2**63)
+
+    def _probe(self, tensordict: TensorDictBase) -> TensorDictBase:
+        """The first call (the collector's dry run): plans once, recorded, to learn ``M``."""
+        self.planner.record_next_call(self.m_keep)
+        out = self.planner(tensordict)
+        cands = self.planner.pop_candidates()
+        if cands is None:
+            raise RuntimeError("the planner was asked to record but returned no candidates")
+        item = cands.reshape(-1, cands.shape[-1])[0].clone().zero_()
+        m = item.shape[0]
+        for key in (keys.EPISODE_ID, keys.STEP_ID, keys.START_ID, keys.POLICY_VERSION):
+            item.set(key, torch.zeros(m, dtype=torch.int64))
+        self._template = item
+        if hasattr(self.planner, "reset_warm_start"):
+            self.planner.reset_warm_start()
+        return out
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        self._maybe_fork(tensordict)
+        batch = tensordict.batch_size
+        n = batch.numel()
+        t0 = time.perf_counter()
+        if self._template is None:  # the dry run: not part of any episode, nothing recorded
+            out = self._probe(tensordict)
+            record = torch.zeros(n, dtype=torch.bool)
+        else:
+            out = super().forward(tensordict)
+            record = (self._step == self._t_keep).reshape(n)
+        elapsed = time.perf_counter() - t0
+        m = self._template.shape[0]
+        full = self._template.expand(n, m).clone()
+        pending = self.pop_pending()
+        if pending is not None:
+            full[record] = pending.reshape(int(record.sum()), m)
+        out.set(self.candidates_key, full.reshape(*batch, m))
+        out.set(self.mask_key, record.reshape(batch).clone())
+        out.set(self.time_key, torch.full(batch, elapsed, dtype=torch.float32))
+        return out
+
+
+class CandidateSink:
+    """A collector ``postproc`` that stores a batch's candidates and transitions in the main process.
+
+    For each batch it gives each ``(worker, trajectory)`` pair a global
+    ``EPISODE_ID`` (kept while the episode runs on into the next batch) and
+    each recorded planning call a global ``START_ID``, then extends
+    ``candidates`` with the recorded items (``WORKER_ID``, ``EPISODE_ID``,
+    ``START_ID`` set) and ``transitions`` with the real steps. It returns the
+    batch without the candidate keys and with ``EPISODE_ID`` per step.
+
+    Each batch is written whole by this process, so buffers only ever hold
+    complete items, and their length advances only after the write.
+
+    Args:
+        candidates: the candidate buffer.
+        transitions: the transitions buffer (``None``: not stored).
+
+    Keyword Args:
+        next_start_id: the first ``START_ID`` to hand out (restore it on resume).
+        next_episode_id: the first ``EPISODE_ID`` to hand out.
+        candidates_key: see :class:`EmittingCandidateRecorder`.
+        mask_key: see :class:`EmittingCandidateRecorder`.
+        worker_key: the worker-id key.
+        traj_key: the collector's trajectory-id key.
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
+        >>> from moprl import keys
+        >>> cands = TensorDictReplayBuffer(storage=LazyTensorStorage(10))
+        >>> sink = CandidateSink(cands, None)
+        >>> items = TensorDict({keys.MODEL_RETURN: torch.ones(2, 3, 4)}, [2, 3, 4])
+        >>> batch = TensorDict({keys.CANDIDATES: items, keys.CANDIDATE_MASK: torch.tensor([[1, 0, 0], [0, 1, 0]]).bool(),
+        ...     keys.WORKER_ID: torch.tensor([[0] * 3, [1] * 3]), keys.TRAJ_IDS: torch.zeros(2, 3).long()}, [2, 3])
+        >>> out = sink(batch)
+        >>> len(cands), cands[:][keys.START_ID].unique().tolist(), out[keys.EPISODE_ID].tolist()
+        (8, [0, 1], [[0, 0, 0], [1, 1, 1]])
+    """
+
+    def __init__(
+        self,
+        candidates: ReplayBuffer,
+        transitions: ReplayBuffer | None = None,
+        *,
+        next_start_id: int = 0,
+        next_episode_id: int = 0,
+        candidates_key: NestedKey = keys.CANDIDATES,
+        mask_key: NestedKey = keys.CANDIDATE_MASK,
+        worker_key: NestedKey = keys.WORKER_ID,
+        traj_key: NestedKey = keys.TRAJ_IDS,
+    ) -> None:
+        if candidates is None:
+            raise ValueError("candidates must be a replay buffer")
+        self.candidates = candidates
+        self.transitions = transitions
+        self.next_start_id = int(next_start_id)
+        self.next_episode_id = int(next_episode_id)
+        self.candidates_key = candidates_key
+        self.mask_key = mask_key
+        self.worker_key = worker_key
+        self.traj_key = traj_key
+        self._episodes: dict[int, dict[int, int]] = {}  # worker -> trajectory id -> episode id
+        self.num_batches = 0
+
+    def state_dict(self) -> dict[str, int]:
+        """The id counters to checkpoint."""
+        return {"next_start_id": self.next_start_id, "next_episode_id": self.next_episode_id}
+
+    def load_state_dict(self, state: dict[str, int]) -> None:
+        """Restores :meth:`state_dict` (missing counters are left as they are)."""
+        self.next_start_id = int(state.get("next_start_id", self.next_start_id))
+        self.next_episode_id = int(state.get("next_episode_id", self.next_episode_id))
+
+    def _episode_ids(self, worker: torch.Tensor, traj: torch.Tensor) -> torch.Tensor:
+        pairs, inverse = torch.stack([worker, traj], -1).unique(dim=0, return_inverse=True)
+        seen: dict[int, dict[int, int]] = {}
+        ids = []
+        for w, t in pairs.tolist():
+            gid = self._episodes.get(w, {}).get(t)
+            if gid is None:
+                gid = self.next_episode_id
+                self.next_episode_id += 1
+            seen.setdefault(w, {})[t] = gid
+            ids.append(gid)
+        # an episode that goes on runs into its worker's very next batch: keep each worker's last ones
+        self._episodes.update(seen)
+        return torch.tensor(ids, dtype=torch.int64)[inverse]
+
+    def __call__(self, batch: TensorDictBase) -> TensorDictBase:
+        if self.candidates_key not in batch.keys(True) or self.mask_key not in batch.keys(True):
+            raise KeyError(
+                f"the batch has no {self.candidates_key!r} / {self.mask_key!r}: is the policy an "
+                "EmittingCandidateRecorder?"
+            )
+        batch = batch.copy()
+        batch.names = None
+        shape = batch.batch_size
+        flat = batch.reshape(-1)
+        n = flat.batch_size[0]
+        worker = flat.get(self.worker_key, None)
+        worker = torch.zeros(n, dtype=torch.int64) if worker is None else worker.reshape(n).long()
+        traj = flat.get(self.traj_key, None)
+        traj = torch.zeros(n, dtype=torch.int64) if traj is None else traj.reshape(n).long()
+        episode = self._episode_ids(worker, traj)
+        mask = flat.get(self.mask_key).reshape(n).bool()
+        clean = batch.exclude(self.candidates_key, self.mask_key)
+        clean.set(keys.EPISODE_ID, episode.reshape(shape))
+        if self.transitions is not None:
+            drop = [keys.COLLECTOR, keys.EPISODE_ID, keys.PLAN_TIME, self.worker_key, (keys.NEXT, self.worker_key)]
+            self.transitions.extend(clean.reshape(-1).exclude(*drop).clone())
+        if mask.any():
+            items = flat.get(self.candidates_key)[mask].clone()  # [b, M]
+            b, m = items.batch_size
+            start = torch.arange(self.next_start_id, self.next_start_id + b)
+            items.set(keys.START_ID, start.unsqueeze(-1).expand(b, m).clone())
+            items.set(keys.EPISODE_ID, episode[mask].unsqueeze(-1).expand(b, m).clone())
+            items.set(keys.WORKER_ID, worker[mask].unsqueeze(-1).expand(b, m).clone())
+            self.candidates.extend(items.reshape(-1))
+            self.next_start_id += b
+        self.num_batches += 1
+        return clean
+
+
+def push_planner_weights(collector: Any) -> None:
+    """Sends the live planner's weights (and version buffer) to every worker of ``collector``.
+
+    A :class:`~moprl.collectors.PlanningCollector` plans with the live planner
+    itself, so there is nothing to send. For the other backends this calls
+    ``collector.update_policy_weights_(weights)`` with the parameters and
+    buffers of ``collector.recorder`` (see :func:`make_planning_collector`).
+
+    Args:
+        collector: a collector made by :func:`make_planning_collector`.
+    """
+    if isinstance(collector, PlanningCollector):
+        return
+    recorder = getattr(collector, "recorder", None)
+    if recorder is None:
+        raise TypeError("collector has no .recorder: make it with make_planning_collector")
+    collector.update_policy_weights_(TensorDict.from_module(recorder).data)
+
+
+def _check_int(name: str, value: Any, minimum: int) -> None:
+    if not isinstance(value, int) or isinstance(value, bool) or value < minimum:
+        raise ValueError(f"{name} must be an int >= {minimum}, got {value!r}")
+
+
+def make_planning_collector(
+    backend: Backend,
+    make_env: Callable[..., EnvBase],
+    planner: TensorDictModuleBase,
+    *,
+    candidates: ReplayBuffer,
+    transitions: ReplayBuffer | None = None,
+    episode_length: int,
+    m_keep: int = 10,
+    num_workers: int = 1,
+    frames_per_batch: int | None = None,
+    sync: bool = True,
+    seed: int = 0,
+    env_seed: int = 0,
+    generator: torch.Generator | None = None,
+    counters: dict[str, int] | None = None,
+    ray_init_config: dict[str, Any] | None = None,
+    ray_remote_config: dict[str, Any] | None = None,
+    launcher: Literal["mp", "submitit", "submitit_delayed"] = "mp",
+    slurm_kwargs: dict[str, Any] | None = None,
+    tcp_port: int | None = None,
+) -> Any:
+    """Makes an endless planning collector on one of :data:`BACKENDS`.
+
+    Every worker plays ``frames_per_batch`` real steps per batch (by default
+    ``episode_length``: one whole episode) with a copy of ``planner``. With
+    ``sync=True`` one batch holds one such chunk from each worker, stacked
+    ``[num_workers, frames_per_batch]``; with ``sync=False`` each batch comes
+    from whichever worker finished first (``[frames_per_batch]``) while the
+    others keep collecting. Candidates and transitions from every worker land
+    in ``candidates`` and ``transitions``; see the module docstring.
+
+    The returned collector has two extra attributes: ``recorder`` (the
+    recorder around the live ``planner``: bump its ``policy_version`` and call
+    :func:`push_planner_weights` after each model update) and, except for
+    ``single``, ``sink`` (the :class:`CandidateSink` with the id counters).
+
+    Args:
+        backend: ``"single"``, ``"multiprocess"``, ``"distributed"`` or ``"ray"``.
+        make_env: ``make_env(seed=...)`` makes one real env (picklable for the
+            multi-worker backends).
+        planner: the live planner (a :class:`~moprl.planning.CEMPlanner`).
+
+    Keyword Args:
+        candidates: the candidate buffer (read by the query selector).
+        transitions: the transitions buffer (``None``: not stored).
+        episode_length: ``T``, the range of ``t_keep``.
+        m_keep: trajectories kept per CEM iteration at ``t_keep``.
+        num_workers: envs (and planners) working at once; 1 for ``single``.
+        frames_per_batch: real steps per worker and batch (default ``episode_length``).
+        sync: stack one chunk of every worker per batch (``True``) or serve
+            the first one ready (``False``); ignored by ``single``.
+        seed: the base seed of the workers' ``t_keep`` and planner generators.
+        env_seed: worker ``i``'s env is ``make_env(seed=env_seed + i * 1000003)``.
+        generator: the ``t_keep`` generator of the ``single`` backend.
+        counters: id counters to resume from (``next_start_id``,
+            ``next_episode_id``, ``policy_version``).
+        ray_init_config: kwargs of ``ray.init`` (``address`` to join a running
+            cluster; default: a local one with ``num_workers`` CPUs).
+        ray_remote_config: the resources of each Ray actor (default 1 CPU,
+            no GPU, 1 GiB).
+        launcher: the ``distributed`` backend's launcher (``"mp"``: this machine).
+        slurm_kwargs: submitit's Slurm parameters for ``launcher="submitit"``.
+        tcp_port: the ``distributed`` backend's rendezvous port (default: 10003
+            or ``$TCP_PORT``).
+
+    Returns:
+        A TorchRL collector (iterate it, ``shutdown()`` it).
+
+    Examples:
+        >>> import functools, torch
+        >>> from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
+        >>> from moprl.envs import MazeEnv
+        >>> from moprl.planning import CEMPlanner
+        >>> from moprl.testing import make_toy_model_env
+        >>> cands = TensorDictReplayBuffer(storage=LazyTensorStorage(100))
+        >>> col = make_planning_collector("single", functools.partial(MazeEnv, stepping="coarse", horizon=3),
+        ...     CEMPlanner(make_toy_model_env(), 3, 2, 16, 4), candidates=cands, episode_length=3, m_keep=2)
+        >>> batch = next(iter(col))
+        >>> batch.shape, len(cands)
+        (torch.Size([3]), 4)
+        >>> col.shutdown()
+    """
+    if backend not in BACKENDS:
+        raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
+    _check_int("episode_length", episode_length, 1)
+    _check_int("m_keep", m_keep, 1)
+    _check_int("num_workers", num_workers, 1)
+    fpb = episode_length if frames_per_batch is None else frames_per_batch
+    _check_int("frames_per_batch", fpb, 1)
+    if not isinstance(sync, bool):
+        raise TypeError(f"sync must be a bool, got {sync!r}")
+    if candidates is None:
+        raise ValueError("candidates must be a replay buffer")
+    counters = dict(counters or {})
+    if backend == "single":
+        if num_workers != 1:
+            raise ValueError(f"the single backend runs one worker, got num_workers={num_workers}")
+        col = PlanningCollector(
+            make_env(seed=env_seed), planner, frames_per_batch=fpb, total_frames=-1,
+            candidates=candidates, transitions=transitions, m_keep=m_keep,
+            episode_length=episode_length, generator=generator,
+        )
+        if counters:
+            col.recorder.load_counters({"next_start_id": counters.get("next_start_id", 0),
+                                        "policy_version": counters.get("policy_version", 0),
+                                        "next_episode_id": counters.get("next_episode_id", 0)})
+        return col
+
+    live = EmittingCandidateRecorder(planner, m_keep, episode_length, seed=seed)
+    live.policy_version = int(counters.get("policy_version", 0))
+    # the collector's own copy, in eval mode (RND statistics frozen): only push_planner_weights changes it
+    policy = copy.deepcopy(live).eval()
+    # torch.Generator objects do not survive torch.multiprocessing's pickler: each worker makes its
+    # own from ``seed`` and its worker id on its first call (EmittingCandidateRecorder._maybe_fork)
+    policy.generator = None
+    if hasattr(policy.planner, "generator"):
+        policy.planner.generator = None
+    sink = CandidateSink(candidates, transitions, next_start_id=counters.get("next_start_id", 0),
+                         next_episode_id=counters.get("next_episode_id", 0))
+    env_fns = [_WorkerEnvFactory(make_env, i, env_seed + i * _SEED_STRIDE) for i in range(num_workers)]
+    total_fpb = fpb * num_workers if sync else fpb
+    worker_kwargs = {"trust_policy": True, "auto_register_policy_transforms": False}
+    if backend == "multiprocess":
+        cls = MultiSyncCollector if sync else MultiAsyncCollector
+        col = cls(
+            env_fns, policy, frames_per_batch=total_fpb, total_frames=-1, collector_class=Collector,
+            postproc=sink, num_threads=torch.get_num_threads(), **worker_kwargs,
+        )
+    elif backend == "distributed":
+        from torchrl.collectors.distributed import DistributedCollector
+
+        col = DistributedCollector(
+            env_fns, policy, frames_per_batch=total_fpb, total_frames=_ENDLESS, collector_class=Collector,
+            collector_kwargs=worker_kwargs, sync=sync, launcher=launcher, backend="gloo",
+            tcp_port=tcp_port, postproc=sink, slurm_kwargs=slurm_kwargs,
+        )
+    else:
+        from torchrl.collectors.distributed import RayCollector
+
+        init = {"num_cpus": num_workers} if ray_init_config is None else dict(ray_init_config)
+        remote = {"num_cpus": 1, "num_gpus": 0, "memory": 1 << 30}
+        remote.update(ray_remote_config or {})
+        col = RayCollector(
+            env_fns, policy, frames_per_batch=total_fpb, total_frames=_ENDLESS, collector_class=Collector,
+            collector_kwargs=worker_kwargs, sync=sync, ray_init_config=init, remote_configs=remote,
+            postproc=sink, trust_policy=True,
+        )
+    col.recorder = live
+    col.sink = sink
+    return col

@@ -21,6 +21,8 @@ Examples:
 
 from __future__ import annotations
 
+import math
+
 import torch
 
 #: Goal of Maze-LowDim (bottom-right corner of the arena).
@@ -98,5 +100,144 @@ def maze_success(
     return maze_goal_distance(final_states, goal) < threshold
 
 
+# ------------------------------------------------------------------- itch
+#: The itch zone's radius: contact within it (and a force below the limit) earns the bonus.
+ITCH_RADIUS = 0.025
+#: The contact-force limit of the scratch bonus (N).
+ITCH_FORCE_LIMIT = 10.0
+#: The scratch bonus per step.
+ITCH_BONUS = 10.0
+#: The action-penalty weight.
+ITCH_ACTION_WEIGHT = 0.01
+
+
+def itch_reward(states: torch.Tensor, actions: torch.Tensor | None) -> torch.Tensor:
+    """The itch task's ground-truth reward per step (the authors' reduction of Assistive Gym's).
+
+    ``r = -|d| - 0.01 |a| + 10 * [|d| < 0.025 and 0 < f < 10 N]``, with ``d``
+    the tip's offset from the itch and ``f`` the contact force at the itch
+    (the state ``(d, f)``), and ``|.|`` the Euclidean norm.
+
+    Args:
+        states: ``[..., 4]``: ``(d_x, d_y, d_z, f)``.
+        actions: ``[..., 3]`` (required: the reward penalises the action).
+
+    Returns:
+        The reward per step, shaped ``states.shape[:-1]``.
+
+    Examples:
+        >>> import torch
+        >>> s = torch.tensor([[0.0, 0.0, 0.01, 4.0], [0.0, 0.0, 0.1, 0.0]])
+        >>> itch_reward(s, torch.zeros(2, 3))
+        tensor([ 9.9900, -0.1000])
+    """
+    _check_last_dim(states, 4, "itch_reward")
+    if actions is None:
+        raise ValueError("itch_reward needs actions: the reward penalises |a|")
+    _check_last_dim(actions, 3, "itch_reward actions")
+    if actions.shape[:-1] != states.shape[:-1]:
+        raise ValueError(
+            f"itch_reward: actions {tuple(actions.shape)} must match states {tuple(states.shape)} but the last dim"
+        )
+    dist = states[..., :3].norm(dim=-1)
+    force = states[..., 3]
+    bonus = (dist < ITCH_RADIUS) & (force > 0) & (force < ITCH_FORCE_LIMIT)
+    return -dist - ITCH_ACTION_WEIGHT * actions.to(states.dtype).norm(dim=-1) + ITCH_BONUS * bonus.to(states.dtype)
+
+
+# ----------------------------------------------------------------- hopper
+def hopper_backflip_reward(states: torch.Tensor, actions: torch.Tensor | None) -> torch.Tensor:
+    """The Hopper backflip reward (Christiano et al. 2017), per step.
+
+    ``r = backroll * (1 + 0.3 height + 0.1 vel_act + 0.05 backslide)`` with
+    ``backroll = -ob[7]`` (torso pitch rate), ``height = ob[0]``,
+    ``vel_act = a . ob[8:11]`` and ``backslide = -ob[5]``. The reward pairs
+    ``states[..., t, :]`` with ``actions[..., t, :]``: the real env
+    (:func:`moprl.envs.make_hopper_backflip_env`) passes the observation
+    *before* the action, as the original; on imagined trajectories the
+    labeler passes the states as stored.
+
+    Args:
+        states: Hopper observations ``[..., 11]``.
+        actions: torques ``[..., 3]`` (required).
+
+    Returns:
+        The reward per step, shaped ``states.shape[:-1]``.
+
+    Examples:
+        >>> import torch
+        >>> ob = torch.zeros(11); ob[0] = 1.0; ob[7] = -2.0; ob[8:11] = 1.0
+        >>> round(float(hopper_backflip_reward(ob, torch.tensor([1.0, 0.0, 0.0]))), 4)
+        2.8
+    """
+    _check_last_dim(states, 11, "hopper_backflip_reward")
+    if actions is None:
+        raise ValueError("hopper_backflip_reward needs actions (the vel_act term)")
+    _check_last_dim(actions, 3, "hopper_backflip_reward actions")
+    backroll = -states[..., 7]
+    height = states[..., 0]
+    vel_act = (actions.to(states.dtype) * states[..., 8:11]).sum(-1)
+    backslide = -states[..., 5]
+    return backroll * (1.0 + 0.3 * height + 0.1 * vel_act + 0.05 * backslide)
+
+
+def backward_rotations(angles: torch.Tensor, unwrap: bool = True) -> torch.Tensor:
+    """Full backward rotations of the torso in a pitch-angle trace ``[..., T]``.
+
+    The pitch is integrated step by step (each step's change wrapped into
+    ``[-pi, pi)`` when ``unwrap``, so traces wrapped to an interval are read
+    correctly as long as a step turns less than half a turn). A backward
+    rotation decreases the angle (Hopper's ``rooty`` axis points along -y;
+    the backflip reward pays ``-ob[7]``). The count is the largest net
+    backward rotation from the start reached during the episode, in whole
+    turns: forward rotations never count, and rocking back and forth does not
+    add up.
+
+    Args:
+        angles: the torso angle ``ob[1]`` over an episode, ``[..., T]`` (include the start).
+        unwrap: wrap each step's change into ``[-pi, pi)`` first.
+
+    Returns:
+        The number of full backward rotations, ``[...]`` (int64).
+
+    Examples:
+        >>> import math, torch
+        >>> backward_rotations(torch.linspace(0, -2.5 * 2 * math.pi, 100))
+        tensor(2)
+        >>> backward_rotations(torch.linspace(0, 3 * 2 * math.pi, 100))
+        tensor(0)
+    """
+    if angles.ndim < 1 or angles.shape[-1] < 1:
+        raise ValueError(f"backward_rotations expects angles shaped [..., T], got {tuple(angles.shape)}")
+    a = angles.to(torch.float64)
+    step = a.diff(dim=-1)
+    if unwrap:
+        step = torch.remainder(step + math.pi, 2 * math.pi) - math.pi
+    back = -torch.cumsum(step, dim=-1)
+    if back.shape[-1] == 0:
+        return torch.zeros(a.shape[:-1], dtype=torch.long)
+    peak = back.max(dim=-1).values.clamp_min(0.0)
+    return torch.floor(peak / (2 * math.pi) + 1e-9).to(torch.long)
+
+
+#: The index of the torso angle in the Hopper observation.
+HOPPER_ANGLE_INDEX = 1
+
+
+def hopper_rotations(start_obs: torch.Tensor, next_obs: torch.Tensor) -> torch.Tensor:
+    """Backward rotations of Hopper rollouts from ``OBS[..., 0, :]`` and ``NEXT_OBS[..., T, :]``.
+
+    Args:
+        start_obs: the observations ``[..., T, 11]`` (only ``[..., 0, :]`` is read).
+        next_obs: the next observations ``[..., T, 11]``.
+
+    Returns:
+        ``[...]`` rotation counts.
+    """
+    _check_last_dim(next_obs, 11, "hopper_rotations")
+    trace = torch.cat([start_obs[..., :1, HOPPER_ANGLE_INDEX], next_obs[..., HOPPER_ANGLE_INDEX]], dim=-1)
+    return backward_rotations(trace)
+
+
 #: The registry the labeler and the evaluation use: domain name -> reward fn(states, actions).
-GROUND_TRUTH_REWARDS = {"maze": maze_reward}
+GROUND_TRUTH_REWARDS = {"maze": maze_reward, "itch": itch_reward, "hopper": hopper_backflip_reward}

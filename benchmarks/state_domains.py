@@ -1,0 +1,327 @@
+"""Itch and Hopper results: MoP-RL beside random actions and an oracle, and a Hopper backflip video.
+
+Itch: for each seed the ``recipes.mop_rl`` recipe runs on ``domain=itch``
+(RND-SAC exploration, dynamics fit, ``--itch-episodes`` training rollouts
+with ``--itch-queries`` queries, evaluation on the true env). Two references
+use the same eval starts: uniform random actions, and an *oracle*: the same
+CEM planner on the same learned dynamics with the ground-truth reward
+(:class:`moprl.models.OracleReward` around
+:func:`moprl.envs.ground_truth.itch_reward`). The score is
+``(ours - random) / (oracle - random)`` of the average true return per episode.
+
+Hopper: one recipe run on ``domain=hopper``; the backflip rate is the
+fraction of eval episodes with at least one full backward rotation. One eval
+episode of the trained planner is rendered (headless EGL) to a GIF.
+
+A state-coverage table compares RND-SAC with random actions at the
+exploration budget used (per-dimension std, 1-99 percentile range and
+occupied cells of a 10-bin grid per dimension, on a grid shared by both).
+
+The paper's budgets (2500 / 5000 RND-SAC trajectories, 200-step itch
+episodes, the whole remaining episode as the planning horizon) are the
+defaults of the domain configs; they take many hours on a 2-core CPU. The
+options below shrink them, and the written page says which were used.
+
+Usage:
+    python benchmarks/state_domains.py                       # the reduced budget (< 10 min here)
+    python benchmarks/state_domains.py --paper-budget        # the paper's budgets (hours)
+    python benchmarks/state_domains.py --num-seeds 5 --itch-explore 100
+
+Final line: ``itch_normalized=A hopper_backflip_rate=B``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import sys
+import time
+from pathlib import Path
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+os.environ.setdefault("WANDB_MODE", "offline")
+
+import torch  # noqa: E402
+from hydra import compose, initialize_config_dir  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+CONF = str(ROOT / "recipes" / "conf")
+RESULTS_MD = ROOT / "docs" / "results" / "itch_hopper.md"
+VIDEO = ROOT / "docs" / "assets" / "hopper_backflip.gif"
+
+
+def compose_cfg(domain: str, seed: int, run_dir: Path, overrides: list[str]):
+    with initialize_config_dir(config_dir=CONF, version_base="1.3"):
+        return compose("mop_rl", overrides=[f"domain={domain}", f"seed={seed}", f"run_dir={run_dir}",
+                                            "logger=csv", "progress=false", "threads=1", *overrides])
+
+
+def rebuild_planner(cfg, run_dir: Path, reward_override=None):
+    """The trained planner of a finished run: its dynamics, and its reward (or ``reward_override``)."""
+    from moprl.algorithms.checkpoint import CheckpointDir
+    from moprl.models import DynamicsModel
+    from recipes import factories as F
+
+    dynamics = DynamicsModel.load(run_dir / "dynamics.pt").eval()
+    probe = F.make_env_fn(cfg)(seed=0)
+    action_spec = probe.action_spec_unbatched
+    probe.close()
+    if reward_override is not None:
+        model_env = F.make_model_env(cfg, dynamics, reward_override, None, action_spec)
+    else:
+        state, _ = CheckpointDir(run_dir / "checkpoints").load_latest()
+        reward = F.make_reward(cfg)
+        reward.load_state_dict(state["reward_model"])
+        rnd = F.make_rnd(cfg)
+        if rnd is not None and state["rnd"] is not None:
+            rnd.load_state_dict(state["rnd"])
+            rnd.eval()
+        model_env = F.make_model_env(cfg, dynamics, reward.eval(), rnd, action_spec)
+    gen = torch.Generator().manual_seed(int(cfg.seed) * 1000 + 2)
+    return F.make_planner(cfg, model_env, gen).eval()
+
+
+def references(cfg, run_dir: Path) -> dict[str, float]:
+    """Random actions and the oracle on the run's eval starts."""
+    from moprl import keys
+    from moprl.algorithms.evaluation import evaluate_policy
+    from moprl.envs.ground_truth import GROUND_TRUTH_REWARDS
+    from moprl.models.oracle import OracleReward
+    from recipes import factories as F
+
+    make_env = F.make_env_fn(cfg)
+    n, T, seed = cfg.eval.num_rollouts, cfg.domain.episode_length, cfg.eval.seed
+    probe = make_env(seed=0)
+    spec = probe.action_spec
+    probe.close()
+    torch.manual_seed(cfg.seed)
+
+    def random_policy(td):  # uniform actions for the whole [n] batch
+        return td.set(keys.ACTION, spec.rand(td.batch_size))
+
+    rand, _ = evaluate_policy(make_env, random_policy, n, T, seed)
+    oracle_reward = OracleReward(GROUND_TRUTH_REWARDS[cfg.domain.kind], uses_action=True,
+                                 action_dim=cfg.domain.action_dim)
+    planner = rebuild_planner(cfg, run_dir, reward_override=oracle_reward)
+    oracle, _ = evaluate_policy(make_env, planner, n, T, seed)
+    return {"random": rand["eval/return"], "oracle": oracle["eval/return"]}
+
+
+def coverage(cfg, n: int, seed: int) -> dict[str, dict]:
+    """RND-SAC against random actions: state coverage at the same budget, on one grid."""
+    from moprl import keys
+    from moprl.pretrain.exploration import collect_random, state_coverage
+    from recipes import factories as F
+    from recipes.state_domains import make_explorer
+
+    make_env = F.make_env_fn(cfg)
+    T = cfg.domain.episode_length
+    t0 = time.perf_counter()
+    rnd_buf, _ = make_explorer(cfg)(make_env(seed=seed), n, max_steps=T, seed=seed)
+    t_rnd = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    rand_buf, _ = collect_random(make_env(seed=seed), n, max_steps=T, seed=seed)
+    t_rand = time.perf_counter() - t0
+
+    a, b = rand_buf[:].get(keys.NEXT_OBS), rnd_buf[:].get(keys.NEXT_OBS)
+    lo = torch.minimum(a.min(0).values, b.min(0).values)
+    hi = torch.maximum(a.max(0).values, b.max(0).values)
+    out = {}
+    for name, buf, t in (("random", rand_buf, t_rand), ("rnd_sac", rnd_buf, t_rnd)):
+        data = buf[:]
+        x = data.get(keys.NEXT_OBS)
+        c = state_coverage(x, lo, hi, bins=10)
+        out[name] = {"cells": c["cells"], "std": [round(float(v), 3) for v in c["std"]],
+                     "range_1_99": [round(float(v), 3) for v in c["range_1_99"]], "seconds": round(t, 1)}
+        if cfg.domain.kind == "itch":
+            out[name]["contact_fraction"] = round(float((x[:, 3] > 0).float().mean()), 4)
+        if cfg.domain.kind == "hopper":
+            from moprl.envs.ground_truth import hopper_rotations
+
+            rot = hopper_rotations(data.get(keys.OBS).reshape(n, T, -1), x.reshape(n, T, -1))
+            out[name]["max_rotations"] = int(rot.max())
+    return out
+
+
+def render_hopper(cfg, run_dir: Path, path: Path) -> dict:
+    """Plays one eval episode of the trained planner and writes it as a GIF."""
+    import imageio.v2 as imageio
+
+    from moprl import keys
+    from moprl.envs.ground_truth import hopper_rotations
+    from moprl.envs.hopper import HopperBackflipEnv
+
+    env_kwargs = dict(cfg.domain.env)
+    planner = rebuild_planner(cfg, run_dir)
+    best = None
+    for i in range(3):  # the first of 3 eval episodes with a backflip (else the one that turned most)
+        env = HopperBackflipEnv(**env_kwargs, seed=int(cfg.eval.seed) + i, render=True, render_size=200)
+        frames = []
+        start = env.reset()
+        frames.append(env.render_frame())
+        with torch.no_grad():
+            td = env.rollout(cfg.domain.episode_length, planner, auto_reset=False, tensordict=start,
+                             break_when_any_done=False,
+                             callback=lambda e, _td, frames=frames: frames.append(e.render_frame()))
+        frames.append(env.render_frame())  # TorchRL calls the callback after every step but the last
+        rot = int(hopper_rotations(td[keys.OBS][None], td[keys.NEXT_OBS][None])[0])
+        env.close()
+        if best is None or rot > best[0]:
+            best = (rot, frames, i)
+        if rot >= 1:
+            break
+    path.parent.mkdir(parents=True, exist_ok=True)
+    imageio.mimsave(path, best[1], duration=0.05, loop=0)
+    shown = path.resolve().relative_to(ROOT) if path.resolve().is_relative_to(ROOT) else path
+    return {"video": str(shown), "rotations": best[0], "eval_seed_offset": best[2]}
+
+
+def write_md(res: dict, path: Path) -> None:
+    it, hp = res["itch"], res["hopper"]
+    lines = [
+        "# Itch scratching and Hopper backflip",
+        "",
+        f"Written by `benchmarks/state_domains.py` on {res['date']} ({res['wall_clock_min']:.1f} min on this "
+        "project's shared 2-core CPU machine). Command:",
+        "",
+        f"```bash\n{res['command']}\n```",
+        "",
+        "**Budget: reduced, not the paper's.** " + res["budget_note"],
+        "",
+        "## Itch: average true return per episode",
+        "",
+        f"{it['episodes']} training rollouts, {it['queries']} queries, {len(it['seeds'])} seeds, "
+        f"{it['eval_rollouts']} eval rollouts of {it['horizon']} steps per seed on the true env.",
+        "",
+        "| seed | random actions | MoP-RL (ours) | oracle (CEM + true reward on the learned model) | normalised |",
+        "|---|---|---|---|---|",
+    ]
+    for s in it["seeds"]:
+        lines.append(f"| {s['seed']} | {s['random']:.2f} | {s['ours']:.2f} | {s['oracle']:.2f} | {s['normalized']:.3f} |")
+    lines += [
+        f"| **mean** | {it['random_mean']:.2f} | {it['ours_mean']:.2f} ± {it['ours_std']:.2f} | "
+        f"{it['oracle_mean']:.2f} | **{it['normalized']:.3f}** |",
+        "",
+        "The normalised score is (ours − random) / (oracle − random) of the seed means. Returns sum the",
+        "per-step reward `-|d| - 0.01|a| + 10·[|d| < 0.025 and 0 < f < 10 N]` over the episode; our MuJoCo",
+        "task is not the authors' pybullet one, so the paper's −26.9 is not comparable in absolute terms.",
+        "",
+        "## Hopper: backflip rate",
+        "",
+        f"{hp['episodes']} training rollouts, {hp['queries']} queries, seed {hp['seed']}: "
+        f"backflip rate **{hp['backflip_rate']:.3f}** over {hp['eval_rollouts']} eval episodes "
+        f"(mean true return {hp['return']:.2f}).",
+        "",
+        f"Rendered episode ({hp['video']['rotations']} full backward rotation(s)):",
+        "",
+        f"![Hopper episode](../{Path(hp['video']['video']).relative_to('docs')})"
+        if hp["video"]["video"].startswith("docs/") else f"Video: `{hp['video']['video']}`",
+        "",
+        "## Exploration coverage: RND-SAC against random actions",
+        "",
+        "Same number of trajectories, one grid spanning both data sets (10 bins per dimension).",
+        "",
+        "| domain | explorer | trajectories | occupied cells | per-dim std | per-dim 1–99 % range | extra | time (s) |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for dom in ("itch", "hopper"):
+        cov = res["coverage"][dom]
+        for name in ("random", "rnd_sac"):
+            c = cov[name]
+            extra = ", ".join(f"{k}={c[k]}" for k in ("contact_fraction", "max_rotations") if k in c)
+            lines.append(f"| {dom} | {name} | {cov['trajectories']} | {c['cells']} | {c['std']} | "
+                         f"{c['range_1_99']} | {extra} | {c['seconds']} |")
+    lines += ["", f"Final line: `{res['final_line']}`", ""]
+    path.write_text("\n".join(lines))
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--num-seeds", type=int, default=3)
+    p.add_argument("--paper-budget", action="store_true", help="the domain configs' full budgets (hours)")
+    p.add_argument("--itch-explore", type=int, default=12, help="RND-SAC trajectories (paper: 2500)")
+    p.add_argument("--itch-horizon", type=int, default=40, help="itch episode length (paper: 200)")
+    p.add_argument("--itch-episodes", type=int, default=8)
+    p.add_argument("--itch-queries", type=int, default=80)
+    p.add_argument("--hopper-explore", type=int, default=30, help="RND-SAC trajectories (paper: 5000)")
+    p.add_argument("--hopper-episodes", type=int, default=8)
+    p.add_argument("--hopper-queries", type=int, default=40)
+    p.add_argument("--updates-per-step", type=float, default=0.25, help="RND-SAC updates per env step (authors: 1)")
+    p.add_argument("--planner", default="horizon=8,iterations=3,population=64,elites=8",
+                   help="CEM overrides (paper: 5 iterations, 200 / 20, the whole remaining episode)")
+    p.add_argument("--dynamics-epochs", type=int, default=20)
+    p.add_argument("--eval-rollouts", type=int, default=8)
+    p.add_argument("--out", type=Path, default=RESULTS_MD)
+    p.add_argument("--runs", type=Path, default=ROOT / "runs" / "state_domains")
+    p.add_argument("--video", type=Path, default=VIDEO, help="the GIF of one Hopper eval episode (under docs/)")
+    args = p.parse_args()
+    torch.set_num_threads(1)
+    t_start = time.perf_counter()
+
+    from recipes.mop_rl.main import run
+
+    common: list[str] = [f"eval.num_rollouts={args.eval_rollouts}", "resume=false"]
+    if not args.paper_budget:
+        common += [f"planner.{kv}" for kv in args.planner.split(",") if kv]
+        common += [f"exploration.updates_per_step={args.updates_per_step}", f"dynamics.epochs={args.dynamics_epochs}"]
+    itch_ov = [*common, f"train.num_episodes={args.itch_episodes}", f"train.max_queries={args.itch_queries}",
+               f"train.queries_per_episode={max(1, args.itch_queries // max(1, args.itch_episodes))}",
+               f"eval.every={args.itch_episodes}"]
+    hop_ov = [*common, f"train.num_episodes={args.hopper_episodes}", f"train.max_queries={args.hopper_queries}",
+              f"train.queries_per_episode={max(1, args.hopper_queries // max(1, args.hopper_episodes))}",
+              f"eval.every={args.hopper_episodes}"]
+    if not args.paper_budget:
+        itch_ov += [f"exploration.num_trajectories={args.itch_explore}", f"domain.env.horizon={args.itch_horizon}"]
+        hop_ov += [f"exploration.num_trajectories={args.hopper_explore}"]
+
+    # ---- itch, per seed: ours, random, oracle ----------------------------------------------
+    seeds = []
+    for seed in range(args.num_seeds):
+        run_dir = args.runs / f"itch_seed{seed}"
+        cfg = compose_cfg("itch", seed, run_dir, itch_ov)
+        ours = run(cfg)["eval/return"]
+        ref = references(cfg, run_dir)
+        norm = (ours - ref["random"]) / (ref["oracle"] - ref["random"])
+        seeds.append({"seed": seed, "ours": ours, **ref, "normalized": norm})
+        print(f"itch seed {seed}: ours={ours:.2f} random={ref['random']:.2f} oracle={ref['oracle']:.2f} "
+              f"normalized={norm:.3f}", flush=True)
+    ours_m = statistics.mean(s["ours"] for s in seeds)
+    rand_m = statistics.mean(s["random"] for s in seeds)
+    orc_m = statistics.mean(s["oracle"] for s in seeds)
+    itch = {"seeds": seeds, "ours_mean": ours_m, "random_mean": rand_m, "oracle_mean": orc_m,
+            "ours_std": statistics.pstdev(s["ours"] for s in seeds),
+            "normalized": (ours_m - rand_m) / (orc_m - rand_m), "episodes": cfg.train.num_episodes,
+            "queries": cfg.train.max_queries, "eval_rollouts": cfg.eval.num_rollouts,
+            "horizon": cfg.domain.episode_length}
+
+    # ---- hopper: one run, backflip rate, a video -------------------------------------------
+    run_dir = args.runs / "hopper_seed0"
+    hcfg = compose_cfg("hopper", 0, run_dir, hop_ov)
+    hres = run(hcfg)
+    hopper = {"seed": 0, "backflip_rate": hres["eval/success_rate"], "return": hres["eval/return"],
+              "episodes": hcfg.train.num_episodes, "queries": hres["num_queries"],
+              "eval_rollouts": hcfg.eval.num_rollouts, "video": render_hopper(hcfg, run_dir, args.video)}
+    print(f"hopper: backflip_rate={hopper['backflip_rate']:.3f} video={hopper['video']}", flush=True)
+
+    # ---- coverage ----------------------------------------------------------------------------
+    cov = {"itch": {"trajectories": cfg.exploration.num_trajectories, **coverage(cfg, cfg.exploration.num_trajectories, 0)},
+           "hopper": {"trajectories": hcfg.exploration.num_trajectories,
+                      **coverage(hcfg, hcfg.exploration.num_trajectories, 0)}}
+    final = f"itch_normalized={itch['normalized']:.3f} hopper_backflip_rate={hopper['backflip_rate']:.3f}"
+    note = ("The paper's budgets are the domain configs' defaults (`python benchmarks/state_domains.py "
+            "--paper-budget`); this run used: " +
+            (" ".join(itch_ov[2:]) + " (itch); " + " ".join(hop_ov[2:]) + " (hopper)." if not args.paper_budget
+             else "the full budgets."))
+    res = {"itch": itch, "hopper": hopper, "coverage": cov, "final_line": final, "budget_note": note,
+           "date": time.strftime("%Y-%m-%d"), "wall_clock_min": (time.perf_counter() - t_start) / 60,
+           "command": "python benchmarks/state_domains.py " + " ".join(sys.argv[1:])}
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    write_md(res, args.out)
+    args.out.with_suffix(".json").write_text(json.dumps(res, indent=2, default=str))
+    print(final)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,51 @@
+# @package _global_
+# Hopper backflip (../shared/specs/domains.md; moprl.envs.HopperBackflipEnv), with the authors'
+# hyperparameters as the starting point. This file sets values of other groups too (it is
+# merged after them); command-line overrides still win.
+defaults:
+  - override /exploration: rnd_sac
+  - _self_
+
+domain:
+  name: hopper
+  kind: hopper
+  obs_dim: 11               # qpos[1:] (5) + clip(qvel, +-10) (6)
+  action_dim: 3
+  episode_length: ${.env.horizon}
+  env:                      # moprl.envs.HopperBackflipEnv options (the authors' settings)
+    horizon: 40
+    gravity: -5.0
+    frame_skip: 12
+    reset_noise: 0.005
+
+exploration:
+  num_trajectories: 5000    # the paper's RND-SAC budget
+
+dynamics:                   # authors: lr 5e-4, 100 epochs, batch 32
+  lr: 5.0e-4
+  epochs: 100
+  batch_size: 32
+
+reward:
+  use_action: true          # authors: 3 x MLP, state + action
+  rnd:
+    weight: 0.1
+
+planner:                    # authors: 5 / 200 / 20, horizon = the whole remaining episode (<= 40)
+  horizon: 20
+  iterations: 5
+  population: 200
+  elites: 20
+
+query:
+  pool_size: 20             # authors: 20 candidate pairs, 5 queries per episode
+
+train:
+  num_episodes: 20
+  queries_per_episode: 5
+  max_queries: 100
+  m_keep: 10
+
+eval:
+  every: 20
+  num_rollouts: 16

@@ -1,0 +1,52 @@
+# @package _global_
+# Itch scratching (../shared/specs/domains.md; moprl.envs.ItchScratchEnv), with the authors'
+# hyperparameters as the starting point. This file sets values of other groups too (it is
+# merged after them); command-line overrides still win, e.g. `exploration=random`.
+defaults:
+  - override /exploration: rnd_sac
+  - _self_
+
+domain:
+  name: itch
+  kind: itch
+  obs_dim: 4                # tip - itch (3) + contact force at the itch (1)
+  action_dim: 3
+  episode_length: ${.env.horizon}
+  env:                      # moprl.envs.ItchScratchEnv options
+    horizon: 200
+    step_size: 0.03
+    itch_along: 0.1
+    itch_around: 60.0
+    start_height: [0.1, 0.2]
+
+exploration:
+  num_trajectories: 2500    # the paper's RND-SAC budget
+
+dynamics:                   # authors: lr 2e-3, 50 epochs, batch 64
+  lr: 2.0e-3
+  epochs: 50
+  batch_size: 64
+
+reward:
+  use_action: true          # authors: 3 x MLP, state + action
+  rnd:
+    weight: 0.0             # authors: no RND bonus in planning on this domain
+
+planner:                    # authors: 5 / 200 / 20, horizon = the whole remaining episode
+  horizon: 20               # 20 keeps a 200-step episode affordable on CPU
+  iterations: 5
+  population: 200
+  elites: 20
+
+query:
+  pool_size: 10             # authors: 10 candidate pairs, 10 queries per episode
+
+train:
+  num_episodes: 8           # the paper's table: 8 training rollouts, 80 queries
+  queries_per_episode: 10
+  max_queries: 80
+  m_keep: 5
+
+eval:
+  every: 8
+  num_rollouts: 8

@@ -1,0 +1,147 @@
+"""The itch and Hopper domains end to end: RND-SAC exploration, state coverage and recipe smoke runs."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+from hydra import compose, initialize_config_dir
+
+from moprl import keys
+from moprl.envs import ItchScratchEnv, itch_reward
+from moprl.pretrain.exploration import collect_random, collect_rnd_sac, state_coverage
+from recipes import factories as F
+
+ROOT = Path(__file__).resolve().parents[1]
+CONF = str(ROOT / "recipes" / "conf")
+
+TINY_NETS = {"num_cells": 16, "depth": 1, "rnd_num_cells": 16, "rnd_out_dim": 8}
+
+TINY = [
+    "exploration.num_trajectories=3", "exploration.num_cells=16", "exploration.depth=1",
+    "exploration.updates_per_step=0.5", "exploration.rnd_num_cells=16", "exploration.rnd_out_dim=8",
+    "dynamics.num_cells=32", "dynamics.depth=2", "dynamics.epochs=2", "dynamics.batch_size=64",
+    "reward.num_cells=32", "reward.depth=2", "reward.epochs=2",
+    "planner.horizon=4", "planner.iterations=2", "planner.population=16", "planner.elites=4",
+    "train.num_episodes=2", "train.queries_per_episode=2", "train.max_queries=3", "train.m_keep=3",
+    "train.rnd_update_steps=5", "query.pool_size=6",
+    "eval.every=2", "eval.num_rollouts=2",
+    "domain.env.horizon=6", "logger=csv", "progress=false", "threads=1",
+]
+
+
+def _cfg(domain, run_dir, *extra, random_exploration=False):
+    tiny = [o for o in TINY if not (random_exploration and o.split("=")[0] not in (
+        "exploration.num_trajectories",) and o.startswith("exploration."))]
+    if random_exploration:
+        tiny.append("exploration=random")
+    with initialize_config_dir(config_dir=CONF, version_base="1.3"):
+        return compose("mop_rl", overrides=[f"domain={domain}", *tiny, f"run_dir={run_dir}", *extra])
+
+
+@pytest.fixture(autouse=True)
+def one_thread():
+    # small SAC updates are several times slower on two threads of a loaded 2-core machine
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
+# --------------------------------------------------------------- RND-SAC
+def test_rnd_sac_fills_the_buffer_like_collect_random():
+    metrics = {}
+    buffer, steps = collect_rnd_sac(ItchScratchEnv(horizon=8), 4, seed=0, updates_per_step=0.5,
+                                    metrics=metrics, **TINY_NETS)
+    assert len(buffer) == steps == 32
+    data = buffer[:]
+    assert data[keys.TRAJ_IDS].unique().numel() == 4
+    assert data[keys.NEXT_DONE].reshape(4, 8)[:, -1].all() and not data[keys.NEXT_DONE].reshape(4, 8)[:, :-1].any()
+    # the same stored keys as random exploration (the recipe's transitions buffer takes either)
+    rand, _ = collect_random(ItchScratchEnv(horizon=8), 2, seed=0)
+    assert set(data.keys(True, True)) == set(rand[:].keys(True, True))
+    # SAC trained on the bonus: the promised number of updates happened, on the bonus reward
+    assert metrics["explore/sac_updates"] == 0.5 * 32
+    assert all(torch.isfinite(torch.tensor(v)) for v in metrics.values())
+
+
+def test_rnd_sac_is_seeded_and_leaves_the_callers_rng_alone():
+    def run(seed):
+        b, _ = collect_rnd_sac(ItchScratchEnv(horizon=5), 2, seed=seed, updates_per_step=0.4, **TINY_NETS)
+        return b[:][keys.ACTION]
+
+    state = torch.get_rng_state()
+    a, b, c = run(1), run(1), run(2)
+    assert torch.equal(torch.get_rng_state(), state)
+    assert torch.equal(a, b) and not torch.equal(a, c)
+    # after the random first trajectory the actions come from the actor: not uniform over [-1, 1]
+    assert not torch.equal(a[:5], a[5:10])
+
+
+def test_rnd_sac_progress_and_bad_arguments():
+    seen = []
+    collect_rnd_sac(ItchScratchEnv(horizon=5), 2, seed=0, updates_per_step=0, progress=lambda d, s: seen.append((d, s)),
+                    **TINY_NETS)
+    assert seen == [(1, 5), (2, 10)]
+    for kwargs, name in (({"bonus_scale": 0}, "bonus_scale"), ({"batch_size": 0}, "batch_size"),
+                         ({"updates_per_step": -1}, "updates_per_step")):
+        with pytest.raises(ValueError, match=name):
+            collect_rnd_sac(ItchScratchEnv(horizon=5), 1, **kwargs)
+
+
+def test_state_coverage_counts_cells_and_spread():
+    grid = torch.stack(torch.meshgrid(torch.arange(4.0), torch.arange(4.0), indexing="ij"), -1).reshape(-1, 2)
+    wide = state_coverage(grid, low=torch.zeros(2), high=torch.full((2,), 4.0), bins=4)
+    narrow = state_coverage(grid * 0.1, low=torch.zeros(2), high=torch.full((2,), 4.0), bins=4)
+    assert wide["cells"] == 16 and narrow["cells"] == 1
+    assert torch.allclose(wide["std"].float(), torch.full((2,), 1.118), atol=1e-3)
+    assert (wide["range_1_99"] > narrow["range_1_99"]).all()
+    with pytest.raises(ValueError, match="bins"):
+        state_coverage(grid, bins=0)
+
+
+# ---------------------------------------------------------- recipe smoke
+def test_itch_recipe_smoke_run(tmp_path):
+    from recipes.mop_rl.main import run
+
+    res = run(_cfg("itch", tmp_path))
+    assert res["episodes"] == 2 and res["num_queries"] == 3
+    assert res["eval/success_rate"] is None and isinstance(res["eval/return"], float)
+    assert res["env_steps_exploration"] == 3 * 6 and res["env_steps_training"] == 2 * 6
+    saved = json.loads((tmp_path / "results.json").read_text())
+    assert saved["config"]["exploration"]["method"] == "rnd_sac" and saved["config"]["reward"]["use_action"]
+    assert (tmp_path / "learning_curve.png").stat().st_size > 1000
+    # the labels were judged by the itch ground truth of the imagined states *and* actions
+    pairs = F.make_dataset(tmp_path, 4).as_tensordict()
+    assert len(pairs) == 3 and pairs.get(keys.ACTION).shape == (3, 2, 4, 3)
+    true = itch_reward(pairs.get(keys.OBS), pairs.get(keys.ACTION)).sum(-1)
+    assert torch.allclose(pairs.get(keys.TRUE_RETURN).float(), true.float(), atol=1e-4)
+
+
+@pytest.mark.slow
+def test_hopper_recipe_smoke_run_from_the_command_line(tmp_path):
+    pytest.importorskip("gymnasium")
+    cmd = [sys.executable, "-m", "recipes.mop_rl", "domain=hopper", *TINY, f"run_dir={tmp_path}"]
+    out = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr[-2000:]
+    line = out.stdout.strip().splitlines()[-1]
+    assert line.startswith("success_rate=") and "episodes=2" in line
+    res = json.loads((tmp_path / "results.json").read_text())
+    assert 0.0 <= res["eval/success_rate"] <= 1.0  # the backflip rate
+
+
+def test_hopper_recipe_in_process_and_config_checks(tmp_path):
+    pytest.importorskip("gymnasium")
+    from recipes.mop_rl.main import run
+
+    res = run(_cfg("hopper", tmp_path, "exploration.num_trajectories=2", random_exploration=True))
+    assert res["config"]["exploration"]["method"] == "random"
+    assert 0.0 <= res["eval/success_rate"] <= 1.0 and res["episodes"] == 2
+    with pytest.raises(F.ConfigError, match="demos.num"):
+        F.validate_mop_rl(_cfg("itch", tmp_path, "demos=scripted"))
+    with pytest.raises(F.ConfigError, match="exploration.bonus_scale"):
+        F.validate_mop_rl(_cfg("itch", tmp_path, "exploration.bonus_scale=0"))

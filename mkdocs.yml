@@ -26,7 +26,9 @@ nav:
       - MoP-RL loop: components/algorithms.md
       - Baselines: components/baselines.md
   - Recipes: recipes.md
+  - Distributed collection: distributed.md
   - Benchmarks: benchmarks.md
   - Results:
       - Maze domain reference: results/maze_reference.md
       - Maze-LowDim Table I: results/maze_lowdim.md
+      - Itch and Hopper: results/itch_hopper.md

@@ -85,3 +85,20 @@ QUERY_SCORE = "query_score"
 CANDIDATE_INDEX = "candidate_index"
 
 __all__ = [name for name in dir() if name.isupper()]
+
+# --- state domains (itch, hopper) ---------------------------------------------
+#: The itch scratcher tip's own touch force (diagnostics; not part of the state).
+TIP_FORCE = "tip_force"
+#: The number of full backward torso rotations of a Hopper episode.
+ROTATIONS = "rotations"
+
+# --- distributed collection ------------------------------------------------------
+#: The collection worker an env step or a candidate came from (int64).
+WORKER_ID = "worker_id"
+#: The candidates a worker's planner emitted at one real step, ``[*B, M]`` (a sub-tensordict).
+CANDIDATES = "candidates"
+#: True at the real steps whose ``CANDIDATES`` were recorded (``t_keep``), ``[*B]``.
+CANDIDATE_MASK = "candidate_mask"
+#: The wall time of the planning call at a real step, in seconds (float32, ``[*B]``).
+PLAN_TIME = "plan_time_s"
+__all__ = [name for name in dir() if name.isupper()]  # again, with the keys appended above

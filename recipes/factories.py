@@ -20,8 +20,15 @@ from torchrl.data import LazyMemmapStorage, LazyTensorStorage, TensorDictReplayB
 from torchrl.envs import EnvBase
 
 from moprl import keys
-from moprl.envs import MazeEnv
-from moprl.envs.ground_truth import maze_reward, maze_success
+from moprl.envs import ItchScratchEnv, MazeEnv
+from moprl.envs.ground_truth import (
+    hopper_backflip_reward,
+    hopper_rotations,
+    itch_reward,
+    maze_reward,
+    maze_success,
+)
+from moprl.envs.hopper import make_hopper_backflip_env
 
 ACTIVATIONS: dict[str, type[nn.Module]] = {
     "silu": nn.SiLU,
@@ -33,9 +40,19 @@ ACTIVATIONS: dict[str, type[nn.Module]] = {
     "elu": nn.ELU,
 }
 
-#: domain name -> (env class, ground-truth reward fn, success fn of final positions)
+def hopper_backflip_success(rollout) -> torch.Tensor:
+    """Per-rollout success on Hopper: at least one full backward rotation of the torso."""
+    return hopper_rotations(rollout.get(keys.OBS), rollout.get(keys.NEXT_OBS)) >= 1
+
+
+#: domain name -> (env class, ground-truth reward fn, success fn of final positions). A domain
+#: may instead give ``rollout_success`` (a fn of the whole eval rollout), or neither (the itch
+#: task has no success rule: it reports the true return only).
 DOMAINS: dict[str, dict[str, Any]] = {
     "maze_lowdim": {"env": MazeEnv, "reward_fn": maze_reward, "success": maze_success},
+    "itch": {"env": ItchScratchEnv, "reward_fn": itch_reward, "success": None},
+    "hopper": {"env": make_hopper_backflip_env, "reward_fn": hopper_backflip_reward, "success": None,
+               "rollout_success": hopper_backflip_success},
 }
 
 
@@ -73,7 +90,8 @@ def validate_common(cfg: DictConfig) -> None:
     _choice(cfg, "domain.name", DOMAINS)
     _int(cfg, "seed")
     _int(cfg, "domain.episode_length", 1)
-    _num(cfg, "domain.env.f_max", 0.0, strict=True)
+    if OmegaConf.select(cfg, "domain.kind", default="maze") == "maze":
+        _num(cfg, "domain.env.f_max", 0.0, strict=True)
     _choice(cfg, "labeler.mode", {"skip", "tie"})
     _num(cfg, "labeler.threshold")
     _num(cfg, "labeler.beta", 0.0, strict=True)
@@ -88,8 +106,19 @@ def validate_common(cfg: DictConfig) -> None:
 def validate_mop_rl(cfg: DictConfig) -> None:
     """Checks the MoP-RL config up front, with one clear error per problem."""
     validate_common(cfg)
-    _choice(cfg, "exploration.method", {"random"})
+    _choice(cfg, "exploration.method", {"random", "rnd_sac"})
+    if cfg.exploration.method == "rnd_sac":
+        for p in ("batch_size", "random_trajectories", "num_cells", "depth", "rnd_num_cells", "rnd_out_dim",
+                  "rnd_steps_per_trajectory"):
+            _int(cfg, f"exploration.{p}", 1)
+        for p in ("lr", "tau", "bonus_scale", "rnd_lr"):
+            _num(cfg, f"exploration.{p}", 0.0, strict=True)
+        _num(cfg, "exploration.updates_per_step")
+        _num(cfg, "exploration.gamma")
+        _require(cfg.exploration.gamma <= 1, "exploration.gamma must be <= 1")
     _int(cfg, "demos.num", 0)
+    _require(cfg.demos.num == 0 or OmegaConf.select(cfg, "domain.kind", default="maze") == "maze",
+             f"demos.num must be 0 on domain {cfg.domain.name!r}: the scripted demonstrator is the maze's")
     if cfg.demos.num:
         _num(cfg, "demos.noise_std")
         _num(cfg, "demos.gain", 0.0, strict=True)
@@ -123,7 +152,7 @@ def validate_mop_rl(cfg: DictConfig) -> None:
     _choice(cfg, "planner.dtype", {"float32", "bfloat16"})
     _choice(cfg, "query.strategy", {"info_gain", "disagreement", "random"})
     _int(cfg, "query.pool_size", 1)
-    _choice(cfg, "collector.backend", {"single"})
+    validate_collector(cfg)
     _int(cfg, "train.num_episodes", 0)
     _int(cfg, "train.queries_per_episode", 0)
     _int(cfg, "train.max_queries", 0)
@@ -141,6 +170,31 @@ def validate_mop_rl(cfg: DictConfig) -> None:
     _int(cfg, "eval.seed", 0)
 
 
+def validate_collector(cfg: DictConfig) -> None:
+    """Checks the ``collector`` group (backend, workers, Ray and torch.distributed options)."""
+    _choice(cfg, "collector.backend", {"single", "multiprocess", "distributed", "ray"})
+    _int(cfg, "collector.num_workers", 1)
+    _require(isinstance(OmegaConf.select(cfg, "collector.sync"), bool),
+             f"collector.sync must be a bool, got {OmegaConf.select(cfg, 'collector.sync')!r}")
+    backend = cfg.collector.backend
+    if backend == "single":
+        _require(cfg.collector.num_workers == 1,
+                 f"collector.num_workers must be 1 with collector.backend=single, got {cfg.collector.num_workers}")
+    if backend == "distributed":
+        _choice(cfg, "collector.launcher", {"mp", "submitit", "submitit_delayed"})
+        port = OmegaConf.select(cfg, "collector.tcp_port")
+        _require(port is None or (isinstance(port, int) and 0 < port < 65535),
+                 f"collector.tcp_port must be null or a port number, got {port!r}")
+    if backend == "ray":
+        address = OmegaConf.select(cfg, "collector.ray.address")
+        _require(address is None or isinstance(address, str),
+                 f"collector.ray.address must be null or a string, got {address!r}")
+        _int(cfg, "collector.ray.num_cpus", 1)
+        _num(cfg, "collector.ray.worker_cpus", 0.0, strict=True)
+        _num(cfg, "collector.ray.worker_gpus")
+        _num(cfg, "collector.ray.worker_memory_gb", 0.0, strict=True)
+
+
 # ---------------------------------------------------------------------- envs
 def make_env_fn(cfg: DictConfig) -> Callable[..., EnvBase]:
     """A picklable env factory ``make_env(seed=None)`` for the configured domain."""
@@ -150,7 +204,11 @@ def make_env_fn(cfg: DictConfig) -> Callable[..., EnvBase]:
 
 
 def make_success_fn(cfg: DictConfig) -> Callable:
-    """Per-rollout success of an eval rollout ``[B, T]`` (reads the true final state)."""
+    """Per-rollout success of an eval rollout ``[B, T]`` (reads the true final state), or ``None``."""
+    if DOMAINS[cfg.domain.name].get("rollout_success") is not None:
+        return DOMAINS[cfg.domain.name]["rollout_success"]
+    if DOMAINS[cfg.domain.name]["success"] is None:
+        return None
     success = DOMAINS[cfg.domain.name]["success"]
     key = keys.NEXT_STATE if cfg.domain.env.get("from_pixels", False) else keys.NEXT_OBS
 
@@ -170,6 +228,45 @@ def make_transitions_buffer(capacity: int, scratch_dir: str | os.PathLike | None
 def make_candidates_buffer(capacity: int) -> TensorDictReplayBuffer:
     """The buffer of candidate items (bounded: m_keep x iterations per episode)."""
     return TensorDictReplayBuffer(storage=LazyTensorStorage(capacity))
+
+
+# ----------------------------------------------------------------- collector
+def make_collector_settings(cfg: DictConfig) -> dict[str, Any]:
+    """The collector part of :class:`~moprl.algorithms.MoPRL`'s arguments.
+
+    Returns:
+        ``backend``, ``num_workers``, ``sync`` and ``collector_options`` (the
+        Ray or torch.distributed options of
+        :func:`~moprl.collectors.distributed.make_planning_collector`).
+    """
+    c = cfg.collector
+    options: dict[str, Any] = {}
+    if c.backend == "distributed":
+        options = {"launcher": c.launcher, "tcp_port": c.tcp_port,
+                   "slurm_kwargs": OmegaConf.to_container(c.slurm, resolve=True) or None}
+    elif c.backend == "ray":
+        r = c.ray
+        init: dict[str, Any] = {"address": r.address} if r.address else {"num_cpus": int(r.num_cpus)}
+        options = {
+            "ray_init_config": init,
+            "ray_remote_config": {"num_cpus": r.worker_cpus, "num_gpus": r.worker_gpus,
+                                  "memory": int(r.worker_memory_gb * (1 << 30))},
+        }
+    return {"backend": c.backend, "num_workers": int(c.num_workers), "sync": bool(c.sync),
+            "collector_options": options}
+
+
+def make_collector(cfg: DictConfig, make_env, planner, candidates, transitions, *, seed: int = 0,
+                   env_seed: int = 0, generator: torch.Generator | None = None):
+    """A planning collector for the configured backend (one episode per worker and batch)."""
+    from moprl.collectors.distributed import make_planning_collector
+
+    s = make_collector_settings(cfg)
+    return make_planning_collector(
+        s["backend"], make_env, planner, candidates=candidates, transitions=transitions,
+        episode_length=cfg.domain.episode_length, m_keep=cfg.train.m_keep, num_workers=s["num_workers"],
+        sync=s["sync"], seed=seed, env_seed=env_seed, generator=generator, **s["collector_options"],
+    )
 
 
 # -------------------------------------------------------------------- models

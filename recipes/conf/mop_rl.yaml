@@ -1,6 +1,5 @@
 # MoP-RL (the paper's Algorithm 1). Run: python -m recipes.mop_rl [overrides]
 defaults:
-  - domain: maze_lowdim
   - exploration: random
   - demos: none
   - dynamics: mlp
@@ -11,6 +10,10 @@ defaults:
   - collector: single
   - logger: wandb
   - _self_
+  # last, after this file's own values, so that a domain file (e.g. domain/itch.yaml, package
+  # _global_) can set per-domain values of the other groups and of train/eval; command-line
+  # overrides still win
+  - domain: maze_lowdim
 
 seed: 0
 # where checkpoints, labels, results.json and plots go; rerun with the same run_dir to resume

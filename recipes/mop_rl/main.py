@@ -32,6 +32,7 @@ from moprl.models import DynamicsModel
 from moprl.pretrain.exploration import collect_random
 from recipes import factories as F
 from recipes import plots
+from recipes import state_domains as SD
 from recipes.common import cli, finish_logger, write_json
 
 
@@ -51,8 +52,9 @@ def explore_and_fit_dynamics(cfg: DictConfig, run_dir: Path, make_env, transitio
     n = cfg.exploration.num_trajectories
     scratch = run_dir / ".tmp-exploration-memmap"
     shutil.rmtree(scratch, ignore_errors=True)
-    with _bar(cfg.progress, total=n, desc="explore (random)", unit="traj") as bar:
-        buffer, env_steps = collect_random(
+    collect = collect_random if cfg.exploration.method == "random" else SD.make_explorer(cfg)
+    with _bar(cfg.progress, total=n, desc=f"explore ({cfg.exploration.method})", unit="traj") as bar:
+        buffer, env_steps = collect(
             make_env(seed=cfg.seed + 1_000_000),
             n,
             max_steps=cfg.domain.episode_length,
@@ -138,10 +140,11 @@ def run(cfg: DictConfig) -> dict[str, Any]:
 
     make_env = F.make_env_fn(cfg)
     T = cfg.domain.episode_length
-    capacity = (cfg.exploration.num_trajectories + cfg.train.num_episodes) * T
+    workers = cfg.collector.num_workers  # each training "episode" is a batch of one episode per worker
+    capacity = (cfg.exploration.num_trajectories + cfg.train.num_episodes * workers) * T
     transitions = F.make_transitions_buffer(capacity)
     candidates = F.make_candidates_buffer(
-        max(1, cfg.train.num_episodes) * cfg.train.m_keep * cfg.planner.iterations
+        max(1, cfg.train.num_episodes) * workers * cfg.train.m_keep * cfg.planner.iterations
     )
     dynamics, explore_steps = explore_and_fit_dynamics(cfg, run_dir, make_env, transitions, gens["dynamics"], logger)
     dynamics.eval()
@@ -176,6 +179,7 @@ def run(cfg: DictConfig) -> dict[str, Any]:
         generator=gens["t_keep"],
         success_fn=F.make_success_fn(cfg),
         env_seed=cfg.seed,
+        **F.make_collector_settings(cfg),
     )
     results_path = run_dir / "results.json"
     history: list[dict] = []
@@ -200,8 +204,11 @@ def run(cfg: DictConfig) -> dict[str, Any]:
         ev["episode"] = algo.episode
         history.append(ev)
         F.log_metrics(logger, ev, algo.episode)
-        plots.plot_eval_trajectories(algo.last_eval_rollout, run_dir / "eval_trajectories.png")
-        plots.plot_learning_curve(history, run_dir / "learning_curve.png")
+        if SD.is_maze(cfg):
+            plots.plot_eval_trajectories(algo.last_eval_rollout, run_dir / "eval_trajectories.png")
+            plots.plot_learning_curve(history, run_dir / "learning_curve.png")
+        else:
+            plots.plot_learning_curve(history, run_dir / "learning_curve.png", key=SD.learning_curve_key(cfg))
         return ev
 
     def write_results() -> dict[str, Any]:
@@ -239,7 +246,7 @@ def run(cfg: DictConfig) -> dict[str, Any]:
     if not history or history[-1]["episode"] != algo.episode:
         evaluate()
     pairs = algo.dataset.as_tensordict()
-    if len(pairs):
+    if len(pairs) and SD.is_maze(cfg):
         plots.plot_query_pairs(pairs[-min(6, len(pairs)):], run_dir / "query_pairs.png")
     res = write_results()
     algo.close()
@@ -249,6 +256,8 @@ def run(cfg: DictConfig) -> dict[str, Any]:
 
 @hydra.main(version_base="1.3", config_path="../conf", config_name="mop_rl")
 def main(cfg: DictConfig) -> float | None:
+    if not SD.has_success(cfg):  # the itch task: no success rule, the final line leads with the return
+        return SD.return_cli(run, cfg)
     return cli(run, cfg)
 
 

@@ -403,6 +403,8 @@ class MoPRL:
         self.model_steps = int(state["model_steps"])
         self._pairs_at_last_fit = int(state.get("pairs_at_last_fit", -1))
         self._counters = {k: int(v) for k, v in state["counters"].items()}
+        # checkpoints written before episode ids were counted: the single backend used ids 0..episodes-1
+        self._counters.setdefault("next_episode_id", self.real_episodes)
         self.reward_model.load_state_dict(state["reward_model"])
         self.reward_trainer.load_state_dict(state["reward_trainer"])
         if self.rnd is not None and state["rnd"] is not None:

@@ -69,6 +69,7 @@ def run_seed(seed: int, checkpoints: list[int], overrides: list[str], out_root: 
                 f"eval.at_start={str(0 in checkpoints).lower()}",
                 f"run_dir={out_root / f'seed{seed}'}",
                 "logger=csv",
+                "threads=1",  # seeds usually run as parallel processes on the 2 cores
                 *overrides,
             ],
         )

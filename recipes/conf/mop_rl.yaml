@@ -20,7 +20,7 @@ seed: 0
 run_dir: runs/mop_rl/${domain.name}/seed${seed}
 resume: true
 device: cpu
-threads: 1          # torch.set_num_threads (1 is fastest on a loaded 2-core machine)
+threads: 2          # torch.set_num_threads: 2 for one run on an idle 2-core machine; 1 when runs share the cores
 
 train:
   num_episodes: 18          # training rollouts in the real env

@@ -27,20 +27,27 @@ def finish_logger(logger, cfg: DictConfig) -> None:
         logger.experiment.finish()
 
 
-def cli(run: Callable[[DictConfig], dict[str, Any]], cfg: DictConfig, extra: str = "") -> float | None:
+def cli(
+    run: Callable[[DictConfig], dict[str, Any]],
+    cfg: DictConfig,
+    extra: str = "",
+    metric: str = "eval/success_rate",
+) -> float | None:
     """Runs a recipe; a config error exits with status 2 and one line; prints the final figures.
 
     ``extra`` is a format string over the results dict, appended to the final line.
+    ``metric`` leads the line (``eval/success_rate`` -> ``success_rate=...``;
+    ``eval/return`` for domains without a success rule).
     """
     try:
         res = run(cfg)
     except ConfigError as err:
         print(f"config error: {err}", file=sys.stderr)
         sys.exit(2)
-    sr = res["eval/success_rate"]
+    value = res[metric]
     print(
-        f"success_rate={sr:.3f} episodes={res['episodes']} queries={res['num_queries']} "
+        f"{metric.split('/')[-1]}={value:.3f} episodes={res['episodes']} queries={res['num_queries']} "
         f"env_steps={res['env_steps']}{extra.format(**res)} seed={res['seed']} "
         f"results={Path(cfg.run_dir).absolute() / 'results.json'}"
     )
-    return sr
+    return value

@@ -4,14 +4,12 @@ that fit each domain, and the final line of a run that has no success rule."""
 from __future__ import annotations
 
 import functools
-import sys
 from collections.abc import Callable
-from pathlib import Path
 from typing import Any
 
 from omegaconf import DictConfig, OmegaConf
 
-from recipes.factories import DOMAINS, ConfigError
+from recipes.factories import DOMAINS
 
 #: The exploration config keys passed on to :func:`moprl.pretrain.exploration.collect_rnd_sac`.
 RND_SAC_KEYS = ("lr", "batch_size", "gamma", "tau", "bonus_scale", "updates_per_step", "random_trajectories",
@@ -45,19 +43,3 @@ def has_success(cfg: DictConfig) -> bool:
 def learning_curve_key(cfg: DictConfig) -> str:
     """The metric of the learning-curve plot."""
     return "eval/success_rate" if has_success(cfg) else "eval/return"
-
-
-def return_cli(run: Callable[[DictConfig], dict[str, Any]], cfg: DictConfig) -> float | None:
-    """:func:`recipes.common.cli` for domains without a success rule: the final line leads with the return."""
-    try:
-        res = run(cfg)
-    except ConfigError as err:
-        print(f"config error: {err}", file=sys.stderr)
-        sys.exit(2)
-    ret = res["eval/return"]
-    print(
-        f"return={ret:.3f} episodes={res['episodes']} queries={res['num_queries']} "
-        f"env_steps={res['env_steps']} seed={res['seed']} "
-        f"results={Path(cfg.run_dir).absolute() / 'results.json'}"
-    )
-    return ret

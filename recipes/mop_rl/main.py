@@ -256,9 +256,8 @@ def run(cfg: DictConfig) -> dict[str, Any]:
 
 @hydra.main(version_base="1.3", config_path="../conf", config_name="mop_rl")
 def main(cfg: DictConfig) -> float | None:
-    if not SD.has_success(cfg):  # the itch task: no success rule, the final line leads with the return
-        return SD.return_cli(run, cfg)
-    return cli(run, cfg)
+    # the itch task has no success rule: its final line leads with the return
+    return cli(run, cfg, metric=SD.learning_curve_key(cfg))
 
 
 if __name__ == "__main__":

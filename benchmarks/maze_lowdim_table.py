@@ -40,6 +40,26 @@ PAPER = {
 }
 
 
+NOTES = [
+    "## What mattered (MoP-RL w/o demos)",
+    "",
+    "Two changes, made together (their separate effects were not measured):",
+    "",
+    "- **Spreading the 60 labels over 15 episodes** (`train.queries_per_episode=4`; the authors ask 10",
+    "  per episode, so their budget is spent after 6). With 10 per episode our seeds reached 87.5 %,",
+    "  0 % and 87.5 % at 18 rollouts (58.3 ± 41.2 %): the failed seed's reward, fixed after episode 6,",
+    "  had a maximum in the top-left corner and every rollout ended there. Asking fewer pairs per",
+    "  episode should let the labels follow the planner (when it heads somewhere wrong, its",
+    "  candidates there get asked about). With both changes the same three seeds reach 100 %, 93.8 % and 87.5 %",
+    "  at 18 rollouts (same exploration data and dynamics, same labeler).",
+    "- **No refit without new labels** (`train.retrain_on_same_labels=false`): once the budget is",
+    "  spent, further passes over the same labels only grow the reward's scale and cost time.",
+    "- Unchanged from the authors: CEM 5 iterations x 200 x 20 elites, m_keep 10, a 45-pair BALD",
+    "  pool, RND weight 0.1, 1000 random exploration trajectories. Ours: horizon 20 (not the whole",
+    "  remaining episode), 2x256 nets (not 3x512), coarse stepping.",
+]
+
+
 def final_line(method: str, means: dict[str, float]) -> str:
     """``success_18=...`` (``demo_success_...`` for demo rows; checkpoint 0 is ``pretrain_only_success``)."""
     prefix = "demo_success" if "w/ " in method and "demo" in method else "success"
@@ -79,6 +99,15 @@ def run_seed(seed: int, checkpoints: list[int], overrides: list[str], out_root: 
     return res
 
 
+def _elapsed(run_dir: Path, res: dict) -> float:
+    """Wall clock of a run that may have been resumed: from its first logger folder to results.json."""
+    stamps = [time.mktime(time.strptime(p.name.rsplit("__", 1)[-1], "%Y%m%d-%H%M%S"))
+              for p in (run_dir / "logs").glob("*__*") if re.search(r"\d{8}-\d{6}$", p.name)]
+    if not stamps:
+        return float(res["wall_clock_s"])
+    return (run_dir / "results.json").stat().st_mtime - min(stamps)
+
+
 def _load() -> dict:
     return json.loads(RESULTS_JSON.read_text()) if RESULTS_JSON.exists() else {}
 
@@ -115,8 +144,9 @@ def write_markdown(table: dict) -> None:
     lines += ["", "## Runs", ""]
     for method, entry in table.items():
         lines.append(f"- **{method}**: seeds {entry['seeds']}; command `{entry['command']}`; "
-                     f"wall clock per seed {entry['wall_clock_s_per_seed']:.0f} s "
+                     f"wall clock per seed {entry['wall_clock_s_per_seed']:.0f} s, start to finish "
                      f"(2-core CPU, {entry['date']}). Settings: {entry['notes']}")
+    lines += ["", *NOTES]
     RESULTS_MD.write_text("\n".join(lines) + "\n")
 
 
@@ -128,6 +158,7 @@ def main() -> None:
     parser.add_argument("--override", action="append", default=[], help="a hydra override (repeatable)")
     parser.add_argument("--out", default=str(ROOT / "runs" / "table1"))
     parser.add_argument("--no-write", action="store_true", help="print only; leave docs/results alone")
+    parser.add_argument("--notes", default=None, help="free text for the Runs section (default: the overrides)")
     parser.add_argument("--collect", action="store_true",
                         help="do not run: read each seed's results.json (e.g. after running seeds in parallel)")
     args = parser.parse_args()
@@ -139,7 +170,7 @@ def main() -> None:
     for seed in args.seeds:
         if args.collect:
             res = json.loads((out_root / f"seed{seed}" / "results.json").read_text())
-            res["wall_clock_this_call_s"] = res["wall_clock_s"]
+            res["wall_clock_this_call_s"] = _elapsed(out_root / f"seed{seed}", res)
         else:
             res = run_seed(seed, args.checkpoints, args.override, out_root)
         per_seed.append(res)
@@ -166,7 +197,7 @@ def main() -> None:
         "date": time.strftime("%Y-%m-%d"),
         "command": "python benchmarks/maze_lowdim_table.py --seeds "
                    + " ".join(map(str, args.seeds)) + "".join(f" --override {o}" for o in args.override),
-        "notes": ", ".join(args.override) or "recipe defaults",
+        "notes": args.notes or ", ".join(args.override) or "recipe defaults",
     }
     if not args.no_write:
         table = _load()

@@ -398,6 +398,49 @@ class CandidateSink:
         return clean
 
 
+def _exit_code(proc: Any) -> int | None:
+    try:
+        return proc.exitcode
+    except ValueError:  # already closed
+        return None
+
+
+class _NamedWorkerFaults:
+    """Turns any error of a multi-process collector with a dead worker into one that names it.
+
+    TorchRL notices a dead worker and raises ``RuntimeError("... worker i ...")``,
+    but on a loaded machine its clean-up can instead fail with ``ValueError:
+    Cannot close a process while it is still running`` (it waits only 0.1 s for
+    the terminated workers). Either way the caller gets a ``RuntimeError`` naming
+    every worker that is gone, with its exit code, and no worker is left running.
+    """
+
+    procs: list
+
+    def iterator(self):  # noqa: D102
+        try:
+            yield from super().iterator()
+        except Exception as err:
+            dead = [(i, _exit_code(p)) for i, p in enumerate(getattr(self, "procs", []))
+                    if _exit_code(p) not in (None, 0)]
+            if not dead:
+                raise
+            for p in self.procs:  # leave nothing running behind the error
+                if not p._closed and p.is_alive():
+                    p.kill()
+                    p.join(5)
+            names = ", ".join(f"worker {i} (exit code {code})" for i, code in dead)
+            raise RuntimeError(f"collector worker died: {names}; rerun to resume from the last checkpoint") from err
+
+
+class _MultiSync(_NamedWorkerFaults, MultiSyncCollector):
+    pass
+
+
+class _MultiAsync(_NamedWorkerFaults, MultiAsyncCollector):
+    pass
+
+
 def push_planner_weights(collector: Any) -> None:
     """Sends the live planner's weights (and version buffer) to every worker of ``collector``.
 
@@ -546,7 +589,7 @@ def make_planning_collector(
     total_fpb = fpb * num_workers if sync else fpb
     worker_kwargs = {"trust_policy": True, "auto_register_policy_transforms": False}
     if backend == "multiprocess":
-        cls = MultiSyncCollector if sync else MultiAsyncCollector
+        cls = _MultiSync if sync else _MultiAsync
         col = cls(
             env_fns, policy, frames_per_batch=total_fpb, total_frames=-1, collector_class=Collector,
             postproc=sink, num_threads=torch.get_num_threads(), **worker_kwargs,

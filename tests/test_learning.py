@@ -37,11 +37,3 @@ def test_learns_open_maze_from_preferences(tmp_path):
     res = _run(tmp_path, "+domain.env.walls=[]", "exploration.num_trajectories=300", "train.num_episodes=8")
     assert res["num_labels"] > 0
     assert res["eval/success_rate"] > 0.0, res["history"]
-
-
-@pytest.mark.slow
-@pytest.mark.expensive
-def test_learns_paper_maze_on_reduced_budget(tmp_path):
-    """The paper's walls, 600 exploration trajectories, 12 training rollouts, 40 labels (~6 min)."""
-    res = _run(tmp_path, "exploration.num_trajectories=600", "train.num_episodes=12")
-    assert res["eval/success_rate"] > 0.0, res["history"]

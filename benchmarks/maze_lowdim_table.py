@@ -120,6 +120,12 @@ def _fmt(vals: list[float]) -> str:
     return f"{100 * m:.1f} ± {100 * s:.1f} %"
 
 
+def _queries_by(entry: dict, episodes: int) -> int:
+    """Queries asked by ``episodes`` training rollouts (the budget caps it)."""
+    per = entry.get("queries_per_episode")
+    return entry["queries"] if per is None else min(entry["queries"], per * episodes)
+
+
 def write_markdown(table: dict) -> None:
     lines = [
         "# Maze-LowDim: Table I",
@@ -128,7 +134,7 @@ def write_markdown(table: dict) -> None:
         "the goal < 0.05), mean ± std over seeds. Written by `benchmarks/maze_lowdim_table.py`; rerun it",
         "to refresh. The paper's figures are given beside ours.",
         "",
-        "| method | training rollouts | queries | ours | paper | real env steps (expl. + train) | seeds |",
+        "| method | training rollouts | queries asked | ours | paper | real env steps (expl. + train) | seeds |",
         "|---|---|---|---|---|---|---|",
     ]
     for method, entry in table.items():
@@ -137,7 +143,7 @@ def write_markdown(table: dict) -> None:
             steps = entry.get("env_steps", {}).get(ck)
             label = f"{ck} (pre-training only)" if int(ck) == 0 else ck
             lines.append(
-                f"| {method} | {label} | {0 if int(ck) == 0 else entry['queries']} | {_fmt(vals)} | "
+                f"| {method} | {label} | {_queries_by(entry, int(ck))} | {_fmt(vals)} | "
                 f"{'–' if paper is None else f'{100 * paper:.1f} %'} | "
                 f"{'–' if steps is None else f'{int(steps):,}'} | {len(vals)} |"
             )
@@ -192,11 +198,14 @@ def main() -> None:
         "success": success,
         "env_steps": env_steps,
         "queries": per_seed[0]["config"]["train"]["max_queries"],
+        "queries_per_episode": per_seed[0]["config"]["train"]["queries_per_episode"],
         "seeds": args.seeds,
         "wall_clock_s_per_seed": wall,
         "date": time.strftime("%Y-%m-%d"),
-        "command": "python benchmarks/maze_lowdim_table.py --seeds "
-                   + " ".join(map(str, args.seeds)) + "".join(f" --override {o}" for o in args.override),
+        "command": "python benchmarks/maze_lowdim_table.py"
+                   + ("" if args.method == "MoP-RL (w/o demos)" else f' --method "{args.method}"')
+                   + (" --checkpoints " + " ".join(map(str, args.checkpoints)) if args.checkpoints != [18, 24, 30] else "")
+                   + " --seeds " + " ".join(map(str, args.seeds)) + "".join(f" --override {o}" for o in args.override),
         "notes": args.notes or ", ".join(args.override) or "recipe defaults",
     }
     if not args.no_write:

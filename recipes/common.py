@@ -1,17 +1,39 @@
-"""Pieces every recipe's entry point shares: atomic JSON, the CLI wrapper, logger shutdown."""
+"""Pieces every recipe's entry point shares: run set-up, atomic JSON, the CLI wrapper, logger shutdown."""
 
 from __future__ import annotations
 
 import json
 import os
 import sys
+import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from omegaconf import DictConfig
+import torch
+from omegaconf import DictConfig, OmegaConf
 
+from recipes import factories as F
 from recipes.factories import ConfigError
+
+
+def start_run(cfg: DictConfig, recipe: str, generators: list[str]) -> tuple[dict[str, torch.Generator], Path, Any]:
+    """Seeds torch once, sets the thread count, makes the run folder, the logger and the named generators.
+
+    Generator ``i`` of ``generators`` is seeded ``seed * 1000 + i``. The composed config is saved
+    as ``config.yaml`` in the run folder.
+
+    Returns:
+        ``(generators, run_dir, logger)``.
+    """
+    torch.manual_seed(cfg.seed)
+    torch.set_num_threads(cfg.threads)
+    gens = {name: torch.Generator().manual_seed(cfg.seed * 1000 + i) for i, name in enumerate(generators)}
+    run_dir = Path(cfg.run_dir).absolute()
+    run_dir.mkdir(parents=True, exist_ok=True)
+    logger = F.make_logger(cfg, run_dir, f"{recipe}__{cfg.domain.name}__seed{cfg.seed}__{time.strftime('%Y%m%d-%H%M%S')}")
+    OmegaConf.save(cfg, run_dir / "config.yaml")
+    return gens, run_dir, logger
 
 
 def write_json(path: Path, obj: Any) -> None:

@@ -156,11 +156,8 @@ def test_a_killed_worker_is_named_and_leaves_both_buffers_whole():
     assert (after[0][keys.START_OBS].abs().sum(-1) > 0).all()  # no zero-filled (half-written) items
 
 
-@pytest.mark.slow
-def test_distributed_backend_mp_gloo_collects_a_batch():
-    cands, trans = _buffers()
-    col = make_planning_collector("distributed", _maze(), _planner(), candidates=cands, transitions=trans,
-                                  episode_length=T, m_keep=M_KEEP, num_workers=2, tcp_port=10_213)
+def _two_batches_with_a_weight_push(col, cands, trans) -> None:
+    """Two batches of 2 workers around one weight push: whole buffers, both policy versions."""
     try:
         it = iter(col)
         batches = [next(it).clone()]
@@ -173,6 +170,14 @@ def test_distributed_backend_mp_gloo_collects_a_batch():
     items = cands[: len(cands)]
     _check_candidates(items, batches, num_workers=2)
     assert items[keys.POLICY_VERSION].unique().tolist() == [0, 1]
+
+
+@pytest.mark.slow
+def test_distributed_backend_mp_gloo_collects_a_batch():
+    cands, trans = _buffers()
+    col = make_planning_collector("distributed", _maze(), _planner(), candidates=cands, transitions=trans,
+                                  episode_length=T, m_keep=M_KEEP, num_workers=2, tcp_port=10_213)
+    _two_batches_with_a_weight_push(col, cands, trans)
 
 
 @pytest.fixture
@@ -190,18 +195,7 @@ def test_ray_backend_collects_a_batch(local_ray):
     cands, trans = _buffers()
     col = make_planning_collector("ray", _maze(), _planner(), candidates=cands, transitions=trans,
                                   episode_length=T, m_keep=M_KEEP, num_workers=2, ray_init_config=local_ray)
-    try:
-        it = iter(col)
-        batches = [next(it).clone()]
-        col.recorder.policy_version += 1
-        push_planner_weights(col)
-        batches.append(next(it).clone())
-    finally:
-        col.shutdown()
-    assert all(b.shape == (2, T) for b in batches) and len(trans) == 2 * 2 * T
-    items = cands[: len(cands)]
-    _check_candidates(items, batches, num_workers=2)
-    assert items[keys.POLICY_VERSION].unique().tolist() == [0, 1]
+    _two_batches_with_a_weight_push(col, cands, trans)
 
 
 def test_factory_rejects_bad_arguments():

@@ -35,11 +35,12 @@ import os
 import numpy as np
 import torch
 from tensordict import TensorDict, TensorDictBase
-from torchrl.data import Bounded, Categorical, Composite, Unbounded
+from torchrl.data import Bounded, Composite, Unbounded
 from torchrl.envs import EnvBase
 
 from moprl import keys
 from moprl.envs.ground_truth import ITCH_RADIUS, itch_reward
+from moprl.envs.specs import time_limit_done_spec
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
@@ -307,9 +308,7 @@ class ItchScratchEnv(EnvBase):
         self.observation_spec = Composite(obs)
         self.action_spec = Bounded(-1.0, 1.0, shape=(3,), dtype=torch.float32)
         self.reward_spec = Unbounded(shape=(1,), dtype=torch.float32)
-        self.full_done_spec = Composite(
-            {k: Categorical(2, shape=(1,), dtype=torch.bool) for k in (keys.DONE, keys.TERMINATED, keys.TRUNCATED)}
-        )
+        self.full_done_spec = time_limit_done_spec()
 
     @property
     def physics(self) -> ItchPhysics:

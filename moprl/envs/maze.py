@@ -40,11 +40,12 @@ from typing import Literal
 import numpy as np
 import torch
 from tensordict import TensorDict, TensorDictBase
-from torchrl.data import Bounded, Categorical, Composite, Unbounded
+from torchrl.data import Bounded, Composite, Unbounded
 from torchrl.envs import EnvBase
 
 from moprl import keys
 from moprl.envs.ground_truth import MAZE_GOAL, MAZE_SUCCESS_DIST, maze_reward, maze_success
+from moprl.envs.specs import time_limit_done_spec
 
 # Headless rendering: dm_control reads MUJOCO_GL when it is first imported.
 os.environ.setdefault("MUJOCO_GL", "egl")
@@ -371,9 +372,7 @@ class MazeEnv(EnvBase):
         self.observation_spec = Composite(obs)
         self.action_spec = Bounded(-self.f_max, self.f_max, shape=(2,), dtype=torch.float32)
         self.reward_spec = Unbounded(shape=(1,), dtype=torch.float32)
-        self.full_done_spec = Composite(
-            {k: Categorical(2, shape=(1,), dtype=torch.bool) for k in (keys.DONE, keys.TERMINATED, keys.TRUNCATED)}
-        )
+        self.full_done_spec = time_limit_done_spec()
 
     # ------------------------------------------------------------- internals
     @property

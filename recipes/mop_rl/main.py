@@ -33,7 +33,7 @@ from moprl.pretrain.exploration import collect_random
 from recipes import factories as F
 from recipes import plots
 from recipes import state_domains as SD
-from recipes.common import cli, finish_logger, write_json
+from recipes.common import cli, finish_logger, start_run, write_json
 
 
 def _bar(enabled: bool, **kw):
@@ -125,17 +125,7 @@ def _eval_now(cfg: DictConfig, episode: int) -> bool:
 def run(cfg: DictConfig) -> dict[str, Any]:
     """Runs the recipe on a composed config; returns the final results dict."""
     F.validate_mop_rl(cfg)
-    # ---- seeding, once --------------------------------------------------------
-    torch.manual_seed(cfg.seed)
-    torch.set_num_threads(cfg.threads)
-    gens = {name: torch.Generator().manual_seed(cfg.seed * 1000 + i) for i, name in enumerate(
-        ["dynamics", "reward", "planner", "query", "labeler", "t_keep"])}
-    # ---------------------------------------------------------------------------
-    run_dir = Path(cfg.run_dir).absolute()
-    run_dir.mkdir(parents=True, exist_ok=True)
-    exp_name = f"mop_rl__{cfg.domain.name}__seed{cfg.seed}__{time.strftime('%Y%m%d-%H%M%S')}"
-    logger = F.make_logger(cfg, run_dir, exp_name)
-    OmegaConf.save(cfg, run_dir / "config.yaml")
+    gens, run_dir, logger = start_run(cfg, "mop_rl", ["dynamics", "reward", "planner", "query", "labeler", "t_keep"])
     t_start = time.perf_counter()
 
     make_env = F.make_env_fn(cfg)

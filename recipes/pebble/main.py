@@ -19,11 +19,9 @@ import math
 import os
 import sys
 import time
-from pathlib import Path
 from typing import Any
 
 import hydra
-import torch
 from omegaconf import DictConfig, OmegaConf
 from tqdm.auto import tqdm
 
@@ -32,7 +30,7 @@ from moprl.preferences.dataset import PreferenceDataset
 from moprl.preferences.trainer import RewardTrainer
 from recipes import factories as F
 from recipes import plots
-from recipes.common import cli, finish_logger, write_json
+from recipes.common import cli, finish_logger, start_run, write_json
 
 STRATEGIES = ("disagreement", "entropy", "uniform")
 
@@ -141,17 +139,7 @@ def make_reward(cfg: DictConfig) -> TanhRewardEnsemble:
 def run(cfg: DictConfig) -> dict[str, Any]:
     """Runs the recipe on a composed config; returns the final results dict."""
     validate_pebble(cfg)
-    # ---- seeding, once --------------------------------------------------------
-    torch.manual_seed(cfg.seed)
-    torch.set_num_threads(cfg.threads)
-    gens = {name: torch.Generator().manual_seed(cfg.seed * 1000 + i) for i, name in enumerate(
-        ["reward", "labeler", "buffers"])}
-    # ---------------------------------------------------------------------------
-    run_dir = Path(cfg.run_dir).absolute()
-    run_dir.mkdir(parents=True, exist_ok=True)
-    exp_name = f"pebble__{cfg.domain.name}__seed{cfg.seed}__{time.strftime('%Y%m%d-%H%M%S')}"
-    logger = F.make_logger(cfg, run_dir, exp_name)
-    OmegaConf.save(cfg, run_dir / "config.yaml")
+    gens, run_dir, logger = start_run(cfg, "pebble", ["reward", "labeler", "buffers"])
     t_start = time.perf_counter()
 
     make_env = F.make_env_fn(cfg)

@@ -90,6 +90,8 @@ def main() -> None:
     parser.add_argument("--runs", nargs="+", default=None,
                         help="run dirs to tabulate (their results.json, finished or not); for a (seed, checkpoint) "
                              "present in several, the later dir wins")
+    parser.add_argument("--method", default=METHOD,
+                        help='the row name, e.g. "PEBBLE (BPref settings)" for an ablation (default: PEBBLE)')
     parser.add_argument("--note", default="", help="free text appended to the entry's notes")
     parser.add_argument("--no-write", action="store_true", help="print only; leave docs/results alone")
     args = parser.parse_args()
@@ -154,19 +156,20 @@ def main() -> None:
         "seeds": args.seeds,
         "wall_clock_s_per_seed": wall,
         "date": time.strftime("%Y-%m-%d"),
-        "command": ("python benchmarks/pebble_table.py --runs " + " ".join(args.runs)) if args.runs else
-                   "python benchmarks/pebble_table.py --seeds " + " ".join(map(str, args.seeds))
-                   + (f" --jobs {args.jobs}" if args.jobs > 1 else "")
-                   + "".join(f" --override {o}" for o in args.override),
+        "command": "python benchmarks/pebble_table.py"
+                   + (f' --method "{args.method}"' if args.method != METHOD else "")
+                   + ((" --runs " + " ".join(args.runs)) if args.runs else
+                      " --seeds " + " ".join(map(str, args.seeds)) + (f" --jobs {args.jobs}" if args.jobs > 1 else "")
+                      + "".join(f" --override {o}" for o in args.override)),
         "notes": notes,
     }
     if not args.no_write:
         table = _load()
-        table[METHOD] = entry
+        table[args.method] = entry
         RESULTS_JSON.parent.mkdir(parents=True, exist_ok=True)
         RESULTS_JSON.write_text(json.dumps(table, indent=2) + "\n")
         write_markdown(table)
-    print(f"paper: {PAPER[METHOD]}; elapsed_s={elapsed:.0f}", flush=True)
+    print(f"paper: {PAPER.get(args.method, '-')}; elapsed_s={elapsed:.0f}", flush=True)
     means = {c: statistics.mean(v) if v else float("nan") for c, v in success.items()}
     print(" ".join(f"pebble_success_{c}={means[c]:.3f}" for c in success))
 

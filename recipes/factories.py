@@ -123,6 +123,8 @@ def validate_mop_rl(cfg: DictConfig) -> None:
         _num(cfg, "demos.noise_std")
         _num(cfg, "demos.gain", 0.0, strict=True)
         _int(cfg, "demos.rollouts_per_level", 1)
+        _require(isinstance(OmegaConf.select(cfg, "demos.in_refit", default=False), bool),
+                 f"demos.in_refit must be a bool, got {OmegaConf.select(cfg, 'demos.in_refit')!r}")
         levels = list(cfg.demos.noise_levels)
         _require(len(levels) >= 2 and all(0.0 <= float(e) <= 1.0 for e in levels),
                  f"demos.noise_levels must be >= 2 values in [0, 1], got {levels}")

@@ -144,6 +144,12 @@ def test_bad_config_fails_up_front_with_one_clear_error(tmp_path, override, mess
     assert not (tmp_path / "dynamics.pt").exists()
 
 
+def test_bad_demo_refit_switch_fails_up_front(tmp_path):
+    cfg = _cfg(tmp_path, "demos=scripted", "demos.in_refit=maybe")
+    with pytest.raises(F.ConfigError, match="demos.in_refit"):
+        F.validate_mop_rl(cfg)
+
+
 def test_recipe_cli_reports_config_error(tmp_path):
     env = dict(os.environ, PYTHONPATH=str(ROOT))
     out = subprocess.run(_recipe_cmd(tmp_path, "train.num_episodes=-3"), cwd=ROOT, env=env,
@@ -152,8 +158,10 @@ def test_recipe_cli_reports_config_error(tmp_path):
     assert "train.num_episodes must be >= 0" in out.stderr
 
 
-def test_demos_switch_on_drex_pretraining_without_eating_the_query_budget(tmp_path):
-    res = _run(_cfg(tmp_path, "demos=scripted", "demos.rollouts_per_level=2", "demos.max_pairs=40"))
+@pytest.mark.parametrize("in_refit", [False, True])
+def test_demos_switch_on_drex_pretraining_without_eating_the_query_budget(tmp_path, in_refit):
+    res = _run(_cfg(tmp_path, "demos=scripted", "demos.rollouts_per_level=2", "demos.max_pairs=40",
+                    f"demos.in_refit={str(in_refit).lower()}"))
     from moprl.preferences.dataset import PreferenceDataset
 
     counts = PreferenceDataset(tmp_path / "preferences").counts()
@@ -161,4 +169,12 @@ def test_demos_switch_on_drex_pretraining_without_eating_the_query_budget(tmp_pa
     assert res["num_queries"] == 5
     logged = {p.stem for p in (tmp_path / "logs").rglob("*.csv")}
     assert any("gt_pair_accuracy" in name for name in logged), logged
+    # the online refits see the D-REX pairs only with demos.in_refit=true (the paper: they initialise it)
+    (num_pairs,) = list((tmp_path / "logs").rglob("reward/train/num_pairs.csv"))
+    fitted = [float(line.split(",")[1]) for line in num_pairs.read_text().split()]
+    assert len(fitted) == 3
+    if in_refit:
+        assert min(fitted) >= 40
+    else:
+        assert max(fitted) <= counts["synthetic"]
 

@@ -35,7 +35,7 @@ CONF = str(ROOT / "recipes" / "conf")
 TINY = [
     "unsup.num_episodes=4", "unsup.random_episodes=2",
     "train.num_episodes=4", "train.batch_size=16", "train.reset_updates=3",
-    "sac.num_cells=16", "sac.depth=1", "reward.num_cells=16", "reward.depth=1", "reward.max_epochs=3",
+    "sac.num_cells=16", "sac.depth=1", "reward.num_cells=16", "reward.depth=1", "reward.max_epochs=3", "reward.min_epochs=0",
     "feedback.queries_per_feed=3", "feedback.feed_every=2", "feedback.max_queries=5", "feedback.segment_len=6",
     "domain.env.horizon=6", "eval.episodes=[2]", "eval.num_rollouts=2",
     "logger=csv", "progress=false", "threads=1",
@@ -226,6 +226,19 @@ def test_training_never_sees_the_env_reward():
     torch.testing.assert_close(rewards_hat[0], predict_rewards(a.reward_model, a.buffer[:]))
 
 
+def test_min_reward_epochs_holds_off_the_accuracy_stop():
+    algo = _tiny_pebble(MazeEnv)
+    algo.max_reward_epochs = 40
+    algo.reward_accuracy_stop = 0.0  # any accuracy stops it at the first allowed epoch
+    for _ in range(5):  # through the unsupervised phase and the first feedback session
+        algo.train_episode()
+    first = algo.learn_reward()["reward/epochs"]
+    algo.min_reward_epochs = 7
+    second = algo.learn_reward()["reward/epochs"]
+    algo.close()
+    assert first == 1.0 and second == 7.0
+
+
 def test_smoke_run_writes_results_with_env_steps(tmp_path):
     res = _run(_cfg(tmp_path))
     assert torch.get_num_threads() == 1  # evaluation (SerialEnv.close) must not change the thread count
@@ -239,6 +252,16 @@ def test_smoke_run_writes_results_with_env_steps(tmp_path):
         assert field in saved
     assert (tmp_path / "learning_curve.png").stat().st_size > 1000
     assert len(list((tmp_path / "preferences").glob("chunk-*.pt"))) == 2
+
+
+def test_bpref_presets_restore_bprefs_own_settings():
+    with initialize_config_dir(config_dir=CONF, version_base="1.3"):
+        scaled = compose("pebble")
+        bpref = compose("pebble", overrides=["sac=bpref", "pebble_reward@reward=bpref"])
+    assert (bpref.sac.alpha_lr, bpref.sac.alpha_init, bpref.sac.gamma, bpref.sac.tau) == (1e-4, 0.1, 0.99, 0.005)
+    assert (bpref.reward.batch_size, bpref.reward.min_epochs) == (128, 0)
+    assert (scaled.sac.gamma, scaled.reward.min_epochs, scaled.feedback.segment_len, scaled.feedback.feed_every) == (
+        0.95, 50, 15, 20)
 
 
 def test_pebble_config_shares_the_mop_rl_groups():
@@ -259,6 +282,7 @@ def test_pebble_config_shares_the_mop_rl_groups():
         ("unsup.random_episodes=9", "unsup.random_episodes"),
         ("reward.activation=gelu", "reward.activation"),
         ("sac.tau=2.0", "sac.tau"),
+        ("reward.min_epochs=4", "reward.min_epochs"),
     ],
 )
 def test_bad_config_fails_up_front(tmp_path, override, message):

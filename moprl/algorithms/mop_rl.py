@@ -25,7 +25,7 @@ from __future__ import annotations
 
 import os
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import torch
@@ -38,7 +38,7 @@ from moprl.algorithms.checkpoint import CheckpointDir
 from moprl.algorithms.evaluation import evaluate_policy
 from moprl.collectors.distributed import BACKENDS, make_planning_collector, push_planner_weights
 from moprl.collectors.planning import PlanningCollector
-from moprl.preferences.dataset import PreferenceDataset
+from moprl.preferences.dataset import SOURCES, PreferenceDataset
 from moprl.preferences.labelers import Labeler
 from moprl.preferences.query import QuerySelector
 
@@ -78,6 +78,12 @@ class MoPRL:
             label arrived since the last fit. Off by default: once the query
             budget is spent, further passes over the same labels only
             overfit them (and cost time).
+        refit_sources: the dataset sources the online refits train on
+            (``None``: every source). Algorithm 1 of the paper starts the
+            preference set empty after D-REX, so pre-training pairs only
+            *initialise* the reward: pass ``("synthetic",)`` (the labeler's
+            source) to fine-tune on the online labels alone, or ``None`` to
+            keep the ``drex`` pairs in every refit.
         rnd_update_every: update the RND bonus every this many episodes.
         rnd_update_steps: gradient steps per RND update.
         checkpoint_dir: where checkpoints go (``None``: no checkpoints).
@@ -126,6 +132,7 @@ class MoPRL:
         max_queries: int = 60,
         reward_update_every: int = 1,
         retrain_on_same_labels: bool = False,
+        refit_sources: Sequence[str] | None = None,
         rnd_update_every: int = 1,
         rnd_update_steps: int = 50,
         checkpoint_dir: str | os.PathLike | None = None,
@@ -176,6 +183,12 @@ class MoPRL:
         if not isinstance(retrain_on_same_labels, bool):
             raise ValueError(f"retrain_on_same_labels must be a bool, got {retrain_on_same_labels!r}")
         self.retrain_on_same_labels = retrain_on_same_labels
+        if refit_sources is not None:
+            refit_sources = tuple(refit_sources)
+            unknown = [s for s in refit_sources if s not in SOURCES]
+            if unknown or not refit_sources:
+                raise ValueError(f"refit_sources must be a non-empty subset of {SOURCES} or None, got {refit_sources!r}")
+        self.refit_sources = refit_sources
         self._pairs_at_last_fit = -1
         self.rnd_update_every = rnd_update_every
         self.rnd_update_steps = rnd_update_steps
@@ -286,7 +299,7 @@ class MoPRL:
         t2 = time.perf_counter()
         self.episode += 1
         if self.episode % self.reward_update_every == 0:
-            pairs = self.dataset.as_tensordict(answered_only=True)
+            pairs = self.dataset.as_tensordict(sources=self.refit_sources, answered_only=True)
             n_pairs = pairs.batch_size[0]
             if n_pairs > 0 and (self.retrain_on_same_labels or n_pairs != self._pairs_at_last_fit):
                 for k, v in self.reward_trainer.train(pairs).items():

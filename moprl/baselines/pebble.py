@@ -395,6 +395,10 @@ class PEBBLE:
             for every session after the first, which is uniform (BPref).
         large_batch: candidate pairs drawn per query kept (BPref: 10).
         max_reward_epochs: the cap on reward epochs per session (BPref: 200).
+        min_reward_epochs: reward epochs per session before the accuracy stop
+            applies (BPref: 0). With a few dozen labels one epoch is one Adam
+            step, so BPref's stop ends a session after 2 or 3 steps; a floor
+            lets the reward fit small label sets.
         reward_accuracy_stop: stop reward training above this training accuracy (BPref: 0.97).
         reset_updates: gradient steps right after the critic reset (BPref: 100).
         success_fn: per-rollout success of an eval rollout ``[B, T]``.
@@ -447,6 +451,7 @@ class PEBBLE:
         query_strategy: QueryStrategy = "disagreement",
         large_batch: int = 10,
         max_reward_epochs: int = 200,
+        min_reward_epochs: int = 0,
         reward_accuracy_stop: float = 0.97,
         reset_updates: int = 100,
         success_fn: Callable[[TensorDictBase], torch.Tensor] | None = None,
@@ -480,6 +485,9 @@ class PEBBLE:
             raise ValueError(f"query_strategy must be one of {_STRATEGIES}, got {query_strategy!r}")
         _check_pos_int(large_batch, "large_batch")
         _check_pos_int(max_reward_epochs, "max_reward_epochs")
+        _check_pos_int(min_reward_epochs, "min_reward_epochs", 0)
+        if min_reward_epochs > max_reward_epochs:
+            raise ValueError(f"min_reward_epochs ({min_reward_epochs}) must be <= max_reward_epochs ({max_reward_epochs})")
         if not 0.0 < reward_accuracy_stop <= 1.0:
             raise ValueError(f"reward_accuracy_stop must be in (0, 1], got {reward_accuracy_stop!r}")
         _check_pos_int(reset_updates, "reset_updates", 0)
@@ -499,6 +507,7 @@ class PEBBLE:
         self.query_strategy: QueryStrategy = query_strategy
         self.large_batch = large_batch
         self.max_reward_epochs, self.reward_accuracy_stop = max_reward_epochs, float(reward_accuracy_stop)
+        self.min_reward_epochs = min_reward_epochs
         self.reset_updates = reset_updates
         self.success_fn = success_fn
         gen = generator if generator is not None else torch.Generator().manual_seed(env_seed)
@@ -614,7 +623,8 @@ class PEBBLE:
         return out
 
     def learn_reward(self) -> dict[str, float]:
-        """Fits the reward on every label so far (early stop above the accuracy threshold), then relabels."""
+        """Fits the reward on every label so far (early stop above the accuracy threshold after
+        ``min_reward_epochs``), then relabels."""
         pairs = torch.cat(self._pairs, 0)
         if not bool(pairs.get(keys.PREF_MASK).any()):
             return {"reward/epochs": 0.0}
@@ -622,7 +632,7 @@ class PEBBLE:
         epochs = 0
         for epochs in range(1, self.max_reward_epochs + 1):
             metrics = self.reward_trainer.train(pairs)
-            if metrics["train/accuracy"] > self.reward_accuracy_stop:
+            if epochs >= self.min_reward_epochs and metrics["train/accuracy"] > self.reward_accuracy_stop:
                 break
         self.num_reward_updates += 1
         relabel_rewards(self.buffer, self.reward_model)

@@ -26,9 +26,9 @@ train:
 
 feedback:
   strategy: disagreement    # disagreement | entropy | uniform (the first session is always uniform)
-  segment_len: 30           # BPref: 50; a maze episode is 30 steps: the whole episode
+  segment_len: 15           # BPref: 50 of 1000 steps; half a 30-step maze episode, at random offsets
   queries_per_feed: 10
-  feed_every: 5             # training rollouts between feedback sessions
+  feed_every: 20            # training rollouts between sessions: 6 x 10 labels by rollout 100 (BPref-like 5: all by 25)
   max_queries: 60           # the total label budget
   large_batch: 10           # candidate pairs per query kept (BPref)
 

@@ -145,13 +145,15 @@ def run(cfg: DictConfig) -> dict[str, Any]:
     model_env = F.make_model_env(cfg, dynamics, reward, rnd, probe_env.action_spec_unbatched)
     probe_env.close()
     planner = F.make_planner(cfg, model_env, gens["planner"])
+    labeler = F.make_labeler(cfg, gens["labeler"])
+    in_refit = cfg.demos.num == 0 or OmegaConf.select(cfg, "demos.in_refit", default=False)
     algo = MoPRL(
         make_env,
         planner,
         reward,
         F.make_reward_trainer(cfg, reward, gens["reward"]),
         F.make_query_selector(cfg, reward, gens["query"]),
-        F.make_labeler(cfg, gens["labeler"]),
+        labeler,
         F.make_dataset(run_dir, cfg.planner.horizon),
         candidates,
         transitions,
@@ -163,6 +165,7 @@ def run(cfg: DictConfig) -> dict[str, Any]:
         max_queries=cfg.train.max_queries,
         reward_update_every=cfg.train.reward_update_every,
         retrain_on_same_labels=cfg.train.retrain_on_same_labels,
+        refit_sources=None if in_refit else (labeler.source,),
         rnd_update_every=cfg.train.rnd_update_every,
         rnd_update_steps=cfg.train.rnd_update_steps,
         checkpoint_dir=run_dir / "checkpoints",

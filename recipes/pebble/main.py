@@ -82,6 +82,9 @@ def validate_pebble(cfg: DictConfig) -> None:
             raise F.ConfigError(f"{p} must be one of {sorted(F.ACTIVATIONS)}, got {_get(cfg, p)!r}")
     for p in ("reward.num_members", "reward.num_cells", "reward.depth", "reward.batch_size", "reward.max_epochs"):
         _int(cfg, p, 1)
+    _int(cfg, "reward.min_epochs", 0)
+    if cfg.reward.min_epochs > cfg.reward.max_epochs:
+        raise F.ConfigError(f"reward.min_epochs ({cfg.reward.min_epochs}) must be <= reward.max_epochs ({cfg.reward.max_epochs})")
     _pos(cfg, "reward.lr")
     acc = _get(cfg, "reward.accuracy_stop")
     if not (isinstance(acc, (int, float)) and 0 < acc <= 1):
@@ -175,6 +178,7 @@ def run(cfg: DictConfig) -> dict[str, Any]:
         query_strategy=cfg.feedback.strategy,
         large_batch=cfg.feedback.large_batch,
         max_reward_epochs=cfg.reward.max_epochs,
+        min_reward_epochs=cfg.reward.min_epochs,
         reward_accuracy_stop=cfg.reward.accuracy_stop,
         reset_updates=cfg.train.reset_updates,
         success_fn=F.make_success_fn(cfg),

@@ -6,6 +6,7 @@ depth: 3
 activation: leaky_relu
 use_action: false      # the paper: the maze reward is a function of the state only, for both methods (BPref: (s, a))
 lr: 3.0e-4
-batch_size: 128
+batch_size: 16         # BPref 128: with 10-60 labels one epoch would be one step
 max_epochs: 200
+min_epochs: 50         # epochs before the accuracy stop applies (BPref: 0, which stops after 2-3 steps here)
 accuracy_stop: 0.97

@@ -6,7 +6,8 @@ depth: 2
 activation: relu
 actor_lr: 3.0e-4
 critic_lr: 3.0e-4
-alpha_lr: 1.0e-4
-alpha_init: 0.1
-gamma: 0.99
-tau: 0.005
+# Scaled to 30-step episodes and ~10k updates (docs/components/baselines.md); BPref's values: `sac=bpref`.
+alpha_lr: 1.0e-3        # BPref 1e-4: alpha only fell 0.1 -> 0.038 within the budget
+alpha_init: 0.02        # BPref 0.1
+gamma: 0.95             # BPref 0.99: a 20-step horizon; the goal is ~8 steps away
+tau: 0.01               # BPref 0.005

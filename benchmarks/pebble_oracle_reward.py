@@ -23,8 +23,8 @@ import argparse
 import json
 import os
 import statistics
-import time
 import sys
+import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -73,8 +73,6 @@ def main() -> None:
                         help="do not run: read each seed's results.json under --out")
     args = parser.parse_args()
     os.environ.setdefault("WANDB_MODE", "offline")
-    pebble_recipe.PEBBLE = OracleRewardPEBBLE  # the recipe builds this subclass instead
-
     success: dict[str, list[float]] = {str(c): [] for c in args.checkpoints}
     runs = []
     for seed in args.seeds:
@@ -88,7 +86,7 @@ def main() -> None:
                     f"eval.episodes=[{','.join(map(str, args.checkpoints))}]",
                     f"run_dir={run_dir}", "logger=csv", "threads=1", "progress=false", *args.override,
                 ])
-            res = pebble_recipe.run(cfg)
+            res = pebble_recipe.run(cfg, pebble_cls=OracleRewardPEBBLE)
         runs.append(res)
         hist = {h["episode"]: h for h in res["history"]}
         for c in args.checkpoints:

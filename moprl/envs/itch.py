@@ -36,9 +36,9 @@ import numpy as np
 import torch
 from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Bounded, Composite, Unbounded
-from torchrl.envs import EnvBase
 
 from moprl import keys
+from moprl.envs.dm_base import DMControlTimeLimitEnv
 from moprl.envs.ground_truth import ITCH_RADIUS, itch_reward
 from moprl.envs.specs import time_limit_done_spec
 
@@ -233,7 +233,7 @@ def _check_pos(name: str, value, maximum: float = math.inf) -> float:
     return float(value)
 
 
-class ItchScratchEnv(EnvBase):
+class ItchScratchEnv(DMControlTimeLimitEnv):
     """The itch-scratching task as a TorchRL environment.
 
     ``observation`` ``[4]`` is ``(tip − itch, itch contact force)``; ``action``
@@ -310,10 +310,7 @@ class ItchScratchEnv(EnvBase):
         self.reward_spec = Unbounded(shape=(1,), dtype=torch.float32)
         self.full_done_spec = time_limit_done_spec()
 
-    @property
-    def physics(self) -> ItchPhysics:
-        """The underlying :class:`ItchPhysics`."""
-        return self._dm_env.physics
+    physics: ItchPhysics  # the underlying physics (DMControlTimeLimitEnv.physics)
 
     def render_frame(self, height: int = 240, width: int = 320) -> np.ndarray:
         """An RGB frame ``[height, width, 3]`` (uint8) from the side camera."""
@@ -328,26 +325,7 @@ class ItchScratchEnv(EnvBase):
         return TensorDict(out, batch_size=[])
 
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
-        ts = self._dm_env.reset()
-        self._steps = 0
-        out = self._observe(ts)
-        out.update(self.full_done_spec.zero())
-        return out
-
-    def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
-        action = tensordict.get(keys.ACTION)
-        ts = self._dm_env.step(action.detach().cpu().double().numpy())
-        self._steps += 1
-        out = self._observe(ts)
-        out.set(keys.REWARD, torch.tensor([ts.reward], dtype=torch.float32))
-        truncated = torch.tensor([self._steps >= self.horizon])
-        out.set(keys.TRUNCATED, truncated)
-        out.set(keys.TERMINATED, torch.zeros(1, dtype=torch.bool))
-        out.set(keys.DONE, truncated.clone())
-        return out
-
-    def _set_seed(self, seed: int | None) -> None:
-        self._dm_env.task._random = np.random.RandomState(seed)
+        return self._reset_output(self._dm_env.reset())
 
 
 class ItchReachController(torch.nn.Module):

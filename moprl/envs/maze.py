@@ -41,9 +41,9 @@ import numpy as np
 import torch
 from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Bounded, Composite, Unbounded
-from torchrl.envs import EnvBase
 
 from moprl import keys
+from moprl.envs.dm_base import DMControlTimeLimitEnv
 from moprl.envs.ground_truth import MAZE_GOAL, MAZE_SUCCESS_DIST, maze_reward, maze_success
 from moprl.envs.specs import time_limit_done_spec
 
@@ -257,7 +257,7 @@ def _check_interval(name: str, lo: float, hi: float, bound: float = ARENA_HALF) 
         raise ValueError(f"{name} must satisfy -{bound} <= low < high <= {bound}, got ({lo}, {hi})")
 
 
-class MazeEnv(EnvBase):
+class MazeEnv(DMControlTimeLimitEnv):
     """Maze-LowDim / Maze-Image as a TorchRL environment.
 
     The observation is the agent's position ``[2]`` (``from_pixels=False``) or a
@@ -375,10 +375,7 @@ class MazeEnv(EnvBase):
         self.full_done_spec = time_limit_done_spec()
 
     # ------------------------------------------------------------- internals
-    @property
-    def physics(self) -> MazePhysics:
-        """The underlying :class:`MazePhysics`."""
-        return self._dm_env.physics
+    physics: MazePhysics  # the underlying physics (DMControlTimeLimitEnv.physics)
 
     def render_frame(self) -> np.ndarray:
         """Renders the current top-down grayscale frame ``[size, size]`` (uint8)."""
@@ -390,7 +387,7 @@ class MazeEnv(EnvBase):
         gray = rgb.astype(np.float32) @ np.array([0.299, 0.587, 0.114], dtype=np.float32)
         return np.clip(gray + 0.5, 0, 255).astype(np.uint8)
 
-    def _observe(self) -> TensorDict:
+    def _observe(self, ts: object = None) -> TensorDict:
         pos = torch.as_tensor(self.physics.position(), dtype=torch.float32)
         out = {}
         if self.from_pixels:
@@ -410,26 +407,7 @@ class MazeEnv(EnvBase):
                     raise ValueError(f"reset state under {key!r} must be a finite [2] tensor, got {start}")
                 start = start.detach().cpu().double().numpy()
         self._dm_env.task.reset_to(start)
-        self._dm_env.reset()
-        self._steps = 0
-        out = self._observe()
-        out.update(self.full_done_spec.zero())
-        return out
-
-    def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
-        action = tensordict.get(keys.ACTION)
-        ts = self._dm_env.step(action.detach().cpu().double().numpy())
-        self._steps += 1
-        out = self._observe()
-        out.set(keys.REWARD, torch.tensor([ts.reward], dtype=torch.float32))
-        truncated = torch.tensor([self._steps >= self.horizon])
-        out.set(keys.TRUNCATED, truncated)
-        out.set(keys.TERMINATED, torch.zeros(1, dtype=torch.bool))
-        out.set(keys.DONE, truncated.clone())
-        return out
-
-    def _set_seed(self, seed: int | None) -> None:
-        self._dm_env.task._random = np.random.RandomState(seed)
+        return self._reset_output(self._dm_env.reset())
 
     # ----------------------------------------------------------- utilities
     def success(self, final_positions: torch.Tensor) -> torch.Tensor:

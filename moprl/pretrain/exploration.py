@@ -36,6 +36,33 @@ __all__ = ["collect_random", "collect_rnd_sac", "state_coverage"]
 logger = logging.getLogger(__name__)
 
 
+def _open_env(
+    env: EnvBase | Callable[[], EnvBase], num_trajectories: int, max_steps: int | None, seed: int | None, who: str
+) -> tuple[EnvBase, bool, int | None]:
+    """Checks the common arguments, makes (or takes) the env and seeds it.
+
+    Returns ``(env, made_here, horizon)``: ``horizon`` is ``max_steps``, else
+    the env's own ``max_steps``/``horizon`` attribute, else ``None``.
+    """
+    if isinstance(num_trajectories, bool) or not isinstance(num_trajectories, int) or num_trajectories < 1:
+        raise ValueError(f"num_trajectories must be a positive int, got {num_trajectories!r}")
+    if max_steps is not None and (not isinstance(max_steps, int) or max_steps < 1):
+        raise ValueError(f"max_steps must be a positive int or None, got {max_steps!r}")
+    made_here = not isinstance(env, EnvBase)
+    env_obj: EnvBase = env() if made_here else env
+    if not isinstance(env_obj, EnvBase):
+        raise ValueError(f"env must be an EnvBase or a callable returning one, got {type(env_obj).__name__}")
+    if env_obj.batch_size != torch.Size([]):
+        raise ValueError(f"{who} needs an unbatched env, got batch_size={list(env_obj.batch_size)}")
+    if seed is not None:
+        env_obj.set_seed(seed)
+    horizon = max_steps
+    if horizon is None:  # the env's own episode length, when it exposes one
+        horizon = getattr(env_obj, "max_steps", None) or getattr(env_obj, "horizon", None)
+        horizon = horizon if isinstance(horizon, int) and horizon > 0 else None
+    return env_obj, made_here, horizon
+
+
 def collect_random(
     env: EnvBase | Callable[[], EnvBase],
     num_trajectories: int,
@@ -77,22 +104,7 @@ def collect_random(
         >>> env_steps, buffer[:]["collector", "traj_ids"].unique().numel()
         (12, 3)
     """
-    if isinstance(num_trajectories, bool) or not isinstance(num_trajectories, int) or num_trajectories < 1:
-        raise ValueError(f"num_trajectories must be a positive int, got {num_trajectories!r}")
-    if max_steps is not None and (not isinstance(max_steps, int) or max_steps < 1):
-        raise ValueError(f"max_steps must be a positive int or None, got {max_steps!r}")
-    made_here = not isinstance(env, EnvBase)
-    env_obj: EnvBase = env() if made_here else env
-    if not isinstance(env_obj, EnvBase):
-        raise ValueError(f"env must be an EnvBase or a callable returning one, got {type(env_obj).__name__}")
-    if env_obj.batch_size != torch.Size([]):
-        raise ValueError(f"collect_random needs an unbatched env, got batch_size={list(env_obj.batch_size)}")
-    if seed is not None:
-        env_obj.set_seed(seed)
-    horizon = max_steps
-    if horizon is None:  # the env's own episode length, when it exposes one
-        horizon = getattr(env_obj, "max_steps", None) or getattr(env_obj, "horizon", None)
-        horizon = horizon if isinstance(horizon, int) and horizon > 0 else None
+    env_obj, made_here, horizon = _open_env(env, num_trajectories, max_steps, seed, "collect_random")
     # one trajectory per batch when the length is known; otherwise batches of 200 frames
     frames_per_batch = int(horizon) if horizon else 200
     capacity = num_trajectories * frames_per_batch if horizon else max(num_trajectories * 200, 1000)
@@ -234,10 +246,6 @@ def collect_rnd_sac(
         >>> len(buffer), steps, buffer[:]["collector", "traj_ids"].unique().numel()
         (10, 10, 2)
     """
-    if isinstance(num_trajectories, bool) or not isinstance(num_trajectories, int) or num_trajectories < 1:
-        raise ValueError(f"num_trajectories must be a positive int, got {num_trajectories!r}")
-    if max_steps is not None and (not isinstance(max_steps, int) or max_steps < 1):
-        raise ValueError(f"max_steps must be a positive int or None, got {max_steps!r}")
     for name, v in (("batch_size", batch_size), ("random_trajectories", random_trajectories),
                     ("num_cells", num_cells), ("depth", depth), ("rnd_num_cells", rnd_num_cells),
                     ("rnd_out_dim", rnd_out_dim), ("rnd_steps_per_trajectory", rnd_steps_per_trajectory)):
@@ -248,24 +256,13 @@ def collect_rnd_sac(
     _check_pos_number(rnd_lr, "rnd_lr")
     if isinstance(updates_per_step, bool) or not isinstance(updates_per_step, (int, float)) or updates_per_step < 0:
         raise ValueError(f"updates_per_step must be a number >= 0, got {updates_per_step!r}")
-    made_here = not isinstance(env, EnvBase)
-    env_obj: EnvBase = env() if made_here else env
-    if not isinstance(env_obj, EnvBase):
-        raise ValueError(f"env must be an EnvBase or a callable returning one, got {type(env_obj).__name__}")
-    if env_obj.batch_size != torch.Size([]):
-        raise ValueError(f"collect_rnd_sac needs an unbatched env, got batch_size={list(env_obj.batch_size)}")
+    env_obj, made_here, horizon = _open_env(env, num_trajectories, max_steps, seed, "collect_rnd_sac")
     obs_spec = env_obj.observation_spec.get(obs_key, None)
     if obs_spec is None or len(obs_spec.shape) != 1:
         raise ValueError(f"collect_rnd_sac needs a flat observation under {obs_key!r}, got {obs_spec}")
     obs_dim = int(obs_spec.shape[0])
-    horizon = max_steps
-    if horizon is None:
-        horizon = getattr(env_obj, "max_steps", None) or getattr(env_obj, "horizon", None)
-        horizon = horizon if isinstance(horizon, int) and horizon > 0 else None
     if horizon is None:
         raise ValueError("collect_rnd_sac needs max_steps, or an env with a `horizon`")
-    if seed is not None:
-        env_obj.set_seed(seed)
     storage_dir = storage_dir or tempfile.mkdtemp(prefix="moprl-rnd-sac-")
     capacity = num_trajectories * horizon
     buffer = TensorDictReplayBuffer(storage=LazyMemmapStorage(capacity, scratch_dir=storage_dir))

@@ -139,8 +139,12 @@ def make_reward(cfg: DictConfig) -> TanhRewardEnsemble:
     )
 
 
-def run(cfg: DictConfig) -> dict[str, Any]:
-    """Runs the recipe on a composed config; returns the final results dict."""
+def run(cfg: DictConfig, pebble_cls: type[PEBBLE] = PEBBLE) -> dict[str, Any]:
+    """Runs the recipe on a composed config; returns the final results dict.
+
+    ``pebble_cls`` is the algorithm class to build (a subclass for ablations,
+    e.g. ``benchmarks/pebble_oracle_reward.py``).
+    """
     validate_pebble(cfg)
     gens, run_dir, logger = start_run(cfg, "pebble", ["reward", "labeler", "buffers"])
     t_start = time.perf_counter()
@@ -157,7 +161,7 @@ def run(cfg: DictConfig) -> dict[str, Any]:
     prefs_dir = run_dir / "preferences"
     if prefs_dir.exists() and any(prefs_dir.iterdir()):  # no resume: keep old labels aside, start a fresh set
         os.replace(prefs_dir, run_dir / f"preferences.old-{time.strftime('%Y%m%d-%H%M%S')}")
-    algo = PEBBLE(
+    algo = pebble_cls(
         make_env,
         agent,
         reward,

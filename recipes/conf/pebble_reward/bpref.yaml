@@ -1,13 +1,8 @@
-# BPref's reward training as it is (`pebble_reward@reward=bpref`).
-# PEBBLE's reward: TanhRewardEnsemble + RewardTrainer (BPref: 3 nets of 3 x 256 LeakyReLU, tanh output,
-# Adam lr 3e-4, batch 128, up to 200 epochs per session, stop above 97 % training accuracy).
-num_members: 3
-num_cells: 256
-depth: 3
-activation: leaky_relu
-use_action: false      # the paper: the maze reward is a function of the state only, for both methods (BPref: (s, a))
-lr: 3.0e-4
+# BPref's own reward training (`pebble_reward@reward=bpref`): batch 128 and the 97 % accuracy stop
+# from the first epoch on.
+defaults:
+  - default
+  - _self_
+
 batch_size: 128
-max_epochs: 200
-min_epochs: 0          # epochs before the accuracy stop applies (BPref: 0)
-accuracy_stop: 0.97
+min_epochs: 0

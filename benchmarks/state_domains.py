@@ -8,10 +8,13 @@ CEM planner on the same learned dynamics with the ground-truth reward
 (:class:`moprl.models.OracleReward` around
 :func:`moprl.envs.ground_truth.itch_reward`). The score is
 ``(ours - random) / (oracle - random)`` of the average true return per episode.
+With ``--pebble-seeds`` the PEBBLE recipe (``recipes.pebble``) runs on the same
+task, episode length, label budget and eval starts, scored the same way.
 
-Hopper: one recipe run on ``domain=hopper``; the backflip rate is the
-fraction of eval episodes with at least one full backward rotation. One eval
-episode of the trained planner is rendered (headless EGL) to a GIF.
+Hopper: one recipe run per seed on ``domain=hopper``; the backflip rate is
+the fraction of eval episodes with at least one full backward rotation,
+averaged over seeds. One eval episode of the first seed's trained planner is
+rendered (headless EGL) to a GIF.
 
 A state-coverage table compares RND-SAC with random actions at the
 exploration budget used (per-dimension std, 1-99 percentile range and
@@ -23,9 +26,14 @@ defaults of the domain configs; they take many hours on a 2-core CPU. The
 options below shrink them, and the written page says which were used.
 
 Usage:
-    python benchmarks/state_domains.py                       # the reduced budget (< 10 min here)
+    python benchmarks/state_domains.py                       # the reduced budget (about 25 min here)
     python benchmarks/state_domains.py --paper-budget        # the paper's budgets (hours)
-    python benchmarks/state_domains.py --num-seeds 5 --itch-explore 100
+    python benchmarks/state_domains.py --seeds 0 1 2 3 4 --itch-explore 100
+    # seeds as parallel processes, then the page from their saved outcomes:
+    python benchmarks/state_domains.py --seeds 1 --hopper-seeds 1 --no-write &
+    python benchmarks/state_domains.py --seeds 0 --hopper-seeds 0 --no-write; wait
+    python benchmarks/state_domains.py --seeds 0 1 --hopper-seeds 0 1 --reuse
+    # the page in docs/results/itch_hopper.md (see its command line)
 
 Final line: ``itch_normalized=A hopper_backflip_rate=B``.
 """
@@ -56,6 +64,12 @@ def compose_cfg(domain: str, seed: int, run_dir: Path, overrides: list[str]):
     with initialize_config_dir(config_dir=CONF, version_base="1.3"):
         return compose("mop_rl", overrides=[f"domain={domain}", f"seed={seed}", f"run_dir={run_dir}",
                                             "logger=csv", "progress=false", "threads=1", *overrides])
+
+
+def compose_pebble_cfg(seed: int, run_dir: Path, overrides: list[str]):
+    with initialize_config_dir(config_dir=CONF, version_base="1.3"):
+        return compose("pebble", overrides=["domain=itch", f"seed={seed}", f"run_dir={run_dir}", "logger=csv",
+                                            "progress=false", "threads=1", *overrides])
 
 
 def rebuild_planner(cfg, run_dir: Path, reward_override=None):
@@ -109,32 +123,41 @@ def references(cfg, run_dir: Path) -> dict[str, float]:
     return {"random": rand["eval/return"], "oracle": oracle["eval/return"]}
 
 
-def coverage(cfg, n: int, seed: int) -> dict[str, dict]:
-    """RND-SAC against random actions: state coverage at the same budget, on one grid."""
+def run_exploration_data(cfg, run_dir: Path):
+    """The RND-SAC data a finished run explored with (its saved ``exploration_buffer``) and its time (s)."""
+    from recipes import factories as F
+
+    n, T = cfg.exploration.num_trajectories, cfg.domain.episode_length
+    buffer = F.make_transitions_buffer((n + cfg.train.num_episodes * cfg.collector.num_workers) * T)
+    buffer.loads(run_dir / "exploration_buffer")
+    meta = json.loads((run_dir / "exploration.json").read_text())
+    return buffer[: len(buffer)], meta["metrics"].get("time/exploration_s")
+
+
+def coverage(cfg, run_dir: Path) -> dict[str, dict]:
+    """RND-SAC (the run's own exploration data) against random actions at the same budget, on one grid."""
     from moprl import keys
     from moprl.pretrain.exploration import collect_random, state_coverage
     from recipes import factories as F
-    from recipes.state_domains import make_explorer
 
     make_env = F.make_env_fn(cfg)
-    T = cfg.domain.episode_length
+    n, T = cfg.exploration.num_trajectories, cfg.domain.episode_length
+    rnd_data, t_rnd = run_exploration_data(cfg, run_dir)
     t0 = time.perf_counter()
-    rnd_buf, _ = make_explorer(cfg)(make_env(seed=seed), n, max_steps=T, seed=seed)
-    t_rnd = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    rand_buf, _ = collect_random(make_env(seed=seed), n, max_steps=T, seed=seed)
+    rand_buf, _ = collect_random(make_env(seed=int(cfg.seed) + 1_000_000), n, max_steps=T, seed=int(cfg.seed))
     t_rand = time.perf_counter() - t0
+    rand_data = rand_buf[:]
 
-    a, b = rand_buf[:].get(keys.NEXT_OBS), rnd_buf[:].get(keys.NEXT_OBS)
+    a, b = rand_data.get(keys.NEXT_OBS), rnd_data.get(keys.NEXT_OBS)
     lo = torch.minimum(a.min(0).values, b.min(0).values)
     hi = torch.maximum(a.max(0).values, b.max(0).values)
     out = {}
-    for name, buf, t in (("random", rand_buf, t_rand), ("rnd_sac", rnd_buf, t_rnd)):
-        data = buf[:]
+    for name, data, t in (("random", rand_data, t_rand), ("rnd_sac", rnd_data, t_rnd)):
         x = data.get(keys.NEXT_OBS)
         c = state_coverage(x, lo, hi, bins=10)
         out[name] = {"cells": c["cells"], "std": [round(float(v), 3) for v in c["std"]],
-                     "range_1_99": [round(float(v), 3) for v in c["range_1_99"]], "seconds": round(t, 1)}
+                     "range_1_99": [round(float(v), 3) for v in c["range_1_99"]],
+                     "seconds": None if t is None else round(t, 1)}
         if cfg.domain.kind == "itch":
             out[name]["contact_fraction"] = round(float((x[:, 3] > 0).float().mean()), 4)
         if cfg.domain.kind == "hopper":
@@ -178,6 +201,49 @@ def render_hopper(cfg, run_dir: Path, path: Path) -> dict:
     return {"video": str(shown), "rotations": best[0], "eval_seed_offset": best[2]}
 
 
+def itch_ov_value(overrides: list[str], key: str) -> str:
+    """The value of ``key`` in the itch overrides (the last one wins), else the domain config's."""
+    for ov in reversed(overrides):
+        if ov.startswith(key + "="):
+            return ov.split("=", 1)[1]
+    with initialize_config_dir(config_dir=CONF, version_base="1.3"):
+        from omegaconf import OmegaConf
+
+        return str(OmegaConf.select(compose("mop_rl", overrides=["domain=itch"]), key))
+
+
+def read_cached(run_dir: Path, cfg) -> dict | None:
+    """The saved outcome of a finished run of the same config (``run_dir`` aside), or ``None``."""
+    from omegaconf import OmegaConf
+
+    path = run_dir / "benchmark_result.json"
+    if not path.exists():
+        return None
+    saved = json.loads(path.read_text()).get("config") or {}
+    now = OmegaConf.to_container(cfg, resolve=True)
+    for c in (saved, now):  # the same run, moved or linked into another --runs folder, still counts
+        c.pop("run_dir", None)
+    return json.loads(path.read_text())["result"] if saved == now else None
+
+
+def cached_run(run_dir: Path, cfg, reuse: bool, compute) -> dict:
+    """``compute()``'s outcome for this run, saved in ``run_dir``; with ``reuse``, a saved one of the same config."""
+    cached = read_cached(run_dir, cfg) if reuse else None
+    if cached is None:
+        cached = compute()
+        write_cached(run_dir, cfg, cached)
+    return cached
+
+
+def write_cached(run_dir: Path, cfg, result: dict) -> None:
+    from omegaconf import OmegaConf
+
+    from recipes.common import write_json
+
+    write_json(run_dir / "benchmark_result.json", {"config": OmegaConf.to_container(cfg, resolve=True),
+                                                   "result": result})
+
+
 def write_md(res: dict, path: Path) -> None:
     it, hp = res["itch"], res["hopper"]
     lines = [
@@ -204,24 +270,47 @@ def write_md(res: dict, path: Path) -> None:
         f"| **mean** | {it['random_mean']:.2f} | {it['ours_mean']:.2f} ± {it['ours_std']:.2f} | "
         f"{it['oracle_mean']:.2f} | **{it['normalized']:.3f}** |",
         "",
+    ]
+    if it.get("pebble"):
+        pb = it["pebble"]
+        lines += [
+            f"**PEBBLE** ({pb['rollouts']} training rollouts after {pb['unsup']} unsupervised ones, "
+            f"{pb['queries']} queries, the same eval starts), seeds {', '.join(str(r['seed']) for r in pb['seeds'])}:",
+            "",
+            "| seed | PEBBLE return | real env steps | normalised (with that seed's random and oracle) |",
+            "|---|---|---|---|",
+            *[f"| {r['seed']} | {r['pebble']:.2f} | {r['env_steps']} | {r['normalized']:.3f} |" for r in pb["seeds"]],
+            f"| **mean** | {pb['mean']:.2f} ± {pb['std']:.2f} | | **{pb['normalized']:.3f}** |",
+            "",
+            f"MoP-RL used {it['env_steps']} real env steps per seed (exploration + training).",
+            "",
+        ]
+    lines += [
         "The normalised score is (ours − random) / (oracle − random) of the seed means. Returns sum the",
         "per-step reward `-|d| - 0.01|a| + 10·[|d| < 0.025 and 0 < f < 10 N]` over the episode; our MuJoCo",
         "task is not the authors' pybullet one, so the paper's −26.9 is not comparable in absolute terms.",
         "",
         "## Hopper: backflip rate",
         "",
-        f"{hp['episodes']} training rollouts, {hp['queries']} queries, seed {hp['seed']}: "
-        f"backflip rate **{hp['backflip_rate']:.3f}** over {hp['eval_rollouts']} eval episodes "
-        f"(mean true return {hp['return']:.2f}).",
+        f"{hp['episodes']} training rollouts, {hp['queries']} queries, {len(hp['seeds'])} seed(s), "
+        f"{hp['eval_rollouts']} eval episodes per seed on the true env: backflip rate "
+        f"**{hp['backflip_rate']:.3f}** (mean over seeds).",
         "",
-        f"Rendered episode ({hp['video']['rotations']} full backward rotation(s)):",
+        "| seed | backflip rate | mean true return |",
+        "|---|---|---|",
+        *[f"| {h['seed']} | {h['backflip_rate']:.3f} | {h['return']:.2f} |" for h in hp["seeds"]],
+        "",
+        f"Rendered episode of seed {hp['video']['seed']} (the seed with the highest backflip rate; "
+        f"{hp['video']['rotations']} full backward rotation(s)):",
         "",
         f"![Hopper episode](../{Path(hp['video']['video']).relative_to('docs')})"
         if hp["video"]["video"].startswith("docs/") else f"Video: `{hp['video']['video']}`",
         "",
         "## Exploration coverage: RND-SAC against random actions",
         "",
-        "Same number of trajectories, one grid spanning both data sets (10 bins per dimension).",
+        "The RND-SAC rows are the exploration data of the first seed's run; the random rows are the same",
+        "number of uniform-action trajectories. One grid spans both data sets (10 bins per dimension).",
+        "The time of a row from a run made before the recipe logged `time/exploration_s` is shown as `–`.",
         "",
         "| domain | explorer | trajectories | occupied cells | per-dim std | per-dim 1–99 % range | extra | time (s) |",
         "|---|---|---|---|---|---|---|---|",
@@ -232,20 +321,25 @@ def write_md(res: dict, path: Path) -> None:
             c = cov[name]
             extra = ", ".join(f"{k}={c[k]}" for k in ("contact_fraction", "max_rotations") if k in c)
             lines.append(f"| {dom} | {name} | {cov['trajectories']} | {c['cells']} | {c['std']} | "
-                         f"{c['range_1_99']} | {extra} | {c['seconds']} |")
+                         f"{c['range_1_99']} | {extra} | {'–' if c['seconds'] is None else c['seconds']} |")
     lines += ["", f"Final line: `{res['final_line']}`", ""]
     path.write_text("\n".join(lines))
 
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    p.add_argument("--num-seeds", type=int, default=3)
+    p.add_argument("--seeds", type=int, nargs="*", default=list(range(8)), help="itch seeds (none: skip itch)")
+    p.add_argument("--hopper-seeds", type=int, nargs="*", default=list(range(5)), help="Hopper seeds (none: skip)")
+    p.add_argument("--reuse", action="store_true",
+                   help="take a seed's outcome from its run folder when a run of the same config finished there "
+                        "(run seeds as separate processes, then once with --reuse to write the page)")
+    p.add_argument("--no-write", action="store_true", help="run and print, but write no results page")
     p.add_argument("--paper-budget", action="store_true", help="the domain configs' full budgets (hours)")
     p.add_argument("--itch-explore", type=int, default=12, help="RND-SAC trajectories (paper: 2500)")
     p.add_argument("--itch-horizon", type=int, default=40, help="itch episode length (paper: 200)")
     p.add_argument("--itch-episodes", type=int, default=8)
     p.add_argument("--itch-queries", type=int, default=80)
-    p.add_argument("--hopper-explore", type=int, default=30, help="RND-SAC trajectories (paper: 5000)")
+    p.add_argument("--hopper-explore", type=int, default=300, help="RND-SAC trajectories (paper: 5000)")
     p.add_argument("--hopper-episodes", type=int, default=8)
     p.add_argument("--hopper-queries", type=int, default=40)
     p.add_argument("--updates-per-step", type=float, default=0.25, help="RND-SAC updates per env step (authors: 1)")
@@ -253,10 +347,22 @@ def main() -> None:
                    help="CEM overrides (paper: 5 iterations, 200 / 20, the whole remaining episode)")
     p.add_argument("--dynamics-epochs", type=int, default=20)
     p.add_argument("--eval-rollouts", type=int, default=8)
+    p.add_argument("--pebble-seeds", type=int, nargs="*", default=[0, 1, 2],
+                   help="itch seeds to run the PEBBLE baseline on (none: no PEBBLE column)")
+    p.add_argument("--pebble-rollouts", type=int, default=100, help="PEBBLE training rollouts (the paper: 100)")
+    p.add_argument("--pebble-unsup", type=int, default=20, help="PEBBLE unsupervised pre-training rollouts")
+    p.add_argument("--override", action="append", default=[], metavar="KEY=VALUE",
+                   help="a recipe config override for both domains (repeatable), e.g. reward.normalize_inputs=false")
+    p.add_argument("--itch-override", action="append", default=[], metavar="KEY=VALUE",
+                   help="a recipe config override for the itch runs only (repeatable)")
+    p.add_argument("--hopper-override", action="append", default=[], metavar="KEY=VALUE",
+                   help="a recipe config override for the Hopper runs only (repeatable), e.g. dynamics.epochs=40")
     p.add_argument("--out", type=Path, default=RESULTS_MD)
     p.add_argument("--runs", type=Path, default=ROOT / "runs" / "state_domains")
     p.add_argument("--video", type=Path, default=VIDEO, help="the GIF of one Hopper eval episode (under docs/)")
     args = p.parse_args()
+    if not args.no_write and not (args.seeds and args.hopper_seeds):
+        p.error("the results page needs itch and Hopper seeds; pass --no-write to run only one domain")
     torch.set_num_threads(1)
     t_start = time.perf_counter()
 
@@ -275,18 +381,63 @@ def main() -> None:
     if not args.paper_budget:
         itch_ov += [f"exploration.num_trajectories={args.itch_explore}", f"domain.env.horizon={args.itch_horizon}"]
         hop_ov += [f"exploration.num_trajectories={args.hopper_explore}"]
+    itch_ov += args.override + args.itch_override
+    hop_ov += args.override + args.hopper_override
 
     # ---- itch, per seed: ours, random, oracle ----------------------------------------------
     seeds = []
-    for seed in range(args.num_seeds):
+    for seed in args.seeds:
         run_dir = args.runs / f"itch_seed{seed}"
         cfg = compose_cfg("itch", seed, run_dir, itch_ov)
-        ours = run(cfg)["eval/return"]
-        ref = references(cfg, run_dir)
-        norm = (ours - ref["random"]) / (ref["oracle"] - ref["random"])
-        seeds.append({"seed": seed, "ours": ours, **ref, "normalized": norm})
-        print(f"itch seed {seed}: ours={ours:.2f} random={ref['random']:.2f} oracle={ref['oracle']:.2f} "
-              f"normalized={norm:.3f}", flush=True)
+
+        def itch_run(cfg=cfg, run_dir=run_dir, seed=seed) -> dict:
+            ours = run(cfg)["eval/return"]
+            out = {"seed": seed, "ours": ours, **references(cfg, run_dir)}
+            return out | {"normalized": (ours - out["random"]) / (out["oracle"] - out["random"])}
+
+        r = cached_run(run_dir, cfg, args.reuse, itch_run)
+        seeds.append(r)
+        print(f"itch seed {seed}: ours={r['ours']:.2f} random={r['random']:.2f} "
+              f"oracle={r['oracle']:.2f} normalized={r['normalized']:.3f}", flush=True)
+
+    # ---- PEBBLE on itch, per seed: the same eval starts, episode length and label budget --------
+    pebble_ov = [f"domain.env.horizon={itch_ov_value(itch_ov, 'domain.env.horizon')}",
+                 f"train.num_episodes={args.pebble_rollouts}", f"unsup.num_episodes={args.pebble_unsup}",
+                 f"feedback.max_queries={args.itch_queries}", f"feedback.feed_every={max(1, args.pebble_rollouts // 10)}",
+                 f"eval.episodes=[{args.pebble_rollouts}]", f"eval.num_rollouts={args.eval_rollouts}"]
+    pebble = []
+    for seed in args.pebble_seeds:
+        from recipes.pebble.main import run as run_pebble
+
+        run_dir = args.runs / f"itch_pebble_seed{seed}"
+        pcfg = compose_pebble_cfg(seed, run_dir, pebble_ov)
+
+        def pebble_run(pcfg=pcfg, seed=seed) -> dict:
+            res = run_pebble(pcfg)
+            return {"seed": seed, "pebble": res["eval/return"], "queries": res["num_queries"],
+                    "env_steps": res["env_steps"]}
+
+        r = cached_run(run_dir, pcfg, args.reuse, pebble_run)
+        pebble.append(r)
+        print(f"itch PEBBLE seed {seed}: return={r['pebble']:.2f} queries={r['queries']} "
+              f"env_steps={r['env_steps']}", flush=True)
+
+    # ---- hopper, per seed: backflip rate; a video of the seed that flipped most --------------
+    hseeds = []
+    for seed in args.hopper_seeds:
+        run_dir = args.runs / f"hopper_seed{seed}"
+        hcfg = compose_cfg("hopper", seed, run_dir, hop_ov)
+
+        def hopper_run(hcfg=hcfg, seed=seed) -> dict:
+            res = run(hcfg)
+            return {"seed": seed, "backflip_rate": res["eval/success_rate"], "return": res["eval/return"],
+                    "queries": res["num_queries"]}
+
+        r = cached_run(run_dir, hcfg, args.reuse, hopper_run)
+        hseeds.append(r)
+        print(f"hopper seed {seed}: backflip_rate={r['backflip_rate']:.3f} return={r['return']:.2f}", flush=True)
+    if args.no_write:
+        return
     ours_m = statistics.mean(s["ours"] for s in seeds)
     rand_m = statistics.mean(s["random"] for s in seeds)
     orc_m = statistics.mean(s["oracle"] for s in seeds)
@@ -296,20 +447,38 @@ def main() -> None:
             "queries": cfg.train.max_queries, "eval_rollouts": cfg.eval.num_rollouts,
             "horizon": cfg.domain.episode_length}
 
-    # ---- hopper: one run, backflip rate, a video -------------------------------------------
-    run_dir = args.runs / "hopper_seed0"
-    hcfg = compose_cfg("hopper", 0, run_dir, hop_ov)
-    hres = run(hcfg)
-    hopper = {"seed": 0, "backflip_rate": hres["eval/success_rate"], "return": hres["eval/return"],
-              "episodes": hcfg.train.num_episodes, "queries": hres["num_queries"],
-              "eval_rollouts": hcfg.eval.num_rollouts, "video": render_hopper(hcfg, run_dir, args.video)}
+    if pebble:
+        by_seed = {x["seed"]: x for x in seeds}
+        for r in pebble:
+            ref = by_seed.get(r["seed"])
+            r["normalized"] = ((r["pebble"] - ref["random"]) / (ref["oracle"] - ref["random"])) if ref else float("nan")
+        ref_seeds = [by_seed[r["seed"]] for r in pebble if r["seed"] in by_seed]
+        p_rand = statistics.mean(x["random"] for x in ref_seeds)
+        p_orc = statistics.mean(x["oracle"] for x in ref_seeds)
+        p_mean = statistics.mean(r["pebble"] for r in pebble)
+        itch["pebble"] = {"seeds": pebble, "mean": p_mean, "std": statistics.pstdev(r["pebble"] for r in pebble),
+                          "normalized": (p_mean - p_rand) / (p_orc - p_rand), "rollouts": args.pebble_rollouts,
+                          "unsup": args.pebble_unsup, "queries": pebble[0]["queries"]}
+    itch["env_steps"] = json.loads((args.runs / f"itch_seed{args.seeds[0]}" / "results.json").read_text())["env_steps"]
+
+    video_seed = max(hseeds, key=lambda h: h["backflip_rate"])["seed"]  # the seed that flipped most often
+    first = args.runs / f"hopper_seed{video_seed}"
+    hopper = {"seeds": hseeds, "backflip_rate": statistics.mean(h["backflip_rate"] for h in hseeds),
+              "return": statistics.mean(h["return"] for h in hseeds), "episodes": hcfg.train.num_episodes,
+              "queries": hseeds[0]["queries"], "eval_rollouts": hcfg.eval.num_rollouts,
+              "video": {**render_hopper(compose_cfg("hopper", video_seed, first, hop_ov), first, args.video),
+                        "seed": video_seed}}
     print(f"hopper: backflip_rate={hopper['backflip_rate']:.3f} video={hopper['video']}", flush=True)
 
     # ---- coverage ----------------------------------------------------------------------------
-    cov = {"itch": {"trajectories": cfg.exploration.num_trajectories, **coverage(cfg, cfg.exploration.num_trajectories, 0)},
-           "hopper": {"trajectories": hcfg.exploration.num_trajectories,
-                      **coverage(hcfg, hcfg.exploration.num_trajectories, 0)}}
+    itch0 = args.runs / f"itch_seed{args.seeds[0]}"
+    first = args.runs / f"hopper_seed{args.hopper_seeds[0]}"
+    cov = {"itch": {"trajectories": cfg.exploration.num_trajectories, "seed": args.seeds[0],
+                    **coverage(compose_cfg("itch", args.seeds[0], itch0, itch_ov), itch0)},
+           "hopper": {"trajectories": hcfg.exploration.num_trajectories, "seed": args.hopper_seeds[0],
+                      **coverage(compose_cfg("hopper", args.hopper_seeds[0], first, hop_ov), first)}}
     final = f"itch_normalized={itch['normalized']:.3f} hopper_backflip_rate={hopper['backflip_rate']:.3f}"
+
     note = ("The paper's budgets are the domain configs' defaults (`python benchmarks/state_domains.py "
             "--paper-budget`); this run used: " +
             (" ".join(itch_ov[2:]) + " (itch); " + " ".join(hop_ov[2:]) + " (hopper)." if not args.paper_budget
@@ -320,6 +489,8 @@ def main() -> None:
     args.out.parent.mkdir(parents=True, exist_ok=True)
     write_md(res, args.out)
     args.out.with_suffix(".json").write_text(json.dumps(res, indent=2, default=str))
+    if itch.get("pebble"):
+        print(f"itch_pebble_normalized={itch['pebble']['normalized']:.3f}")
     print(final)
 
 

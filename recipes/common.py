@@ -36,6 +36,29 @@ def start_run(cfg: DictConfig, recipe: str, generators: list[str]) -> tuple[dict
     return gens, run_dir, logger
 
 
+def set_aside(run_dir: Path, names: tuple[str, ...]) -> list[Path]:
+    """Renames the non-empty ``run_dir / name`` folders to ``name.old-<time>`` so that a run starts afresh.
+
+    Used when a recipe is told not to resume: the labels and checkpoints of the
+    earlier run in the same folder are kept, but no longer read.
+
+    Returns:
+        The new paths of the folders moved.
+    """
+    moved = []
+    stamp = time.strftime("%Y%m%d-%H%M%S")
+    for name in names:
+        src = run_dir / name
+        if not (src.is_dir() and any(src.iterdir())):
+            continue
+        dst, k = run_dir / f"{name}.old-{stamp}", 1
+        while dst.exists():
+            dst, k = run_dir / f"{name}.old-{stamp}-{k}", k + 1
+        os.replace(src, dst)
+        moved.append(dst)
+    return moved
+
+
 def write_json(path: Path, obj: Any) -> None:
     """Writes ``obj`` as JSON through a temporary file and ``os.replace``."""
     tmp = path.with_suffix(".tmp")

@@ -141,6 +141,8 @@ def validate_mop_rl(cfg: DictConfig) -> None:
     for p in ("reward.num_members", "reward.num_cells", "reward.depth", "reward.batch_size", "reward.epochs"):
         _int(cfg, p, 1)
     _choice(cfg, "reward.activation", ACTIVATIONS)
+    _require(isinstance(OmegaConf.select(cfg, "reward.normalize_inputs", default=False), bool),
+             f"reward.normalize_inputs must be a bool, got {OmegaConf.select(cfg, 'reward.normalize_inputs')!r}")
     _num(cfg, "reward.lr", 0.0, strict=True)
     _num(cfg, "reward.l2_penalty")
     _num(cfg, "reward.rnd.weight")

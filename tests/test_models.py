@@ -60,6 +60,14 @@ class TestNormalizer:
         norm.fit(torch.ones(10, 1))
         assert torch.isfinite(norm.normalize(torch.tensor([[2.0]]))).all()
 
+    def test_constant_std_leaves_constant_features_unscaled(self):
+        norm = Normalizer(2, constant_std=1.0)
+        norm.fit(torch.tensor([[0.0, 3.0], [0.2, 3.0], [0.4, 3.0]]))
+        torch.testing.assert_close(norm.std[1], torch.tensor(1.0))
+        torch.testing.assert_close(norm.normalize(torch.tensor([[0.2, 8.0]])), torch.tensor([[0.0, 5.0]]))
+        with pytest.raises(ValueError, match="constant_std"):
+            Normalizer(2, constant_std=0.0)
+
     def test_refuses_nan(self):
         x = torch.zeros(5, 2)
         x[2, 1] = float("inf")
@@ -322,6 +330,37 @@ class TestRewardEnsemble:
         assert loaded.members_key == ("a", "b") and loaded.frame_stack == 2
         obs, act = torch.randn(3, 4, 2), torch.randn(3, 4, 1)
         torch.testing.assert_close(loaded.members(obs, act), reward.members(obs, act))
+
+    def test_input_normalizer_is_applied_saved_and_checked(self, tmp_path):
+        torch.manual_seed(0)
+        reward = RewardEnsemble(2, action_dim=1, num_cells=8, depth=1)
+        obs, act = torch.randn(50, 2) * 0.01 + 3.0, torch.rand(50, 1) * 2 - 1
+        before = reward.members(obs, act)
+        reward.fit_input_normalizer(obs, act)
+        # the net now sees z-scores: the output equals the identity-normalised net on z-scored inputs
+        z = reward.input_normalizer.normalize(torch.cat([obs, act], -1))
+        identity = RewardEnsemble(2, action_dim=1, num_cells=8, depth=1)
+        identity.net.load_state_dict(reward.net.state_dict())
+        torch.testing.assert_close(reward.members(obs, act), identity.members(z[:, :2], z[:, 2:]))
+        assert not torch.allclose(reward.members(obs, act), before)
+        reward.save(tmp_path / "r.pt")
+        torch.testing.assert_close(RewardEnsemble.load(tmp_path / "r.pt").members(obs, act), reward.members(obs, act))
+        with pytest.raises(ValueError, match="'action'"):
+            reward.fit_input_normalizer(obs)
+        with pytest.raises(ValueError, match="batch shape"):
+            reward.fit_input_normalizer(obs, act[:10])
+        with pytest.raises(ValueError, match="NaN"):
+            reward.fit_input_normalizer(obs, torch.full_like(act, float("nan")))
+
+    def test_state_dict_without_input_normalizer_loads_as_identity(self):
+        reward = RewardEnsemble(2, num_cells=8, depth=1)
+        old = {k: v for k, v in reward.state_dict().items() if not k.startswith("input_normalizer.")}
+        loaded = RewardEnsemble(2, num_cells=8, depth=1)
+        loaded.input_normalizer.fit(torch.randn(10, 2) * 5)
+        loaded.load_state_dict(old)  # an older checkpoint: strict load still succeeds
+        assert not bool(loaded.input_normalizer.fitted)
+        x = torch.randn(4, 2)
+        torch.testing.assert_close(loaded.members(x), reward.members(x))
 
 
 # ----------------------------------------------------------------------- RND

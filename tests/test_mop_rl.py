@@ -65,6 +65,21 @@ class _ZeroRewardMaze(MazeEnv):
         return out
 
 
+def test_resume_false_starts_afresh_and_keeps_the_old_labels_aside(tmp_path):
+    first = _run(_cfg(tmp_path, "resume=false"))
+    old_chunks = {p.name: p.read_bytes() for p in (tmp_path / "preferences").glob("chunk-*.pt")}
+    assert old_chunks
+    second = _run(_cfg(tmp_path, "resume=false"))
+    # the second run asked its own 5 queries (it did not count the first run's labels against its budget) ...
+    assert second["num_queries"] == 5 and len(list((tmp_path / "preferences").glob("chunk-*.pt"))) == len(old_chunks)
+    # ... and, being seeded the same and reading nothing of the first, ended where the first did
+    assert second["eval/success_rate"] == first["eval/success_rate"]
+    assert second["eval/return"] == pytest.approx(first["eval/return"])
+    aside = [p for p in tmp_path.iterdir() if p.name.startswith("preferences.old-")]
+    assert len(aside) == 1 and {p.name: p.read_bytes() for p in aside[0].glob("chunk-*.pt")} == old_chunks
+    assert any(p.name.startswith("checkpoints.old-") for p in tmp_path.iterdir())
+
+
 def _learned_state(run_dir):
     from moprl.algorithms.checkpoint import CheckpointDir
 

@@ -4,6 +4,9 @@ from __future__ import annotations
 
 import json
 import math
+import os
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -252,6 +255,19 @@ def test_smoke_run_writes_results_with_env_steps(tmp_path):
         assert field in saved
     assert (tmp_path / "learning_curve.png").stat().st_size > 1000
     assert len(list((tmp_path / "preferences").glob("chunk-*.pt"))) == 2
+
+
+def test_runs_on_the_itch_task_from_the_command_line(tmp_path):
+    # the itch domain file overrides the MoP-RL explorer group: PEBBLE's config must compose with it
+    cmd = [sys.executable, "-m", "recipes.pebble", "domain=itch", *TINY, f"run_dir={tmp_path}"]
+    out = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=300,
+                         env=dict(os.environ, PYTHONPATH=str(ROOT), WANDB_MODE="offline"))
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert out.stdout.strip().splitlines()[-1].startswith("return=")  # no success rule on this task
+    res = json.loads((tmp_path / "results.json").read_text())
+    assert res["eval/success_rate"] is None and isinstance(res["eval/return"], float)
+    assert res["config"]["domain"]["name"] == "itch" and res["num_queries"] == 5
+    assert (tmp_path / "learning_curve.png").exists() and not (tmp_path / "eval_trajectories.png").exists()
 
 
 def test_bpref_presets_restore_bprefs_own_settings():

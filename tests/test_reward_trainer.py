@@ -128,3 +128,31 @@ def test_argument_validation():
         RewardTrainer(reward, batch_size=0)
     with pytest.raises(ValueError, match="reward_model"):
         RewardTrainer(torch.nn.Linear(1, 1))
+
+
+def _mixed_scale_pairs(n: int, seed: int) -> TensorDict:
+    """Pairs over (offset in centimetres, an irrelevant newton-scale feature); the reward is -|offset|."""
+    g = torch.Generator().manual_seed(seed)
+    d = (torch.rand(n, 2, 5, 1, generator=g) * 2 - 1) * 0.05 + 0.02
+    f = torch.rand(n, 2, 5, 1, generator=g) * 10
+    ret = -d.abs().sum((-1, -2))
+    return TensorDict(
+        {keys.OBS: torch.cat([d, f], -1), keys.PREF_LABEL: (ret[:, 0] > ret[:, 1]).float(),
+         keys.PREF_MASK: torch.ones(n, dtype=torch.bool)},
+        [n],
+    )
+
+
+def test_input_normalizer_makes_mixed_scale_features_learnable():
+    # the itch task's state: tip offsets of a few cm beside a contact force in newtons
+    accuracy = {}
+    for norm in (False, True):
+        torch.manual_seed(0)
+        reward = RewardEnsemble(2, num_cells=32, depth=2)
+        train = _mixed_scale_pairs(60, 0)
+        if norm:
+            reward.fit_input_normalizer(train.get(keys.OBS).reshape(-1, 2))
+        trainer = RewardTrainer(reward, lr=1e-3, batch_size=10, epochs=30, generator=torch.Generator().manual_seed(0))
+        trainer.train(train)
+        accuracy[norm] = trainer.evaluate(_mixed_scale_pairs(300, 100))["eval/accuracy"]
+    assert accuracy[True] > 0.8 and accuracy[True] > accuracy[False] + 0.15

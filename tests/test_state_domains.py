@@ -113,13 +113,20 @@ def test_itch_recipe_smoke_run(tmp_path):
     assert res["eval/success_rate"] is None and isinstance(res["eval/return"], float)
     assert res["env_steps_exploration"] == 3 * 6 and res["env_steps_training"] == 2 * 6
     saved = json.loads((tmp_path / "results.json").read_text())
-    assert saved["config"]["exploration"]["method"] == "rnd_sac" and saved["config"]["reward"]["use_action"]
+    assert saved["config"]["exploration"]["method"] == "rnd_sac" and not saved["config"]["reward"]["use_action"]
     assert (tmp_path / "learning_curve.png").stat().st_size > 1000
     # the labels were judged by the itch ground truth of the imagined states *and* actions
     pairs = F.make_dataset(tmp_path, 4).as_tensordict()
     assert len(pairs) == 3 and pairs.get(keys.ACTION).shape == (3, 2, 4, 3)
     true = itch_reward(pairs.get(keys.OBS), pairs.get(keys.ACTION)).sum(-1)
     assert torch.allclose(pairs.get(keys.TRUE_RETURN).float(), true.float(), atol=1e-4)
+    # the itch config z-scores the reward inputs with the exploration data's statistics (saved with the reward)
+    from moprl.algorithms.checkpoint import CheckpointDir
+
+    state, _ = CheckpointDir(tmp_path / "checkpoints").load_latest()
+    sd = state["reward_model"]
+    assert bool(sd["input_normalizer.fitted"]) and sd["input_normalizer.std"].shape == (4,)  # state-only reward
+    assert sd["input_normalizer.std"][3] == 1.0  # the force never varied without contact: left unscaled
 
 
 @pytest.mark.slow
@@ -145,3 +152,5 @@ def test_hopper_recipe_in_process_and_config_checks(tmp_path):
         F.validate_mop_rl(_cfg("itch", tmp_path, "demos=scripted"))
     with pytest.raises(F.ConfigError, match="exploration.bonus_scale"):
         F.validate_mop_rl(_cfg("itch", tmp_path, "exploration.bonus_scale=0"))
+    with pytest.raises(F.ConfigError, match="reward.normalize_inputs"):
+        F.validate_mop_rl(_cfg("itch", tmp_path, "reward.normalize_inputs=3"))

@@ -155,11 +155,16 @@ class Normalizer(nn.Module):
     ``normalize(x) = (x - mean) / std`` and ``denormalize`` inverts it. Before
     :meth:`fit` is called the statistics are the identity (mean 0, std 1).
     Stds below ``min_std`` are raised to it, so constant features do not blow
-    up.
+    up; with ``constant_std`` set they are set to that value instead.
 
     Args:
         dim: the number of features (the size of the last dimension).
         min_std: the smallest std used.
+        constant_std: the std given to features whose fitted std is below
+            ``min_std`` (``None``: ``min_std`` itself). ``1.0`` leaves a
+            feature that never varied in the fit data unscaled, so a later
+            input that does vary (a contact force first seen online) stays at
+            its own scale instead of being divided by ``min_std``.
 
     Examples:
         >>> import torch
@@ -169,20 +174,27 @@ class Normalizer(nn.Module):
         >>> norm.fit(torch.randn(100, 3) * 5 + 1)
         >>> bool(norm.fitted), norm.mean.shape
         (True, torch.Size([3]))
+        >>> norm = Normalizer(2, constant_std=1.0)
+        >>> norm.fit(torch.tensor([[0.0, 5.0], [2.0, 5.0]]))
+        >>> norm.std
+        tensor([1., 1.])
     """
 
     mean: torch.Tensor
     std: torch.Tensor
     fitted: torch.Tensor
 
-    def __init__(self, dim: int, min_std: float = 1e-6) -> None:
+    def __init__(self, dim: int, min_std: float = 1e-6, constant_std: float | None = None) -> None:
         super().__init__()
         if not isinstance(dim, int) or dim < 1:
             raise ValueError(f"dim must be a positive int, got {dim!r}")
         if min_std <= 0:
             raise ValueError(f"min_std must be > 0, got {min_std}")
+        if constant_std is not None and not constant_std > 0:
+            raise ValueError(f"constant_std must be > 0 or None, got {constant_std}")
         self.dim = dim
         self.min_std = float(min_std)
+        self.constant_std = None if constant_std is None else float(constant_std)
         self.register_buffer("mean", torch.zeros(dim))
         self.register_buffer("std", torch.ones(dim))
         self.register_buffer("fitted", torch.tensor(False))
@@ -201,7 +213,11 @@ class Normalizer(nn.Module):
         check_finite_rows(x=flat)
         self.mean.copy_(flat.mean(0).to(self.mean.dtype))
         std = flat.std(0, unbiased=False) if flat.shape[0] > 1 else torch.ones_like(flat[0])
-        self.std.copy_(std.clamp_min(self.min_std).to(self.std.dtype))
+        if self.constant_std is None:
+            std = std.clamp_min(self.min_std)
+        else:
+            std = torch.where(std < self.min_std, torch.full_like(std, self.constant_std), std)
+        self.std.copy_(std.to(self.std.dtype))
         self.fitted.fill_(True)
 
     def normalize(self, x: torch.Tensor) -> torch.Tensor:

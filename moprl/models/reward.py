@@ -12,6 +12,12 @@ arguments:
   dim of a tensordict), so with ``frame_stack > 1`` inputs must carry a time
   dim: ``[..., T, obs_dim]``. With ``frame_stack=1`` any batch shape works.
 
+Inputs can be z-scored per feature (:meth:`RewardEnsemble.fit_input_normalizer`,
+from the exploration data, say), which matters when the features are on very
+different scales: the itch task's offsets are centimetres and its force is
+newtons. Until fitted the normaliser is the identity. Its statistics are
+buffers, so they travel in ``state_dict()`` and checkpoints.
+
 Per the key convention, in an imagined trajectory ``OBS[t]`` is the state
 reached after ``ACTION[t]`` and the reward of step ``t`` is
 ``r(OBS[t], ACTION[t])``.
@@ -45,7 +51,7 @@ from moprl.models.dynamics import (
     read_model_checkpoint,
     save_model_checkpoint,
 )
-from moprl.models.normalizer import check_features
+from moprl.models.normalizer import Normalizer, check_features
 
 __all__ = ["RewardEnsemble", "stack_frames"]
 
@@ -110,6 +116,9 @@ class RewardEnsemble(TensorDictModuleBase):
         (torch.Size([5, 2, 30, 1]), torch.Size([5, 2, 30, 3]))
         >>> reward.trajectory_returns(td).shape  # pairs [B, 2, H] -> [B, 2, E]
         torch.Size([5, 2, 3])
+        >>> reward.fit_input_normalizer(torch.randn(100, 2) * 0.05, torch.rand(100, 2) * 2 - 1)
+        >>> bool(reward.input_normalizer.fitted)
+        True
     """
 
     def __init__(
@@ -156,6 +165,8 @@ class RewardEnsemble(TensorDictModuleBase):
         self.in_keys = [obs_key] if action_dim is None else [obs_key, action_key]
         self.out_keys = [out_key, members_key]
         step_dim = obs_dim + (action_dim or 0)
+        # per-step features, before frame stacking; constant features are left unscaled
+        self.input_normalizer = Normalizer(step_dim, constant_std=1.0)
         self.net = MLPEnsemble(
             step_dim * frame_stack,
             1,
@@ -170,21 +181,52 @@ class RewardEnsemble(TensorDictModuleBase):
         """Whether the reward reads the action."""
         return self.action_dim is not None
 
+    def _step_features(self, obs: torch.Tensor, action: torch.Tensor | None, min_batch_dims: int = 0) -> torch.Tensor:
+        """One step's input features ``[..., obs_dim (+ action_dim)]``, checked."""
+        check_features(obs, self.obs_key, self.obs_dim, min_batch_dims=min_batch_dims)
+        if self.action_dim is None:
+            return obs
+        if action is None:
+            raise ValueError(f"this RewardEnsemble reads the action: {self.action_key!r} is missing")
+        check_features(action, self.action_key, self.action_dim)
+        if action.shape[:-1] != obs.shape[:-1]:
+            raise ValueError(
+                f"{self.action_key!r} batch shape {tuple(action.shape[:-1])} differs from "
+                f"{self.obs_key!r} batch shape {tuple(obs.shape[:-1])}"
+            )
+        return torch.cat([obs, action.to(obs.dtype)], -1)
+
     def _inputs(self, obs: torch.Tensor, action: torch.Tensor | None) -> torch.Tensor:
-        check_features(obs, self.obs_key, self.obs_dim, min_batch_dims=1 if self.frame_stack > 1 else 0)
-        if self.action_dim is not None:
-            if action is None:
-                raise ValueError(f"this RewardEnsemble reads the action: {self.action_key!r} is missing")
-            check_features(action, self.action_key, self.action_dim)
-            if action.shape[:-1] != obs.shape[:-1]:
-                raise ValueError(
-                    f"{self.action_key!r} batch shape {tuple(action.shape[:-1])} differs from "
-                    f"{self.obs_key!r} batch shape {tuple(obs.shape[:-1])}"
-                )
-            x = torch.cat([obs, action.to(obs.dtype)], -1)
-        else:
-            x = obs
-        return stack_frames(x, self.frame_stack)
+        x = self._step_features(obs, action, min_batch_dims=1 if self.frame_stack > 1 else 0)
+        return stack_frames(self.input_normalizer.normalize(x), self.frame_stack)
+
+    @torch.no_grad()
+    def fit_input_normalizer(self, obs: torch.Tensor, action: torch.Tensor | None = None) -> None:
+        """Fit the per-feature z-score of the inputs to data (all leading dims pooled).
+
+        Features that do not vary in the data keep std 1 (only their mean is
+        removed). Fit once, before training: refitting later changes what the
+        trained weights see.
+
+        Args:
+            obs: ``[..., obs_dim]`` states, as the reward reads them (for
+                transitions, the state reached after the action).
+            action: ``[..., action_dim]``, required when the reward reads actions.
+
+        Raises:
+            ValueError: on a missing action, mismatched shapes or non-finite data.
+        """
+        self.input_normalizer.fit(self._step_features(obs, action).float())
+
+    def _load_from_state_dict(self, state_dict, prefix, local_metadata, strict, missing_keys, unexpected_keys,
+                              error_msgs) -> None:
+        # checkpoints written before the input normaliser existed load with the identity statistics
+        norm = prefix + "input_normalizer."
+        if not any(k.startswith(norm) for k in state_dict) and any(k.startswith(prefix + "net.") for k in state_dict):
+            for name, buf in self.input_normalizer.named_buffers():
+                state_dict[norm + name] = torch.zeros_like(buf) if name != "std" else torch.ones_like(buf)
+        super()._load_from_state_dict(state_dict, prefix, local_metadata, strict, missing_keys, unexpected_keys,
+                                      error_msgs)
 
     def members(self, obs: torch.Tensor, action: torch.Tensor | None = None) -> torch.Tensor:
         """Per-member per-step rewards ``[..., E]`` (the planner's hot path).

@@ -1,6 +1,9 @@
 # PEBBLE baseline (Lee et al. 2021; rll-research/BPref). Run: python -m recipes.pebble [overrides]
 # Shares the domain, labeler and logger groups with mop_rl.yaml: the same task and the same labeler.
 defaults:
+  # unused by PEBBLE (it explores by state entropy): listed, before the domain, so that a domain
+  # file that picks the MoP-RL explorer (domain/itch.yaml: `override /exploration`) composes here too
+  - exploration: random
   - domain: maze_lowdim
   - sac: default
   - pebble_reward@reward: default

@@ -6,7 +6,9 @@ Usage::
     python -m recipes.mop_rl seed=1 train.num_episodes=30 logger=csv
     python -m recipes.mop_rl -m seed=0,1,2            # a local hydra multirun
 
-Rerunning with the same ``run_dir`` resumes from its last checkpoint. The run
+Rerunning with the same ``run_dir`` resumes from its last checkpoint. With
+``resume=false`` the run starts afresh: the folder's earlier ``preferences/``
+and ``checkpoints/`` are renamed to ``*.old-<time>`` (kept, not read). The run
 writes ``results.json`` and PNG plots into ``run_dir`` and prints the final
 success rate.
 """
@@ -33,7 +35,7 @@ from moprl.pretrain.exploration import collect_random
 from recipes import factories as F
 from recipes import plots
 from recipes import state_domains as SD
-from recipes.common import cli, finish_logger, start_run, write_json
+from recipes.common import cli, finish_logger, set_aside, start_run, write_json
 
 
 def _bar(enabled: bool, **kw):
@@ -53,6 +55,7 @@ def explore_and_fit_dynamics(cfg: DictConfig, run_dir: Path, make_env, transitio
     scratch = run_dir / ".tmp-exploration-memmap"
     shutil.rmtree(scratch, ignore_errors=True)
     collect = collect_random if cfg.exploration.method == "random" else SD.make_explorer(cfg)
+    t_explore = time.perf_counter()
     with _bar(cfg.progress, total=n, desc=f"explore ({cfg.exploration.method})", unit="traj") as bar:
         buffer, env_steps = collect(
             make_env(seed=cfg.seed + 1_000_000),
@@ -62,6 +65,7 @@ def explore_and_fit_dynamics(cfg: DictConfig, run_dir: Path, make_env, transitio
             seed=cfg.seed,
             progress=lambda done, _steps: bar.update(done - bar.n),
         )
+    t_explore = time.perf_counter() - t_explore
     transitions.extend(buffer[: len(buffer)].clone())
     del buffer
     shutil.rmtree(scratch, ignore_errors=True)
@@ -81,6 +85,7 @@ def explore_and_fit_dynamics(cfg: DictConfig, run_dir: Path, make_env, transitio
         metrics = trainer.train(transitions)
     metrics["time/dynamics_fit_s"] = time.perf_counter() - t0
     metrics["budget/exploration_env_steps"] = env_steps
+    metrics["time/exploration_s"] = t_explore
     F.log_metrics(logger, {f"dynamics/{k}" if "/" not in k else k: v for k, v in metrics.items()}, 0)
     dynamics.save(dyn_path)
     write_json(meta_path, {"env_steps": env_steps, "metrics": {k: float(v) for k, v in metrics.items()}})
@@ -126,6 +131,8 @@ def run(cfg: DictConfig) -> dict[str, Any]:
     """Runs the recipe on a composed config; returns the final results dict."""
     F.validate_mop_rl(cfg)
     gens, run_dir, logger = start_run(cfg, "mop_rl", ["dynamics", "reward", "planner", "query", "labeler", "t_keep"])
+    if not cfg.resume:  # a fresh run: an earlier run's labels and checkpoints in this folder are kept aside, unread
+        set_aside(run_dir, ("preferences", "checkpoints"))
     t_start = time.perf_counter()
 
     make_env = F.make_env_fn(cfg)
@@ -141,6 +148,9 @@ def run(cfg: DictConfig) -> dict[str, Any]:
 
     probe_env = make_env(seed=cfg.seed)
     reward = F.make_reward(cfg)
+    if OmegaConf.select(cfg, "reward.normalize_inputs", default=False):  # z-score from the exploration data
+        data = transitions[: len(transitions)]
+        reward.fit_input_normalizer(data.get(keys.NEXT_OBS), data.get(keys.ACTION) if reward.uses_action else None)
     rnd = F.make_rnd(cfg)
     model_env = F.make_model_env(cfg, dynamics, reward, rnd, probe_env.action_spec_unbatched)
     probe_env.close()

@@ -16,7 +16,6 @@ success rate. There is no resume: a rerun starts over.
 from __future__ import annotations
 
 import math
-import os
 import sys
 import time
 from typing import Any
@@ -30,7 +29,8 @@ from moprl.preferences.dataset import PreferenceDataset
 from moprl.preferences.trainer import RewardTrainer
 from recipes import factories as F
 from recipes import plots
-from recipes.common import cli, finish_logger, start_run, write_json
+from recipes import state_domains as SD
+from recipes.common import cli, finish_logger, set_aside, start_run, write_json
 
 STRATEGIES = ("disagreement", "entropy", "uniform")
 
@@ -159,8 +159,7 @@ def run(cfg: DictConfig, pebble_cls: type[PEBBLE] = PEBBLE) -> dict[str, Any]:
     trainer = RewardTrainer(reward, lr=cfg.reward.lr, batch_size=cfg.reward.batch_size, epochs=1,
                             generator=gens["reward"])
     prefs_dir = run_dir / "preferences"
-    if prefs_dir.exists() and any(prefs_dir.iterdir()):  # no resume: keep old labels aside, start a fresh set
-        os.replace(prefs_dir, run_dir / f"preferences.old-{time.strftime('%Y%m%d-%H%M%S')}")
+    set_aside(run_dir, ("preferences",))  # no resume: keep old labels aside, start a fresh set
     algo = pebble_cls(
         make_env,
         agent,
@@ -241,11 +240,12 @@ def run(cfg: DictConfig, pebble_cls: type[PEBBLE] = PEBBLE) -> dict[str, Any]:
     if not history or history[-1]["episode"] != algo.train_episodes:
         evaluate()
     if cfg.plots:
-        plots.plot_eval_trajectories(algo.last_eval_rollout, run_dir / "eval_trajectories.png")
-        plots.plot_learning_curve(history, run_dir / "learning_curve.png")
+        plots.plot_learning_curve(history, run_dir / "learning_curve.png", key=SD.learning_curve_key(cfg))
         pairs = algo.dataset.as_tensordict() if algo.dataset is not None else None
-        if pairs is not None and len(pairs):
-            plots.plot_query_pairs(pairs[-min(6, len(pairs)):], run_dir / "query_pairs.png")
+        if SD.is_maze(cfg):  # the trajectory plots draw the maze
+            plots.plot_eval_trajectories(algo.last_eval_rollout, run_dir / "eval_trajectories.png")
+            if pairs is not None and len(pairs):
+                plots.plot_query_pairs(pairs[-min(6, len(pairs)):], run_dir / "query_pairs.png")
     res = write_results()
     algo.close()
     finish_logger(logger, cfg)
@@ -254,7 +254,8 @@ def run(cfg: DictConfig, pebble_cls: type[PEBBLE] = PEBBLE) -> dict[str, Any]:
 
 @hydra.main(version_base="1.3", config_path="../conf", config_name="pebble")
 def main(cfg: DictConfig) -> float | None:
-    return cli(run, cfg, " (unsup {env_steps_unsup} + train {env_steps_training})")
+    # a domain without a success rule (itch) leads the final line with the return
+    return cli(run, cfg, " (unsup {env_steps_unsup} + train {env_steps_training})", metric=SD.learning_curve_key(cfg))
 
 
 if __name__ == "__main__":

@@ -28,6 +28,7 @@ dynamics:                   # authors: lr 5e-4, 100 epochs, batch 32
 
 reward:
   use_action: true          # authors: 3 x MLP, state + action
+  normalize_inputs: false   # measured: z-scoring lowered the backflip rate (docs/results/itch_hopper.md)
   rnd:
     weight: 0.1
 

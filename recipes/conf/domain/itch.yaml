@@ -28,7 +28,12 @@ dynamics:                   # authors: lr 2e-3, 50 epochs, batch 64
   batch_size: 64
 
 reward:
-  use_action: true          # authors: 3 x MLP, state + action
+  # The authors' reward reads state + action. Ours reads the state only: from the CEM candidates,
+  # whose early-iteration action sequences are both large and bad, a state + action reward learned
+  # an action penalty ~100x the true 0.01|a| and the planner stopped short of the itch
+  # (docs/results/itch_hopper.md). `reward.use_action=true` restores the authors' input.
+  use_action: false
+  normalize_inputs: true    # z-scored inputs: offsets in cm beside a force in N (ours)
   rnd:
     weight: 0.0             # authors: no RND bonus in planning on this domain
 

@@ -5,6 +5,7 @@ num_cells: 256
 depth: 2
 activation: selu
 use_action: false
+normalize_inputs: false  # z-score the reward inputs with the exploration data's statistics
 lr: 2.0e-4
 batch_size: 10
 epochs: 50

@@ -43,14 +43,14 @@ planner:                    # authors: 5 / 200 / 20, horizon = the whole remaini
   population: 200
   elites: 20
 
-query:
-  pool_size: 10             # authors: 10 candidate pairs, 10 queries per episode
+query:                      # authors: 10 candidate pairs, 10 queries per episode. Ours: 45 pairs, so that
+  pool_size: 45             # the information gain picks; with m_keep 10 it lifted 8 seeds from 0.308 to 0.442
 
 train:
   num_episodes: 8           # the paper's table: 8 training rollouts, 80 queries
   queries_per_episode: 10
   max_queries: 80
-  m_keep: 5
+  m_keep: 10                # authors: 5 (see query.pool_size)
 
 eval:
   every: 8

@@ -127,8 +127,7 @@ def run_exploration_data(cfg, run_dir: Path):
     """The RND-SAC data a finished run explored with (its saved ``exploration_buffer``) and its time (s)."""
     from recipes import factories as F
 
-    n, T = cfg.exploration.num_trajectories, cfg.domain.episode_length
-    buffer = F.make_transitions_buffer((n + cfg.train.num_episodes * cfg.collector.num_workers) * T)
+    buffer = F.make_transitions_buffer(F.transitions_capacity(cfg))
     buffer.loads(run_dir / "exploration_buffer")
     meta = json.loads((run_dir / "exploration.json").read_text())
     return buffer[: len(buffer)], meta["metrics"].get("time/exploration_s")
@@ -201,17 +200,6 @@ def render_hopper(cfg, run_dir: Path, path: Path) -> dict:
     return {"video": str(shown), "rotations": best[0], "eval_seed_offset": best[2]}
 
 
-def itch_ov_value(overrides: list[str], key: str) -> str:
-    """The value of ``key`` in the itch overrides (the last one wins), else the domain config's."""
-    for ov in reversed(overrides):
-        if ov.startswith(key + "="):
-            return ov.split("=", 1)[1]
-    with initialize_config_dir(config_dir=CONF, version_base="1.3"):
-        from omegaconf import OmegaConf
-
-        return str(OmegaConf.select(compose("mop_rl", overrides=["domain=itch"]), key))
-
-
 def read_cached(run_dir: Path, cfg) -> dict | None:
     """The saved outcome of a finished run of the same config (``run_dir`` aside), or ``None``."""
     from omegaconf import OmegaConf
@@ -219,11 +207,11 @@ def read_cached(run_dir: Path, cfg) -> dict | None:
     path = run_dir / "benchmark_result.json"
     if not path.exists():
         return None
-    saved = json.loads(path.read_text()).get("config") or {}
-    now = OmegaConf.to_container(cfg, resolve=True)
-    for c in (saved, now):  # the same run, moved or linked into another --runs folder, still counts
+    saved = json.loads(path.read_text())
+    then, now = saved.get("config") or {}, OmegaConf.to_container(cfg, resolve=True)
+    for c in (then, now):  # the same run, moved or linked into another --runs folder, still counts
         c.pop("run_dir", None)
-    return json.loads(path.read_text())["result"] if saved == now else None
+    return saved["result"] if then == now else None
 
 
 def cached_run(run_dir: Path, cfg, reuse: bool, compute) -> dict:
@@ -401,7 +389,8 @@ def main() -> None:
               f"oracle={r['oracle']:.2f} normalized={r['normalized']:.3f}", flush=True)
 
     # ---- PEBBLE on itch, per seed: the same eval starts, episode length and label budget --------
-    pebble_ov = [f"domain.env.horizon={itch_ov_value(itch_ov, 'domain.env.horizon')}",
+    itch_horizon = compose_cfg("itch", 0, args.runs / "itch_seed0", itch_ov).domain.env.horizon
+    pebble_ov = [f"domain.env.horizon={itch_horizon}",
                  f"train.num_episodes={args.pebble_rollouts}", f"unsup.num_episodes={args.pebble_unsup}",
                  f"feedback.max_queries={args.itch_queries}", f"feedback.feed_every={max(1, args.pebble_rollouts // 10)}",
                  f"eval.episodes=[{args.pebble_rollouts}]", f"eval.num_rollouts={args.eval_rollouts}"]

@@ -72,6 +72,11 @@ def _int(cfg: DictConfig, path: str, minimum: int = 0) -> None:
     _require(v >= minimum, f"{path} must be >= {minimum}, got {v}")
 
 
+def _bool(cfg: DictConfig, path: str, default: bool | None = None) -> None:
+    v = OmegaConf.select(cfg, path, default=default)
+    _require(isinstance(v, bool), f"{path} must be a bool, got {v!r}")
+
+
 def _num(cfg: DictConfig, path: str, minimum: float | None = 0.0, strict: bool = False) -> None:
     v = OmegaConf.select(cfg, path)
     _require(isinstance(v, (int, float)) and not isinstance(v, bool), f"{path} must be a number, got {v!r}")
@@ -123,8 +128,7 @@ def validate_mop_rl(cfg: DictConfig) -> None:
         _num(cfg, "demos.noise_std")
         _num(cfg, "demos.gain", 0.0, strict=True)
         _int(cfg, "demos.rollouts_per_level", 1)
-        _require(isinstance(OmegaConf.select(cfg, "demos.in_refit", default=False), bool),
-                 f"demos.in_refit must be a bool, got {OmegaConf.select(cfg, 'demos.in_refit')!r}")
+        _bool(cfg, "demos.in_refit", default=False)
         levels = list(cfg.demos.noise_levels)
         _require(len(levels) >= 2 and all(0.0 <= float(e) <= 1.0 for e in levels),
                  f"demos.noise_levels must be >= 2 values in [0, 1], got {levels}")
@@ -141,8 +145,7 @@ def validate_mop_rl(cfg: DictConfig) -> None:
     for p in ("reward.num_members", "reward.num_cells", "reward.depth", "reward.batch_size", "reward.epochs"):
         _int(cfg, p, 1)
     _choice(cfg, "reward.activation", ACTIVATIONS)
-    _require(isinstance(OmegaConf.select(cfg, "reward.normalize_inputs", default=False), bool),
-             f"reward.normalize_inputs must be a bool, got {OmegaConf.select(cfg, 'reward.normalize_inputs')!r}")
+    _bool(cfg, "reward.normalize_inputs", default=False)
     _num(cfg, "reward.lr", 0.0, strict=True)
     _num(cfg, "reward.l2_penalty")
     _num(cfg, "reward.rnd.weight")
@@ -162,8 +165,7 @@ def validate_mop_rl(cfg: DictConfig) -> None:
     _int(cfg, "train.max_queries", 0)
     _int(cfg, "train.m_keep", 1)
     _int(cfg, "train.reward_update_every", 1)
-    _require(isinstance(OmegaConf.select(cfg, "train.retrain_on_same_labels"), bool),
-             f"train.retrain_on_same_labels must be a bool, got {OmegaConf.select(cfg, 'train.retrain_on_same_labels')!r}")
+    _bool(cfg, "train.retrain_on_same_labels")
     _int(cfg, "train.rnd_update_every", 1)
     _int(cfg, "train.rnd_update_steps", 0)
     _int(cfg, "eval.every", 1)
@@ -178,8 +180,7 @@ def validate_collector(cfg: DictConfig) -> None:
     """Checks the ``collector`` group (backend, workers, Ray and torch.distributed options)."""
     _choice(cfg, "collector.backend", {"single", "multiprocess", "distributed", "ray"})
     _int(cfg, "collector.num_workers", 1)
-    _require(isinstance(OmegaConf.select(cfg, "collector.sync"), bool),
-             f"collector.sync must be a bool, got {OmegaConf.select(cfg, 'collector.sync')!r}")
+    _bool(cfg, "collector.sync")
     backend = cfg.collector.backend
     if backend == "single":
         _require(cfg.collector.num_workers == 1,
@@ -223,6 +224,11 @@ def make_success_fn(cfg: DictConfig) -> Callable:
 
 
 # ------------------------------------------------------------------- buffers
+def transitions_capacity(cfg: DictConfig) -> int:
+    """Rows of the MoP-RL transitions buffer: the exploration data plus every training episode of every worker."""
+    return (cfg.exploration.num_trajectories + cfg.train.num_episodes * cfg.collector.num_workers) * cfg.domain.episode_length
+
+
 def make_transitions_buffer(capacity: int, scratch_dir: str | os.PathLike | None = None) -> TensorDictReplayBuffer:
     """A memmap-backed buffer of real transitions."""
     storage = LazyMemmapStorage(capacity, scratch_dir=scratch_dir) if scratch_dir else LazyMemmapStorage(capacity)

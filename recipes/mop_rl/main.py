@@ -138,8 +138,7 @@ def run(cfg: DictConfig) -> dict[str, Any]:
     make_env = F.make_env_fn(cfg)
     T = cfg.domain.episode_length
     workers = cfg.collector.num_workers  # each training "episode" is a batch of one episode per worker
-    capacity = (cfg.exploration.num_trajectories + cfg.train.num_episodes * workers) * T
-    transitions = F.make_transitions_buffer(capacity)
+    transitions = F.make_transitions_buffer(F.transitions_capacity(cfg))
     candidates = F.make_candidates_buffer(
         max(1, cfg.train.num_episodes) * workers * cfg.train.m_keep * cfg.planner.iterations
     )

@@ -124,7 +124,7 @@ def main() -> None:
 
     success = {str(c): [] for c in args.checkpoints}
     env_steps: dict[str, int] = {}
-    for seed, res in zip(args.seeds, per_seed):
+    for seed, res in zip(args.seeds, per_seed, strict=True):
         hist = {h["episode"]: h for h in res["history"]}
         for c in args.checkpoints:
             if c in hist:

@@ -125,10 +125,11 @@ def references(cfg, run_dir: Path) -> dict[str, float]:
 
 def run_exploration_data(cfg, run_dir: Path):
     """The RND-SAC data a finished run explored with (its saved ``exploration_buffer``) and its time (s)."""
+    from moprl.algorithms.checkpoint import load_replay_buffer
     from recipes import factories as F
 
     buffer = F.make_transitions_buffer(F.transitions_capacity(cfg))
-    buffer.loads(run_dir / "exploration_buffer")
+    load_replay_buffer(run_dir / "exploration_buffer", buffer)
     meta = json.loads((run_dir / "exploration.json").read_text())
     return buffer[: len(buffer)], meta["metrics"].get("time/exploration_s")
 
@@ -200,6 +201,11 @@ def render_hopper(cfg, run_dir: Path, path: Path) -> dict:
     return {"video": str(shown), "rotations": best[0], "eval_seed_offset": best[2]}
 
 
+#: Config keys added after runs were saved, with the value that reproduces what those runs did.
+#: A saved config without the key is read as having this value.
+ADDED_KEYS = {("train", "keep_steps"): 1}
+
+
 def read_cached(run_dir: Path, cfg) -> dict | None:
     """The saved outcome of a finished run of the same config (``run_dir`` aside), or ``None``."""
     from omegaconf import OmegaConf
@@ -211,6 +217,9 @@ def read_cached(run_dir: Path, cfg) -> dict | None:
     then, now = saved.get("config") or {}, OmegaConf.to_container(cfg, resolve=True)
     for c in (then, now):  # the same run, moved or linked into another --runs folder, still counts
         c.pop("run_dir", None)
+    for (group, key), value in ADDED_KEYS.items():
+        if isinstance(then.get(group), dict):
+            then[group].setdefault(key, value)
     return saved["result"] if then == now else None
 
 

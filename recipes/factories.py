@@ -164,6 +164,10 @@ def validate_mop_rl(cfg: DictConfig) -> None:
     _int(cfg, "train.queries_per_episode", 0)
     _int(cfg, "train.max_queries", 0)
     _int(cfg, "train.m_keep", 1)
+    _int(cfg, "train.keep_steps", 1)
+    _require(cfg.train.keep_steps <= cfg.domain.episode_length,
+             f"train.keep_steps ({cfg.train.keep_steps}) must not exceed domain.episode_length "
+             f"({cfg.domain.episode_length})")
     _int(cfg, "train.reward_update_every", 1)
     _bool(cfg, "train.retrain_on_same_labels")
     _int(cfg, "train.rnd_update_every", 1)
@@ -274,7 +278,8 @@ def make_collector(cfg: DictConfig, make_env, planner, candidates, transitions, 
     s = make_collector_settings(cfg)
     return make_planning_collector(
         s["backend"], make_env, planner, candidates=candidates, transitions=transitions,
-        episode_length=cfg.domain.episode_length, m_keep=cfg.train.m_keep, num_workers=s["num_workers"],
+        episode_length=cfg.domain.episode_length, m_keep=cfg.train.m_keep, keep_steps=cfg.train.keep_steps,
+        num_workers=s["num_workers"],
         sync=s["sync"], seed=seed, env_seed=env_seed, generator=generator, **s["collector_options"],
     )
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 import functools
 import pickle
 
+import pytest
 import torch
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.envs import SerialEnv
@@ -22,14 +23,14 @@ def _planner(iters=3):
     return CEMPlanner(make_toy_model_env(), 4, iters, 24, 4, generator=torch.Generator().manual_seed(0))
 
 
-def _collect(env, episodes, m_keep=2, iters=3):
+def _collect(env, episodes, m_keep=2, iters=3, keep_steps=1):
     cands = TensorDictReplayBuffer(storage=LazyTensorStorage(10_000))
     trans = TensorDictReplayBuffer(storage=LazyTensorStorage(10_000))
     n_envs = max(1, env.batch_size.numel())
     col = PlanningCollector(
         env, _planner(iters), frames_per_batch=T * n_envs, total_frames=T * n_envs * episodes,
         candidates=cands, transitions=trans, m_keep=m_keep, episode_length=T,
-        generator=torch.Generator().manual_seed(1),
+        generator=torch.Generator().manual_seed(1), keep_steps=keep_steps,
     )
     batches = [b.clone() for b in col]
     col.shutdown()
@@ -65,6 +66,42 @@ def test_t_keep_varies_across_episodes():
     _, _, cands, _ = _collect(env, episodes=12, m_keep=1, iters=2)
     steps = cands[: len(cands)][keys.STEP_ID]
     assert steps.unique().numel() >= 3
+
+
+def test_single_keep_step_draws_the_papers_t_keep_stream():
+    # keep_steps=1 draws t_keep exactly as before the option existed: one randint per step and env
+    env = MazeEnv(seed=0, stepping="coarse", horizon=T)
+    _, _, cands, _ = _collect(env, episodes=4, m_keep=1, iters=2)
+    items = cands[: len(cands)]
+    gen = torch.Generator().manual_seed(1)
+    draws = [int(torch.randint(0, T, (1,), generator=gen)) for _ in range(1 + 4 * T)]
+    expected = [draws[1 + e * T] for e in range(4)]  # after the collector's dry run, each episode's first step
+    got = [int(items[items[keys.EPISODE_ID] == e][keys.STEP_ID][0]) for e in items[keys.EPISODE_ID].unique().tolist()]
+    assert got == expected
+
+
+def test_several_keep_steps_record_distinct_steps_with_their_own_start():
+    env = SerialEnv(2, functools.partial(MazeEnv, stepping="coarse", horizon=T))
+    env.set_seed(0)
+    _, batches, cands, _ = _collect(env, episodes=3, m_keep=2, iters=3, keep_steps=3)
+    items = cands[: len(cands)]
+    assert len(items) == 3 * 2 * 3 * 3 * 2  # episodes x envs x keep_steps x iterations x m_keep
+    for ep in items[keys.EPISODE_ID].unique().tolist():
+        sel = items[items[keys.EPISODE_ID] == ep]
+        assert sel[keys.STEP_ID].unique().numel() == 3  # three distinct steps of the episode
+        assert sel[keys.START_ID].unique().numel() == 3  # one start per recorded step
+        for sid in sel[keys.START_ID].unique().tolist():
+            one = sel[sel[keys.START_ID] == sid]
+            assert one[keys.STEP_ID].unique().numel() == 1
+            assert sorted(one[keys.CEM_ITER].tolist()) == [0, 0, 1, 1, 2, 2]
+    # the draws differ across episodes (not the same three steps each time)
+    sets = {tuple(sorted(items[items[keys.EPISODE_ID] == e][keys.STEP_ID].unique().tolist()))
+            for e in items[keys.EPISODE_ID].unique().tolist()}
+    assert len(sets) > 1
+    with pytest.raises(ValueError, match="keep_steps"):
+        CandidateRecorder(_planner(), m_keep=1, episode_length=T, keep_steps=T + 1)
+    with pytest.raises(ValueError, match="keep_steps"):
+        CandidateRecorder(_planner(), m_keep=1, episode_length=T, keep_steps=0)
 
 
 def test_batched_env_records_for_each_env():

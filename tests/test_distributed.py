@@ -198,6 +198,28 @@ def test_ray_backend_collects_a_batch(local_ray):
     _two_batches_with_a_weight_push(col, cands, trans)
 
 
+def test_emitting_recorder_marks_every_keep_step_and_the_sink_gives_each_its_start():
+    from tensordict import TensorDict
+
+    from moprl.collectors.distributed import CandidateSink, EmittingCandidateRecorder
+
+    rec = EmittingCandidateRecorder(_planner(), M_KEEP, T, torch.Generator().manual_seed(0), keep_steps=2)
+    td = TensorDict({keys.OBS: torch.zeros(1, 2), keys.TRAJ_IDS: torch.zeros(1, dtype=torch.int64),
+                     keys.WORKER_ID: torch.zeros(1, dtype=torch.int64)}, [1])
+    rec(td.clone())  # the dry run
+    steps = []
+    for _ in range(2 * T):  # two episodes of one worker: trajectory ids 0 then 1
+        td[keys.TRAJ_IDS] = torch.tensor([len(steps) // T])
+        steps.append(rec(td.clone()))
+    batch = torch.stack(steps, 1)  # [1 worker, 2T]
+    assert batch[keys.CANDIDATE_MASK].reshape(2, T).sum(-1).tolist() == [2, 2]
+    cands, _ = _buffers()
+    CandidateSink(cands, None)(batch)
+    items = cands[: len(cands)]
+    assert len(items) == 2 * 2 * ITERS * M_KEEP
+    assert items[keys.START_ID].unique().numel() == 4 and items[keys.EPISODE_ID].unique().numel() == 2
+
+
 def test_factory_rejects_bad_arguments():
     cands, _ = _buffers()
     base = dict(candidates=cands, episode_length=T)
@@ -206,6 +228,7 @@ def test_factory_rejects_bad_arguments():
         (dict(backend="single", num_workers=2), "num_workers"),
         (dict(backend="multiprocess", num_workers=0), "num_workers"),
         (dict(backend="multiprocess", m_keep=0), "m_keep"),
+        (dict(backend="multiprocess", keep_steps=T + 1), "keep_steps"),
         (dict(backend="multiprocess", frames_per_batch=0), "frames_per_batch"),
     ):
         backend = kwargs.pop("backend")

@@ -80,6 +80,37 @@ def test_resume_false_starts_afresh_and_keeps_the_old_labels_aside(tmp_path):
     assert any(p.name.startswith("checkpoints.old-") for p in tmp_path.iterdir())
 
 
+def test_resume_with_more_episodes_extends_the_saved_buffers(tmp_path):
+    # the buffers' capacities grow with train.num_episodes (and train.keep_steps): resuming a finished
+    # run with a bigger budget reads the smaller saved buffers and goes on from the last checkpoint
+    first = _run(_cfg(tmp_path, "train.num_episodes=2"))
+    assert first["episodes"] == 2
+    more = _run(_cfg(tmp_path, "train.num_episodes=3", "train.keep_steps=2"))
+    assert more["episodes"] == 3 and more["env_steps_training"] == 3 * 6
+    assert more["num_queries"] == 5 and more["env_steps_exploration"] == first["env_steps_exploration"]
+
+
+def test_load_replay_buffer_refills_a_buffer_of_another_capacity(tmp_path):
+    from tensordict import TensorDict
+    from torchrl.data import LazyMemmapStorage, LazyTensorStorage, TensorDictReplayBuffer
+
+    from moprl.algorithms.checkpoint import load_replay_buffer
+
+    for storage in (LazyMemmapStorage, LazyTensorStorage):
+        folder = tmp_path / storage.__name__
+        saved = TensorDictReplayBuffer(storage=storage(8))
+        saved.extend(TensorDict({"x": torch.arange(5.0)}, [5]))
+        saved.dumps(folder)
+        for capacity in (8, 12):
+            rb = TensorDictReplayBuffer(storage=storage(capacity))
+            load_replay_buffer(folder, rb)
+            assert len(rb) == 5 and rb[:5]["x"].tolist() == [0.0, 1.0, 2.0, 3.0, 4.0]
+            rb.extend(TensorDict({"x": torch.full((3,), 9.0)}, [3]))  # writing goes on after the saved rows
+            assert rb[:8]["x"].tolist() == [0.0, 1.0, 2.0, 3.0, 4.0, 9.0, 9.0, 9.0]
+        with pytest.raises(ValueError, match="more than this buffer's capacity"):
+            load_replay_buffer(folder, TensorDictReplayBuffer(storage=storage(3)))
+
+
 def _learned_state(run_dir):
     from moprl.algorithms.checkpoint import CheckpointDir
 
@@ -150,6 +181,8 @@ def test_sigkill_mid_training_resumes_without_losing_labels(tmp_path):
         ("planner.population=abc", "planner.population"),
         ("labeler.mode=maybe", "labeler.mode"),
         ("planner.elites=500", "planner.elites"),
+        ("train.keep_steps=0", "train.keep_steps"),
+        ("train.keep_steps=1000", "train.keep_steps"),
     ],
 )
 def test_bad_config_fails_up_front_with_one_clear_error(tmp_path, override, message):

@@ -180,8 +180,8 @@ def test_reset_critic_reinitialises_the_critics_and_keeps_the_actor():
     actor = [p.clone() for p in agent.actor.parameters()]
     q = [p.clone() for p in agent.loss.qvalue_network_params.values(True, True)]
     agent.reset_critic()
-    assert all(torch.equal(a, b) for a, b in zip(actor, agent.actor.parameters()))
-    assert all(not torch.equal(a, b) for a, b in zip(q, agent.loss.qvalue_network_params.values(True, True)))
+    assert all(torch.equal(a, b) for a, b in zip(actor, agent.actor.parameters(), strict=True))
+    assert all(not torch.equal(a, b) for a, b in zip(q, agent.loss.qvalue_network_params.values(True, True), strict=True))
     with pytest.raises(KeyError, match="reward_hat"):
         agent.update(TensorDict({keys.OBS: torch.zeros(2, 2)}, [2]))
 
@@ -220,9 +220,9 @@ def test_training_never_sees_the_env_reward():
         rewards_hat.append(data.get((keys.NEXT, keys.REWARD_HAT)))
         algo.close()
     a, b = algos
-    for pa, pb in zip(a.reward_model.parameters(), b.reward_model.parameters()):
+    for pa, pb in zip(a.reward_model.parameters(), b.reward_model.parameters(), strict=True):
         assert torch.equal(pa, pb)
-    for pa, pb in zip(a.agent.loss.parameters(), b.agent.loss.parameters()):
+    for pa, pb in zip(a.agent.loss.parameters(), b.agent.loss.parameters(), strict=True):
         assert torch.equal(pa, pb)
     assert torch.equal(rewards_hat[0], rewards_hat[1])
     # relabelling after the last reward update: the stored rewards are the model's predictions

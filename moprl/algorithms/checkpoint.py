@@ -20,6 +20,7 @@ Examples:
 
 from __future__ import annotations
 
+import json
 import os
 import shutil
 import tempfile
@@ -30,7 +31,59 @@ from typing import Any
 import torch
 from torchrl.data import ReplayBuffer
 
-__all__ = ["CheckpointDir"]
+__all__ = ["CheckpointDir", "load_replay_buffer"]
+
+
+def _saved_capacity(folder: Path) -> int | None:
+    """The storage capacity a ``rb.dumps(folder)`` was written with (``None`` if unreadable)."""
+    try:
+        return int(json.loads((folder / "storage" / "meta.json").read_text())["shape"][0])
+    except (OSError, ValueError, KeyError, IndexError, TypeError):
+        return None
+
+
+def load_replay_buffer(folder: str | os.PathLike, rb: ReplayBuffer) -> None:
+    """``rb.loads(folder)``, also when ``rb``'s capacity differs from the saved buffer's.
+
+    TorchRL's ``loads`` needs the capacity it was saved with. Run budgets set
+    the capacities here (a resumed run with more episodes needs a bigger
+    buffer), so on a mismatch the saved rows are read into a buffer of the
+    saved capacity and copied into ``rb``, in order.
+
+    Args:
+        folder: what ``rb.dumps`` wrote.
+        rb: the buffer to fill (its contents are replaced).
+
+    Raises:
+        ValueError: the saved rows do not fit in ``rb``.
+
+    Examples:
+        >>> import tempfile, torch
+        >>> from tensordict import TensorDict
+        >>> from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
+        >>> small = TensorDictReplayBuffer(storage=LazyTensorStorage(4))
+        >>> _ = small.extend(TensorDict({"x": torch.arange(3.0)}, [3]))
+        >>> with tempfile.TemporaryDirectory() as d:
+        ...     small.dumps(d)
+        ...     big = TensorDictReplayBuffer(storage=LazyTensorStorage(10))
+        ...     load_replay_buffer(d, big)
+        >>> len(big), big[:3]["x"].tolist()
+        (3, [0.0, 1.0, 2.0])
+    """
+    folder = Path(folder)
+    saved, capacity = _saved_capacity(folder), rb.storage.max_size
+    if saved is None or saved == capacity:
+        rb.loads(folder)
+        return
+    staging = type(rb)(storage=type(rb.storage)(saved))
+    staging.loads(folder)
+    n = len(staging)
+    if n > capacity:
+        raise ValueError(f"the buffer saved in {folder} holds {n} rows, more than this buffer's capacity "
+                         f"({capacity}); the run's budget (e.g. train.num_episodes) was lowered since it was saved")
+    rb.empty()
+    if n:
+        rb.extend(staging[:n])
 
 
 def _fsync_dir(path: Path) -> None:
@@ -135,5 +188,5 @@ class CheckpointDir:
         folder = path / name
         if not folder.exists():
             return False
-        rb.loads(folder)
+        load_replay_buffer(folder, rb)
         return True

@@ -71,6 +71,8 @@ class MoPRL:
         rnd: the :class:`~moprl.models.RNDBonus` in the planning reward, or ``None``.
         dynamics: the dynamics model (checkpointed; not retrained online).
         m_keep: candidates kept per CEM iteration at ``t_keep``.
+        keep_steps: ``t_keep`` steps drawn per episode and worker (the paper:
+            1). More steps give the query selector pairs from more start states.
         queries_per_episode: ``N``, the pairs asked per episode.
         max_queries: the total query budget (labels asked of ``labeler``).
         reward_update_every: retrain the reward every this many episodes.
@@ -128,6 +130,7 @@ class MoPRL:
         rnd: Any | None = None,
         dynamics: Any | None = None,
         m_keep: int = 10,
+        keep_steps: int = 1,
         queries_per_episode: int = 10,
         max_queries: int = 60,
         reward_update_every: int = 1,
@@ -177,6 +180,9 @@ class MoPRL:
         self.rnd = rnd
         self.dynamics = dynamics
         self.m_keep = m_keep
+        if isinstance(keep_steps, bool) or not isinstance(keep_steps, int) or not 1 <= keep_steps <= episode_length:
+            raise ValueError(f"keep_steps must be an int in [1, episode_length={episode_length}], got {keep_steps!r}")
+        self.keep_steps = keep_steps
         self.queries_per_episode = queries_per_episode
         self.max_queries = max_queries
         self.reward_update_every = reward_update_every
@@ -231,6 +237,7 @@ class MoPRL:
             transitions=self.transitions,
             episode_length=self.episode_length,
             m_keep=self.m_keep,
+            keep_steps=self.keep_steps,
             num_workers=self.num_workers,
             sync=self.sync,
             seed=seed,

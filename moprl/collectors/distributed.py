@@ -157,6 +157,7 @@ class EmittingCandidateRecorder(CandidateRecorder):
         generator: the generator for ``t_keep`` (replaced once the worker id is known).
 
     Keyword Args:
+        keep_steps: ``t_keep`` steps per episode (see :class:`~moprl.collectors.CandidateRecorder`).
         seed: the base seed of the per-worker generators: on the first call that
             carries ``worker_key``, ``t_keep`` and the planner's noise are reseeded
             from ``seed`` and the worker id.
@@ -191,6 +192,7 @@ class EmittingCandidateRecorder(CandidateRecorder):
         episode_length: int,
         generator: torch.Generator | None = None,
         *,
+        keep_steps: int = 1,
         seed: int = 0,
         traj_key: NestedKey = keys.TRAJ_IDS,
         worker_key: NestedKey = keys.WORKER_ID,
@@ -200,7 +202,7 @@ class EmittingCandidateRecorder(CandidateRecorder):
     ) -> None:
         if not isinstance(seed, int) or isinstance(seed, bool):
             raise TypeError(f"seed must be an int, got {seed!r}")
-        super().__init__(planner, m_keep, episode_length, generator, traj_key)
+        super().__init__(planner, m_keep, episode_length, generator, traj_key, keep_steps=keep_steps)
         self.seed = seed
         self.worker_key = worker_key
         self.candidates_key = candidates_key
@@ -261,7 +263,7 @@ class EmittingCandidateRecorder(CandidateRecorder):
             record = torch.zeros(n, dtype=torch.bool)
         else:
             out = super().forward(tensordict)
-            record = (self._step == self._t_keep).reshape(n)
+            record = self._recording().reshape(n)
         elapsed = time.perf_counter() - t0
         m = self._template.shape[0]
         full = self._template.expand(n, m).clone()
@@ -474,6 +476,7 @@ def make_planning_collector(
     transitions: ReplayBuffer | None = None,
     episode_length: int,
     m_keep: int = 10,
+    keep_steps: int = 1,
     num_workers: int = 1,
     frames_per_batch: int | None = None,
     sync: bool = True,
@@ -513,6 +516,8 @@ def make_planning_collector(
         transitions: the transitions buffer (``None``: not stored).
         episode_length: ``T``, the range of ``t_keep``.
         m_keep: trajectories kept per CEM iteration at ``t_keep``.
+        keep_steps: ``t_keep`` steps drawn per episode (the paper: 1; see
+            :class:`~moprl.collectors.CandidateRecorder`).
         num_workers: envs (and planners) working at once; 1 for ``single``.
         frames_per_batch: real steps per worker and batch (default ``episode_length``).
         sync: stack one chunk of every worker per batch (``True``) or serve
@@ -552,6 +557,9 @@ def make_planning_collector(
         raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
     _check_int("episode_length", episode_length, 1)
     _check_int("m_keep", m_keep, 1)
+    _check_int("keep_steps", keep_steps, 1)
+    if keep_steps > episode_length:
+        raise ValueError(f"keep_steps ({keep_steps}) must not exceed episode_length ({episode_length})")
     _check_int("num_workers", num_workers, 1)
     fpb = episode_length if frames_per_batch is None else frames_per_batch
     _check_int("frames_per_batch", fpb, 1)
@@ -566,7 +574,7 @@ def make_planning_collector(
         col = PlanningCollector(
             make_env(seed=env_seed), planner, frames_per_batch=fpb, total_frames=-1,
             candidates=candidates, transitions=transitions, m_keep=m_keep,
-            episode_length=episode_length, generator=generator,
+            episode_length=episode_length, generator=generator, keep_steps=keep_steps,
         )
         if counters:
             col.recorder.load_counters({"next_start_id": counters.get("next_start_id", 0),
@@ -574,7 +582,7 @@ def make_planning_collector(
                                         "next_episode_id": counters.get("next_episode_id", 0)})
         return col
 
-    live = EmittingCandidateRecorder(planner, m_keep, episode_length, seed=seed)
+    live = EmittingCandidateRecorder(planner, m_keep, episode_length, keep_steps=keep_steps, seed=seed)
     live.policy_version = int(counters.get("policy_version", 0))
     # the collector's own copy, in eval mode (RND statistics frozen): only push_planner_weights changes it
     policy = copy.deepcopy(live).eval()

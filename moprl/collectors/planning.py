@@ -4,9 +4,11 @@
 policy is a :class:`~moprl.planning.CEMPlanner`, wrapped in a
 :class:`CandidateRecorder` that, in each episode of each env, draws
 ``t_keep ~ U{1..T}`` and asks the planner to record its candidates at that step
-(the paper's Algorithm 1). Each batch the collector returns is handed on as
-usual (and, if given, written to the transitions buffer); the candidates
-recorded during the batch go to the candidates buffer.
+(the paper's Algorithm 1; ``keep_steps > 1`` draws that many distinct steps per
+episode, an extension that spreads the queries over more start states). Each
+batch the collector returns is handed on as usual (and, if given, written to
+the transitions buffer); the candidates recorded during the batch go to the
+candidates buffer.
 
 The candidates buffer holds *candidate items* (``../DESIGN.md``): batch ``[]``
 per item, with ``OBS [H, D]``, ``ACTION [H, A]``, ``REWARD_HAT [H]``,
@@ -49,6 +51,9 @@ class CandidateRecorder(TensorDictModuleBase):
         episode_length: ``T``; ``t_keep`` is drawn uniformly in ``{1..T}``.
         generator: the generator for ``t_keep``.
         traj_key: the collector's trajectory-id key.
+        keep_steps: distinct ``t_keep`` steps drawn per episode (the paper: 1).
+            Each recorded step gets its own ``START_ID``; the query selector
+            pairs candidates within a start and ranks the pairs of all starts.
 
     Examples:
         >>> import torch
@@ -71,12 +76,15 @@ class CandidateRecorder(TensorDictModuleBase):
         episode_length: int,
         generator: torch.Generator | None = None,
         traj_key: NestedKey = keys.TRAJ_IDS,
+        keep_steps: int = 1,
     ) -> None:
         super().__init__()
         if not isinstance(m_keep, int) or m_keep < 1:
             raise ValueError(f"m_keep must be an int >= 1, got {m_keep!r}")
         if not isinstance(episode_length, int) or episode_length < 1:
             raise ValueError(f"episode_length must be an int >= 1, got {episode_length!r}")
+        if isinstance(keep_steps, bool) or not isinstance(keep_steps, int) or not 1 <= keep_steps <= episode_length:
+            raise ValueError(f"keep_steps must be an int in [1, episode_length={episode_length}], got {keep_steps!r}")
         for attr in ("record_next_call", "pop_candidates"):
             if not hasattr(planner, attr):
                 raise TypeError(f"planner must define {attr}() to record candidates")
@@ -87,6 +95,7 @@ class CandidateRecorder(TensorDictModuleBase):
         self.episode_length = episode_length
         self.generator = generator
         self.traj_key = traj_key
+        self.keep_steps = keep_steps
         self.policy_version = 0
         self.reset_state()
 
@@ -125,14 +134,24 @@ class CandidateRecorder(TensorDictModuleBase):
         if self._last_traj is None or self._last_traj.shape != traj.shape:
             new = torch.ones_like(traj, dtype=torch.bool)
             self._step = torch.zeros_like(traj)
-            self._t_keep = torch.zeros_like(traj)
+            self._t_keep = torch.zeros(*traj.shape, self.keep_steps, dtype=traj.dtype)
         else:
             new = traj != self._last_traj
         self._step = torch.where(new, torch.zeros_like(self._step), self._step + 1)
-        draw = torch.randint(0, self.episode_length, traj.shape, generator=self.generator)
-        self._t_keep = torch.where(new, draw, self._t_keep)
+        self._t_keep = torch.where(new.unsqueeze(-1), self._draw_t_keep(traj.shape), self._t_keep)
         self._last_traj = traj.clone()
         return new
+
+    def _draw_t_keep(self, shape: torch.Size) -> torch.Tensor:
+        """``keep_steps`` distinct steps in ``{0..T-1}`` per env, ``[*shape, keep_steps]``."""
+        if self.keep_steps == 1:  # the paper's single draw (and the generator stream of earlier runs)
+            return torch.randint(0, self.episode_length, shape, generator=self.generator).unsqueeze(-1)
+        scores = torch.rand(*shape, self.episode_length, generator=self.generator)
+        return scores.argsort(-1)[..., : self.keep_steps]
+
+    def _recording(self) -> torch.Tensor:
+        """True for the envs whose current step is one of their ``t_keep`` steps."""
+        return (self._step.unsqueeze(-1) == self._t_keep).any(-1)
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         batch = tensordict.batch_size
@@ -145,7 +164,7 @@ class CandidateRecorder(TensorDictModuleBase):
             self._next_episode_id = max(self._next_episode_id, int(self.episode_ids(traj).max()) + 1)
         if new.any() and hasattr(self.planner, "reset_warm_start"):
             self.planner.reset_warm_start()
-        record = self._step == self._t_keep
+        record = self._recording()
         if record.any():
             self.planner.record_next_call(self.m_keep)
         out = self.planner(tensordict)
@@ -197,6 +216,7 @@ class PlanningCollector(Collector):
         m_keep: trajectories kept per CEM iteration at ``t_keep``.
         episode_length: ``T``, the range of ``t_keep``.
         generator: the generator for ``t_keep``.
+        keep_steps: ``t_keep`` steps per episode (see :class:`CandidateRecorder`).
         **kwargs: passed to :class:`torchrl.collectors.Collector`.
 
     Examples:
@@ -228,11 +248,12 @@ class PlanningCollector(Collector):
         m_keep: int = 10,
         episode_length: int,
         generator: torch.Generator | None = None,
+        keep_steps: int = 1,
         **kwargs: Any,
     ) -> None:
         if candidates is None:
             raise ValueError("candidates must be a replay buffer for the planner's candidates")
-        recorder = CandidateRecorder(planner, m_keep, episode_length, generator)
+        recorder = CandidateRecorder(planner, m_keep, episode_length, generator, keep_steps=keep_steps)
         kwargs.setdefault("auto_register_policy_transforms", False)
         kwargs.setdefault("trust_policy", True)
         super().__init__(

@@ -27,6 +27,7 @@ train:
   queries_per_episode: 4    # N (authors: 10; 4 spreads the 60 labels over 15 episodes, see docs/results)
   max_queries: 60           # the total label budget
   m_keep: 10                # candidates kept per CEM iteration at t_keep
+  keep_steps: 1             # t_keep steps drawn per episode (the paper: 1; more spreads queries over start states)
   reward_update_every: 1
   retrain_on_same_labels: false   # true: also refit when no new label arrived (authors' loop)
   rnd_update_every: 1

@@ -30,6 +30,7 @@ from tqdm.auto import tqdm
 
 from moprl import keys
 from moprl.algorithms import MoPRL
+from moprl.algorithms.checkpoint import load_replay_buffer
 from moprl.models import DynamicsModel
 from moprl.pretrain.exploration import collect_random
 from recipes import factories as F
@@ -49,7 +50,7 @@ def explore_and_fit_dynamics(cfg: DictConfig, run_dir: Path, make_env, transitio
     data_path = run_dir / "exploration_buffer"
     if cfg.resume and dyn_path.exists() and meta_path.exists() and data_path.exists():
         dynamics = DynamicsModel.load(dyn_path)
-        transitions.loads(data_path)
+        load_replay_buffer(data_path, transitions)
         return dynamics, int(json.loads(meta_path.read_text())["env_steps"])
     n = cfg.exploration.num_trajectories
     scratch = run_dir / ".tmp-exploration-memmap"
@@ -140,7 +141,7 @@ def run(cfg: DictConfig) -> dict[str, Any]:
     workers = cfg.collector.num_workers  # each training "episode" is a batch of one episode per worker
     transitions = F.make_transitions_buffer(F.transitions_capacity(cfg))
     candidates = F.make_candidates_buffer(
-        max(1, cfg.train.num_episodes) * workers * cfg.train.m_keep * cfg.planner.iterations
+        max(1, cfg.train.num_episodes) * workers * cfg.train.keep_steps * cfg.train.m_keep * cfg.planner.iterations
     )
     dynamics, explore_steps = explore_and_fit_dynamics(cfg, run_dir, make_env, transitions, gens["dynamics"], logger)
     dynamics.eval()
@@ -170,6 +171,7 @@ def run(cfg: DictConfig) -> dict[str, Any]:
         rnd=rnd,
         dynamics=dynamics,
         m_keep=cfg.train.m_keep,
+        keep_steps=cfg.train.keep_steps,
         queries_per_episode=cfg.train.queries_per_episode,
         max_queries=cfg.train.max_queries,
         reward_update_every=cfg.train.reward_update_every,

@@ -114,3 +114,21 @@ def test_seeding_is_deterministic():
     a, b, c = rollout(3), rollout(3), rollout(4)
     assert torch.equal(a[keys.NEXT_OBS], b[keys.NEXT_OBS])
     assert not torch.equal(a[keys.OBS][0], c[keys.OBS][0])
+
+
+def test_simulator_dynamics_of_the_planner_limits_benchmark_matches_the_env():
+    # benchmarks/hopper_planner_limits.py plans on the true simulator stepped from each observation;
+    # that model must reproduce the env's own transitions (below the ±10 velocity clip)
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "benchmarks" / "hopper_planner_limits.py"
+    spec = importlib.util.spec_from_file_location("hopper_planner_limits", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    model = mod.SimulatorDynamics()
+    env = HopperBackflipEnv(seed=3)
+    td = env.rollout(6, RandomPolicy(env.action_spec))
+    assert td[keys.NEXT_OBS][..., 5:].abs().max() < 10  # no clipped velocity in this check
+    pred, _ = model.predict(td[keys.OBS], td[keys.ACTION])
+    torch.testing.assert_close(pred, td[keys.NEXT_OBS], atol=1e-4, rtol=1e-4)

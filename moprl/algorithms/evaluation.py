@@ -13,7 +13,8 @@ Examples:
 
 from __future__ import annotations
 
-from collections.abc import Callable
+import contextlib
+from collections.abc import Callable, Iterator
 
 import torch
 from tensordict import TensorDictBase
@@ -21,10 +22,33 @@ from torchrl.envs import EnvBase, SerialEnv
 
 from moprl import keys
 
-__all__ = ["evaluate_policy"]
+__all__ = ["evaluate_policy", "kept_num_threads"]
 
 
 @torch.no_grad()
+@contextlib.contextmanager
+def kept_num_threads() -> Iterator[None]:
+    """Puts torch's intra-op thread count back on exit.
+
+    TorchRL 0.14 changes it behind the caller's back: ``SerialEnv.close()``
+    resets it, and a multi-process collector's ``shutdown()`` hands the
+    workers' threads back.
+
+    Examples:
+        >>> import torch
+        >>> before = torch.get_num_threads()
+        >>> with kept_num_threads():
+        ...     torch.set_num_threads(1)
+        >>> torch.get_num_threads() == before
+        True
+    """
+    threads = torch.get_num_threads()
+    try:
+        yield
+    finally:
+        torch.set_num_threads(threads)
+
+
 def evaluate_policy(
     make_env: Callable[..., EnvBase],
     policy: Callable[[TensorDictBase], TensorDictBase],
@@ -54,13 +78,12 @@ def evaluate_policy(
     """
     if not isinstance(num_rollouts, int) or num_rollouts < 1:
         raise ValueError(f"num_rollouts must be an int >= 1, got {num_rollouts!r}")
-    threads = torch.get_num_threads()  # torchrl 0.14's SerialEnv.close() resets the thread count
-    env = SerialEnv(num_rollouts, [lambda i=i: make_env(seed=seed + i) for i in range(num_rollouts)])
-    try:
-        td = env.rollout(episode_length, policy, break_when_any_done=False)
-    finally:
-        env.close()
-        torch.set_num_threads(threads)
+    with kept_num_threads():  # torchrl 0.14's SerialEnv.close() resets the thread count
+        env = SerialEnv(num_rollouts, [lambda i=i: make_env(seed=seed + i) for i in range(num_rollouts)])
+        try:
+            td = env.rollout(episode_length, policy, break_when_any_done=False)
+        finally:
+            env.close()
     returns = td.get(reward_key).sum((-2, -1))
     out = {"eval/return": float(returns.mean()), "eval/return_std": float(returns.std(correction=0))}
     if success_fn is not None:

@@ -35,7 +35,7 @@ from torchrl.envs import EnvBase
 
 from moprl import keys
 from moprl.algorithms.checkpoint import CheckpointDir
-from moprl.algorithms.evaluation import evaluate_policy
+from moprl.algorithms.evaluation import evaluate_policy, kept_num_threads
 from moprl.collectors.distributed import BACKENDS, make_planning_collector, push_planner_weights
 from moprl.collectors.planning import PlanningCollector
 from moprl.preferences.dataset import SOURCES, PreferenceDataset
@@ -440,8 +440,7 @@ class MoPRL:
     def close(self) -> None:
         """Shuts the collector (and its workers, if any) down."""
         if self._collector is not None:
-            threads = torch.get_num_threads()
-            self._collector.shutdown()
-            torch.set_num_threads(threads)  # torchrl's multi-process shutdown hands the workers' threads back
+            with kept_num_threads():  # torchrl's multi-process shutdown hands the workers' threads back
+                self._collector.shutdown()
             self._collector = None
             self._collector_iter = None

@@ -43,6 +43,7 @@ from torch import nn  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "benchmarks"))  # state_domains: the run's planner rebuilt
 
 
 class SimulatorDynamics(nn.Module):
@@ -74,22 +75,17 @@ class SimulatorDynamics(nn.Module):
         return nxt, torch.zeros_like(nxt)
 
 
-def backflip_rate(cfg, dynamics, episodes: int) -> tuple[float, float, list[int]]:
+def backflip_rate(cfg, run_dir: Path, dynamics, episodes: int) -> tuple[float, float, list[int]]:
     """Plans with ``dynamics`` and the true reward; (backflip rate, mean true return, rotations per episode)."""
+    import state_domains as SD
+
     from moprl import keys
     from moprl.algorithms.evaluation import evaluate_policy
-    from moprl.envs.ground_truth import GROUND_TRUTH_REWARDS, hopper_rotations
-    from moprl.models.oracle import OracleReward
+    from moprl.envs.ground_truth import hopper_rotations
     from recipes import factories as F
 
-    make_env = F.make_env_fn(cfg)
-    probe = make_env(seed=0)
-    spec = probe.action_spec_unbatched
-    probe.close()
-    reward = OracleReward(GROUND_TRUTH_REWARDS["hopper"], uses_action=True, action_dim=3)
-    planner = F.make_planner(cfg, F.make_model_env(cfg, dynamics, reward, None, spec),
-                             torch.Generator().manual_seed(int(cfg.seed) * 1000 + 2)).eval()
-    out, td = evaluate_policy(make_env, planner, episodes, cfg.domain.episode_length, cfg.eval.seed)
+    planner = SD.rebuild_planner(cfg, run_dir, reward_override=SD.oracle_reward(cfg), dynamics_override=dynamics)
+    out, td = evaluate_policy(F.make_env_fn(cfg), planner, episodes, cfg.domain.episode_length, cfg.eval.seed)
     rot = hopper_rotations(td[keys.OBS], td[keys.NEXT_OBS])
     return float((rot >= 1).float().mean()), out["eval/return"], [int(r) for r in rot]
 
@@ -105,7 +101,6 @@ def main() -> None:
     p.add_argument("--out", type=Path, default=None, help="write the figures as JSON here")
     args = p.parse_args()
     torch.set_num_threads(1)
-    from moprl.models import DynamicsModel
 
     def config(seed: int):
         run = args.runs / f"hopper_seed{seed}"
@@ -117,20 +112,20 @@ def main() -> None:
             OmegaConf.update(cfg, f"planner.{key}", type(cfg.planner[key])(value) if key in cfg.planner else value)
         return run, cfg
 
-    _, cfg0 = config(args.seeds[0])
+    run0, cfg0 = config(args.seeds[0])
     planner = {k: cfg0.planner[k] for k in ("iterations", "population", "elites", "horizon")}
     print(f"planner {planner}, {args.episodes} eval episodes from seed {cfg0.eval.seed}", flush=True)
     res: dict = {"planner": planner, "episodes": args.episodes, "learned": {}}
     if not args.learned_only:
         t0 = time.perf_counter()
-        rate, ret, rot = backflip_rate(cfg0, SimulatorDynamics(**dict(cfg0.domain.env)), args.episodes)
+        rate, ret, rot = backflip_rate(cfg0, run0, SimulatorDynamics(**dict(cfg0.domain.env)), args.episodes)
         res["simulator"] = {"backflip_rate": rate, "return": ret, "rotations": rot,
                             "seconds": round(time.perf_counter() - t0, 1)}
         print(f"simulator: backflip rate {rate:.3f}, return {ret:.1f}, rotations {rot}", flush=True)
     if not args.simulator_only:
         for seed in args.seeds:
             run, cfg = config(seed)
-            rate, ret, rot = backflip_rate(cfg, DynamicsModel.load(run / "dynamics.pt").eval(), args.episodes)
+            rate, ret, rot = backflip_rate(cfg, run, None, args.episodes)
             res["learned"][seed] = {"backflip_rate": rate, "return": ret, "rotations": rot}
             print(f"learned (seed {seed}): backflip rate {rate:.3f}, return {ret:.1f}, rotations {rot}", flush=True)
     if args.out is not None:

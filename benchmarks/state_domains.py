@@ -72,13 +72,22 @@ def compose_pebble_cfg(seed: int, run_dir: Path, overrides: list[str]):
                                             "progress=false", "threads=1", *overrides])
 
 
-def rebuild_planner(cfg, run_dir: Path, reward_override=None):
-    """The trained planner of a finished run: its dynamics, and its reward (or ``reward_override``)."""
+def oracle_reward(cfg):
+    """The domain's ground-truth reward as a planning reward (:class:`moprl.models.OracleReward`)."""
+    from moprl.envs.ground_truth import GROUND_TRUTH_REWARDS
+    from moprl.models.oracle import OracleReward
+
+    return OracleReward(GROUND_TRUTH_REWARDS[cfg.domain.kind], uses_action=True, action_dim=cfg.domain.action_dim)
+
+
+def rebuild_planner(cfg, run_dir: Path, reward_override=None, dynamics_override=None):
+    """The trained planner of a finished run: its dynamics (or ``dynamics_override``) and its reward
+    (or ``reward_override``)."""
     from moprl.algorithms.checkpoint import CheckpointDir
     from moprl.models import DynamicsModel
     from recipes import factories as F
 
-    dynamics = DynamicsModel.load(run_dir / "dynamics.pt").eval()
+    dynamics = dynamics_override if dynamics_override is not None else DynamicsModel.load(run_dir / "dynamics.pt").eval()
     probe = F.make_env_fn(cfg)(seed=0)
     action_spec = probe.action_spec_unbatched
     probe.close()
@@ -101,8 +110,6 @@ def references(cfg, run_dir: Path) -> dict[str, float]:
     """Random actions and the oracle on the run's eval starts."""
     from moprl import keys
     from moprl.algorithms.evaluation import evaluate_policy
-    from moprl.envs.ground_truth import GROUND_TRUTH_REWARDS
-    from moprl.models.oracle import OracleReward
     from recipes import factories as F
 
     make_env = F.make_env_fn(cfg)
@@ -116,9 +123,7 @@ def references(cfg, run_dir: Path) -> dict[str, float]:
         return td.set(keys.ACTION, spec.rand(td.batch_size))
 
     rand, _ = evaluate_policy(make_env, random_policy, n, T, seed)
-    oracle_reward = OracleReward(GROUND_TRUTH_REWARDS[cfg.domain.kind], uses_action=True,
-                                 action_dim=cfg.domain.action_dim)
-    planner = rebuild_planner(cfg, run_dir, reward_override=oracle_reward)
+    planner = rebuild_planner(cfg, run_dir, reward_override=oracle_reward(cfg))
     oracle, _ = evaluate_policy(make_env, planner, n, T, seed)
     return {"random": rand["eval/return"], "oracle": oracle["eval/return"]}
 
@@ -217,8 +222,8 @@ def read_cached(run_dir: Path, cfg) -> dict | None:
     then, now = saved.get("config") or {}, OmegaConf.to_container(cfg, resolve=True)
     for c in (then, now):  # the same run, moved or linked into another --runs folder, still counts
         c.pop("run_dir", None)
-    for (group, key), value in ADDED_KEYS.items():
-        if isinstance(then.get(group), dict):
+    for (group, key), value in ADDED_KEYS.items():  # only where this config has the key (not PEBBLE's)
+        if isinstance(then.get(group), dict) and key in (now.get(group) or {}):
             then[group].setdefault(key, value)
     return saved["result"] if then == now else None
 
@@ -230,6 +235,27 @@ def cached_run(run_dir: Path, cfg, reuse: bool, compute) -> dict:
         cached = compute()
         write_cached(run_dir, cfg, cached)
     return cached
+
+
+def run_seeds(seeds, runs: Path, prefix: str, make_cfg, compute, reuse: bool, describe) -> dict:
+    """One run per seed in ``runs/<prefix><seed>``, through :func:`cached_run`, each outcome printed.
+
+    Args:
+        make_cfg: ``(seed, run_dir) -> cfg``.
+        compute: ``(cfg, run_dir, seed) -> outcome`` (a JSON-able dict).
+        describe: ``outcome -> str``, the line printed per seed.
+
+    Returns:
+        ``{seed: (cfg, run_dir, outcome)}`` in the order of ``seeds``.
+    """
+    out = {}
+    for seed in seeds:
+        run_dir = runs / f"{prefix}{seed}"
+        cfg = make_cfg(seed, run_dir)
+        outcome = cached_run(run_dir, cfg, reuse, lambda cfg=cfg, run_dir=run_dir, seed=seed: compute(cfg, run_dir, seed))
+        print(describe(outcome), flush=True)
+        out[seed] = (cfg, run_dir, outcome)
+    return out
 
 
 def write_cached(run_dir: Path, cfg, result: dict) -> None:
@@ -382,20 +408,16 @@ def main() -> None:
     hop_ov += args.override + args.hopper_override
 
     # ---- itch, per seed: ours, random, oracle ----------------------------------------------
-    seeds = []
-    for seed in args.seeds:
-        run_dir = args.runs / f"itch_seed{seed}"
-        cfg = compose_cfg("itch", seed, run_dir, itch_ov)
+    def itch_run(cfg, run_dir: Path, seed: int) -> dict:
+        ours = run(cfg)["eval/return"]
+        out = {"seed": seed, "ours": ours, **references(cfg, run_dir)}
+        return out | {"normalized": (ours - out["random"]) / (out["oracle"] - out["random"])}
 
-        def itch_run(cfg=cfg, run_dir=run_dir, seed=seed) -> dict:
-            ours = run(cfg)["eval/return"]
-            out = {"seed": seed, "ours": ours, **references(cfg, run_dir)}
-            return out | {"normalized": (ours - out["random"]) / (out["oracle"] - out["random"])}
-
-        r = cached_run(run_dir, cfg, args.reuse, itch_run)
-        seeds.append(r)
-        print(f"itch seed {seed}: ours={r['ours']:.2f} random={r['random']:.2f} "
-              f"oracle={r['oracle']:.2f} normalized={r['normalized']:.3f}", flush=True)
+    itch_runs = run_seeds(
+        args.seeds, args.runs, "itch_seed", lambda seed, d: compose_cfg("itch", seed, d, itch_ov), itch_run,
+        args.reuse, lambda r: (f"itch seed {r['seed']}: ours={r['ours']:.2f} random={r['random']:.2f} "
+                               f"oracle={r['oracle']:.2f} normalized={r['normalized']:.3f}"))
+    seeds = [r for _, _, r in itch_runs.values()]
 
     # ---- PEBBLE on itch, per seed: the same eval starts, episode length and label budget --------
     itch_horizon = compose_cfg("itch", 0, args.runs / "itch_seed0", itch_ov).domain.env.horizon
@@ -403,39 +425,34 @@ def main() -> None:
                  f"train.num_episodes={args.pebble_rollouts}", f"unsup.num_episodes={args.pebble_unsup}",
                  f"feedback.max_queries={args.itch_queries}", f"feedback.feed_every={max(1, args.pebble_rollouts // 10)}",
                  f"eval.episodes=[{args.pebble_rollouts}]", f"eval.num_rollouts={args.eval_rollouts}"]
-    pebble = []
-    for seed in args.pebble_seeds:
+
+    def pebble_run(pcfg, _run_dir: Path, seed: int) -> dict:
         from recipes.pebble.main import run as run_pebble
 
-        run_dir = args.runs / f"itch_pebble_seed{seed}"
-        pcfg = compose_pebble_cfg(seed, run_dir, pebble_ov)
+        res = run_pebble(pcfg)
+        return {"seed": seed, "pebble": res["eval/return"], "queries": res["num_queries"], "env_steps": res["env_steps"]}
 
-        def pebble_run(pcfg=pcfg, seed=seed) -> dict:
-            res = run_pebble(pcfg)
-            return {"seed": seed, "pebble": res["eval/return"], "queries": res["num_queries"],
-                    "env_steps": res["env_steps"]}
-
-        r = cached_run(run_dir, pcfg, args.reuse, pebble_run)
-        pebble.append(r)
-        print(f"itch PEBBLE seed {seed}: return={r['pebble']:.2f} queries={r['queries']} "
-              f"env_steps={r['env_steps']}", flush=True)
+    pebble = [r for _, _, r in run_seeds(
+        args.pebble_seeds, args.runs, "itch_pebble_seed", lambda seed, d: compose_pebble_cfg(seed, d, pebble_ov),
+        pebble_run, args.reuse,
+        lambda r: f"itch PEBBLE seed {r['seed']}: return={r['pebble']:.2f} queries={r['queries']} "
+                  f"env_steps={r['env_steps']}").values()]
 
     # ---- hopper, per seed: backflip rate; a video of the seed that flipped most --------------
-    hseeds = []
-    for seed in args.hopper_seeds:
-        run_dir = args.runs / f"hopper_seed{seed}"
-        hcfg = compose_cfg("hopper", seed, run_dir, hop_ov)
+    def hopper_run(hcfg, _run_dir: Path, seed: int) -> dict:
+        res = run(hcfg)
+        return {"seed": seed, "backflip_rate": res["eval/success_rate"], "return": res["eval/return"],
+                "queries": res["num_queries"]}
 
-        def hopper_run(hcfg=hcfg, seed=seed) -> dict:
-            res = run(hcfg)
-            return {"seed": seed, "backflip_rate": res["eval/success_rate"], "return": res["eval/return"],
-                    "queries": res["num_queries"]}
-
-        r = cached_run(run_dir, hcfg, args.reuse, hopper_run)
-        hseeds.append(r)
-        print(f"hopper seed {seed}: backflip_rate={r['backflip_rate']:.3f} return={r['return']:.2f}", flush=True)
+    hopper_runs = run_seeds(
+        args.hopper_seeds, args.runs, "hopper_seed", lambda seed, d: compose_cfg("hopper", seed, d, hop_ov),
+        hopper_run, args.reuse,
+        lambda r: f"hopper seed {r['seed']}: backflip_rate={r['backflip_rate']:.3f} return={r['return']:.2f}")
+    hseeds = [r for _, _, r in hopper_runs.values()]
     if args.no_write:
         return
+    cfg, itch0, _ = itch_runs[args.seeds[0]]
+    hcfg, first, _ = hopper_runs[args.hopper_seeds[0]]
     ours_m = statistics.mean(s["ours"] for s in seeds)
     rand_m = statistics.mean(s["random"] for s in seeds)
     orc_m = statistics.mean(s["oracle"] for s in seeds)
@@ -457,24 +474,21 @@ def main() -> None:
         itch["pebble"] = {"seeds": pebble, "mean": p_mean, "std": statistics.pstdev(r["pebble"] for r in pebble),
                           "normalized": (p_mean - p_rand) / (p_orc - p_rand), "rollouts": args.pebble_rollouts,
                           "unsup": args.pebble_unsup, "queries": pebble[0]["queries"]}
-    itch["env_steps"] = json.loads((args.runs / f"itch_seed{args.seeds[0]}" / "results.json").read_text())["env_steps"]
+    itch["env_steps"] = json.loads((itch0 / "results.json").read_text())["env_steps"]
 
     video_seed = max(hseeds, key=lambda h: h["backflip_rate"])["seed"]  # the seed that flipped most often
-    first = args.runs / f"hopper_seed{video_seed}"
+    video_cfg, video_dir, _ = hopper_runs[video_seed]
     hopper = {"seeds": hseeds, "backflip_rate": statistics.mean(h["backflip_rate"] for h in hseeds),
               "return": statistics.mean(h["return"] for h in hseeds), "episodes": hcfg.train.num_episodes,
               "queries": hseeds[0]["queries"], "eval_rollouts": hcfg.eval.num_rollouts,
-              "video": {**render_hopper(compose_cfg("hopper", video_seed, first, hop_ov), first, args.video),
+              "video": {**render_hopper(video_cfg, video_dir, args.video),
                         "seed": video_seed}}
     print(f"hopper: backflip_rate={hopper['backflip_rate']:.3f} video={hopper['video']}", flush=True)
 
     # ---- coverage ----------------------------------------------------------------------------
-    itch0 = args.runs / f"itch_seed{args.seeds[0]}"
-    first = args.runs / f"hopper_seed{args.hopper_seeds[0]}"
-    cov = {"itch": {"trajectories": cfg.exploration.num_trajectories, "seed": args.seeds[0],
-                    **coverage(compose_cfg("itch", args.seeds[0], itch0, itch_ov), itch0)},
+    cov = {"itch": {"trajectories": cfg.exploration.num_trajectories, "seed": args.seeds[0], **coverage(cfg, itch0)},
            "hopper": {"trajectories": hcfg.exploration.num_trajectories, "seed": args.hopper_seeds[0],
-                      **coverage(compose_cfg("hopper", args.hopper_seeds[0], first, hop_ov), first)}}
+                      **coverage(hcfg, first)}}
     final = f"itch_normalized={itch['normalized']:.3f} hopper_backflip_rate={hopper['backflip_rate']:.3f}"
 
     note = ("The paper's budgets are the domain configs' defaults (`python benchmarks/state_domains.py "

@@ -233,6 +233,12 @@ def transitions_capacity(cfg: DictConfig) -> int:
     return (cfg.exploration.num_trajectories + cfg.train.num_episodes * cfg.collector.num_workers) * cfg.domain.episode_length
 
 
+def candidates_capacity(cfg: DictConfig) -> int:
+    """Items of the MoP-RL candidates buffer: every kept trajectory of every training episode and worker."""
+    t = cfg.train
+    return max(1, t.num_episodes) * cfg.collector.num_workers * t.keep_steps * t.m_keep * cfg.planner.iterations
+
+
 def make_transitions_buffer(capacity: int, scratch_dir: str | os.PathLike | None = None) -> TensorDictReplayBuffer:
     """A memmap-backed buffer of real transitions."""
     storage = LazyMemmapStorage(capacity, scratch_dir=scratch_dir) if scratch_dir else LazyMemmapStorage(capacity)

@@ -154,3 +154,25 @@ def test_hopper_recipe_in_process_and_config_checks(tmp_path):
         F.validate_mop_rl(_cfg("itch", tmp_path, "exploration.bonus_scale=0"))
     with pytest.raises(F.ConfigError, match="reward.normalize_inputs"):
         F.validate_mop_rl(_cfg("itch", tmp_path, "reward.normalize_inputs=3"))
+
+
+def test_benchmark_cache_reads_configs_saved_before_a_key_was_added(tmp_path):
+    # benchmarks/state_domains.py --reuse: a MoP-RL run saved before train.keep_steps existed still
+    # counts as keep_steps=1, and a PEBBLE config (which has no such key) is not given one
+    import importlib.util
+
+    from omegaconf import OmegaConf
+
+    path = Path(__file__).resolve().parents[1] / "benchmarks" / "state_domains.py"
+    spec = importlib.util.spec_from_file_location("state_domains_bench", path)
+    sd = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(sd)
+    for saved, now, expected in (
+        ({"train": {"m_keep": 10}}, {"train": {"m_keep": 10, "keep_steps": 1}}, True),
+        ({"train": {"m_keep": 10}}, {"train": {"m_keep": 10, "keep_steps": 4}}, False),
+        ({"train": {"num_episodes": 100}}, {"train": {"num_episodes": 100}}, True),  # PEBBLE's train group
+    ):
+        run_dir = tmp_path / f"run{len(list(tmp_path.iterdir()))}"
+        run_dir.mkdir()
+        (run_dir / "benchmark_result.json").write_text(json.dumps({"config": saved, "result": {"x": 1}}))
+        assert (sd.read_cached(run_dir, OmegaConf.create(now)) is not None) is expected

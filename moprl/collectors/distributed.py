@@ -557,9 +557,6 @@ def make_planning_collector(
         raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
     _check_int("episode_length", episode_length, 1)
     _check_int("m_keep", m_keep, 1)
-    _check_int("keep_steps", keep_steps, 1)
-    if keep_steps > episode_length:
-        raise ValueError(f"keep_steps ({keep_steps}) must not exceed episode_length ({episode_length})")
     _check_int("num_workers", num_workers, 1)
     fpb = episode_length if frames_per_batch is None else frames_per_batch
     _check_int("frames_per_batch", fpb, 1)

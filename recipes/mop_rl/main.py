@@ -138,11 +138,8 @@ def run(cfg: DictConfig) -> dict[str, Any]:
 
     make_env = F.make_env_fn(cfg)
     T = cfg.domain.episode_length
-    workers = cfg.collector.num_workers  # each training "episode" is a batch of one episode per worker
     transitions = F.make_transitions_buffer(F.transitions_capacity(cfg))
-    candidates = F.make_candidates_buffer(
-        max(1, cfg.train.num_episodes) * workers * cfg.train.keep_steps * cfg.train.m_keep * cfg.planner.iterations
-    )
+    candidates = F.make_candidates_buffer(F.candidates_capacity(cfg))
     dynamics, explore_steps = explore_and_fit_dynamics(cfg, run_dir, make_env, transitions, gens["dynamics"], logger)
     dynamics.eval()
 

@@ -19,7 +19,7 @@ The planner settings are those of the run's config, with ``--planner``
 overrides (e.g. ``horizon=20``).
 
 Usage:
-    python benchmarks/hopper_planner_limits.py --runs runs/sd_hop300 --seeds 0 1 2 3 --planner horizon=20
+    python benchmarks/hopper_planner_limits.py --runs runs/sd_hop300 --seeds 0 1 2 3 --planner horizon=20,to_episode_end=true
     python benchmarks/hopper_planner_limits.py --runs runs/sd_hop300 --seeds 0 --simulator-only --episodes 4
 
 Final line: ``simulator_backflip_rate=A learned_backflip_rate=B`` (B: the mean over the seeds).
@@ -38,6 +38,7 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
+import yaml  # noqa: E402
 from omegaconf import OmegaConf  # noqa: E402
 from torch import nn  # noqa: E402
 
@@ -109,11 +110,11 @@ def main() -> None:
         cfg = OmegaConf.load(run / "config.yaml")
         for item in filter(None, args.planner.split(",")):
             key, value = item.split("=")
-            OmegaConf.update(cfg, f"planner.{key}", type(cfg.planner[key])(value) if key in cfg.planner else value)
+            OmegaConf.update(cfg, f"planner.{key}", yaml.safe_load(value))
         return run, cfg
 
     run0, cfg0 = config(args.seeds[0])
-    planner = {k: cfg0.planner[k] for k in ("iterations", "population", "elites", "horizon")}
+    planner = {k: cfg0.planner.get(k, False) for k in ("iterations", "population", "elites", "horizon", "to_episode_end")}
     print(f"planner {planner}, {args.episodes} eval episodes from seed {cfg0.eval.seed}", flush=True)
     res: dict = {"planner": planner, "episodes": args.episodes, "learned": {}}
     if not args.learned_only:

@@ -26,7 +26,7 @@ defaults of the domain configs; they take many hours on a 2-core CPU. The
 options below shrink them, and the written page says which were used.
 
 Usage:
-    python benchmarks/state_domains.py                       # the reduced budget (about 25 min here)
+    python benchmarks/state_domains.py                       # the reduced budget (about 1.5 h here in one process)
     python benchmarks/state_domains.py --paper-budget        # the paper's budgets (hours)
     python benchmarks/state_domains.py --seeds 0 1 2 3 4 --itch-explore 100
     # seeds as parallel processes, then the page from their saved outcomes:
@@ -41,6 +41,7 @@ Final line: ``itch_normalized=A hopper_backflip_rate=B``.
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import os
 import statistics
@@ -145,7 +146,7 @@ def coverage(cfg, run_dir: Path) -> dict[str, dict]:
     from moprl.pretrain.exploration import collect_random, state_coverage
     from recipes import factories as F
 
-    make_env = F.make_env_fn(cfg)
+    make_env = F.make_env_fn(cfg, count_steps=False)  # as the exploration: no StepCounter
     n, T = cfg.exploration.num_trajectories, cfg.domain.episode_length
     rnd_data, t_rnd = run_exploration_data(cfg, run_dir)
     t0 = time.perf_counter()
@@ -180,12 +181,15 @@ def render_hopper(cfg, run_dir: Path, path: Path) -> dict:
     from moprl import keys
     from moprl.envs.ground_truth import hopper_rotations
     from moprl.envs.hopper import HopperBackflipEnv
+    from recipes import factories as F
 
     env_kwargs = dict(cfg.domain.env)
+    # the planner may read the episode step (planner.to_episode_end)
+    make = functools.partial(F.with_step_counter, HopperBackflipEnv) if F.plans_to_episode_end(cfg) else HopperBackflipEnv
     planner = rebuild_planner(cfg, run_dir)
     best = None
     for i in range(3):  # the first of 3 eval episodes with a backflip (else the one that turned most)
-        env = HopperBackflipEnv(**env_kwargs, seed=int(cfg.eval.seed) + i, render=True, render_size=200)
+        env = make(**env_kwargs, seed=int(cfg.eval.seed) + i, render=True, render_size=200)
         frames = []
         start = env.reset()
         frames.append(env.render_frame())
@@ -208,7 +212,7 @@ def render_hopper(cfg, run_dir: Path, path: Path) -> dict:
 
 #: Config keys added after runs were saved, with the value that reproduces what those runs did.
 #: A saved config without the key is read as having this value.
-ADDED_KEYS = {("train", "keep_steps"): 1}
+ADDED_KEYS = {("train", "keep_steps"): 1, ("planner", "to_episode_end"): False}
 
 
 def read_cached(run_dir: Path, cfg) -> dict | None:
@@ -367,8 +371,11 @@ def main() -> None:
     p.add_argument("--hopper-queries", type=int, default=40)
     p.add_argument("--updates-per-step", type=float, default=0.25, help="RND-SAC updates per env step (authors: 1)")
     p.add_argument("--planner", default="horizon=8,iterations=3,population=64,elites=8",
-                   help="CEM overrides (paper: 5 iterations, 200 / 20, the whole remaining episode)")
-    p.add_argument("--dynamics-epochs", type=int, default=20)
+                   help="itch CEM overrides (paper: 5 iterations, 200 / 20, the whole remaining episode)")
+    p.add_argument("--hopper-planner", default="",
+                   help="Hopper CEM overrides (default: none, the config's 5 x 200 / 20 to the episode end)")
+    p.add_argument("--dynamics-epochs", type=int, default=20, help="itch dynamics epochs (authors: 50)")
+    p.add_argument("--hopper-dynamics-epochs", type=int, default=100, help="Hopper dynamics epochs (authors: 100)")
     p.add_argument("--eval-rollouts", type=int, default=8)
     p.add_argument("--pebble-seeds", type=int, nargs="*", default=[0, 1, 2],
                    help="itch seeds to run the PEBBLE baseline on (none: no PEBBLE column)")
@@ -392,13 +399,18 @@ def main() -> None:
     from recipes.mop_rl.main import run
 
     common: list[str] = [f"eval.num_rollouts={args.eval_rollouts}", "resume=false"]
+    itch_budget: list[str] = []
+    hop_budget: list[str] = []
     if not args.paper_budget:
-        common += [f"planner.{kv}" for kv in args.planner.split(",") if kv]
-        common += [f"exploration.updates_per_step={args.updates_per_step}", f"dynamics.epochs={args.dynamics_epochs}"]
-    itch_ov = [*common, f"train.num_episodes={args.itch_episodes}", f"train.max_queries={args.itch_queries}",
+        common += [f"exploration.updates_per_step={args.updates_per_step}"]
+        itch_budget += [f"planner.{kv}" for kv in args.planner.split(",") if kv]
+        itch_budget += [f"dynamics.epochs={args.dynamics_epochs}"]
+        hop_budget += [f"planner.{kv}" for kv in args.hopper_planner.split(",") if kv]
+        hop_budget += [f"dynamics.epochs={args.hopper_dynamics_epochs}"]
+    itch_ov = [*common, *itch_budget, f"train.num_episodes={args.itch_episodes}", f"train.max_queries={args.itch_queries}",
                f"train.queries_per_episode={max(1, args.itch_queries // max(1, args.itch_episodes))}",
                f"eval.every={args.itch_episodes}"]
-    hop_ov = [*common, f"train.num_episodes={args.hopper_episodes}", f"train.max_queries={args.hopper_queries}",
+    hop_ov = [*common, *hop_budget, f"train.num_episodes={args.hopper_episodes}", f"train.max_queries={args.hopper_queries}",
               f"train.queries_per_episode={max(1, args.hopper_queries // max(1, args.hopper_episodes))}",
               f"eval.every={args.hopper_episodes}"]
     if not args.paper_budget:

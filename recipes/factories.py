@@ -17,7 +17,7 @@ import torch
 from omegaconf import DictConfig, OmegaConf
 from torch import nn
 from torchrl.data import LazyMemmapStorage, LazyTensorStorage, TensorDictReplayBuffer
-from torchrl.envs import EnvBase
+from torchrl.envs import EnvBase, StepCounter, TransformedEnv
 
 from moprl import keys
 from moprl.envs import ItchScratchEnv, MazeEnv
@@ -157,6 +157,7 @@ def validate_mop_rl(cfg: DictConfig) -> None:
     _num(cfg, "planner.momentum")
     _require(cfg.planner.momentum < 1, "planner.momentum must be < 1")
     _choice(cfg, "planner.dtype", {"float32", "bfloat16"})
+    _bool(cfg, "planner.to_episode_end", default=False)
     _choice(cfg, "query.strategy", {"info_gain", "disagreement", "random"})
     _int(cfg, "query.pool_size", 1)
     validate_collector(cfg)
@@ -205,10 +206,32 @@ def validate_collector(cfg: DictConfig) -> None:
 
 
 # ---------------------------------------------------------------------- envs
-def make_env_fn(cfg: DictConfig) -> Callable[..., EnvBase]:
-    """A picklable env factory ``make_env(seed=None)`` for the configured domain."""
+def with_step_counter(make: Callable[..., EnvBase], seed: int | None = None, **kwargs) -> EnvBase:
+    """``make(seed=seed, **kwargs)`` with TorchRL's ``StepCounter`` (writes ``keys.STEP_COUNT``)."""
+    return TransformedEnv(make(seed=seed, **kwargs), StepCounter(step_count_key=keys.STEP_COUNT))
+
+
+def plans_to_episode_end(cfg: DictConfig) -> bool:
+    """Whether the planner's horizon stops at the episode end (``planner.to_episode_end``)."""
+    return bool(OmegaConf.select(cfg, "planner.to_episode_end", default=False))
+
+
+def make_env_fn(cfg: DictConfig, count_steps: bool | None = None) -> Callable[..., EnvBase]:
+    """A picklable env factory ``make_env(seed=None)`` for the configured domain.
+
+    Args:
+        cfg: the recipe config.
+        count_steps: add TorchRL's ``StepCounter`` (``keys.STEP_COUNT``). ``None`` (default)
+            means ``planner.to_episode_end``: the planner then knows how much of the episode is
+            left. Exploration and PEBBLE pass ``False``: their TorchRL collectors count the
+            steps themselves (``max_frames_per_traj``) and refuse an env that already does.
+    """
     dom = DOMAINS[cfg.domain.name]
     kwargs = OmegaConf.to_container(cfg.domain.env, resolve=True)
+    if count_steps is None:
+        count_steps = plans_to_episode_end(cfg)
+    if count_steps:
+        return functools.partial(with_step_counter, dom["env"], **kwargs)
     return functools.partial(dom["env"], **kwargs)
 
 
@@ -389,6 +412,7 @@ def make_planner(cfg: DictConfig, model_env, generator: torch.Generator):
         init_std=p.init_std,
         dtype=p.dtype,
         generator=generator,
+        episode_length=int(cfg.domain.episode_length) if plans_to_episode_end(cfg) else None,
     )
 
 

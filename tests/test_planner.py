@@ -182,6 +182,60 @@ def test_slow_path_matches_fast_path_and_honours_action_key():
         torch.testing.assert_close(c_slow[key], c_fast[key])
 
 
+class _TwoPeaks(QuadraticReward):
+    """A small bump at x = -0.5 and a steep ramp past x = 0.6: worth the trip only with time left."""
+
+    def members(self, obs, action=None):
+        x = obs[..., :1]
+        out = torch.exp(-((x + 0.5) ** 2) / 0.08) + 10 * torch.relu(x - 0.6)
+        return out * self.scales.to(obs.dtype)
+
+
+def _at_step(steps, obs=None) -> TensorDict:
+    n = len(steps)
+    obs = torch.zeros(n, 2) if obs is None else obs
+    return TensorDict({keys.OBS: obs, keys.STEP_COUNT: torch.tensor(steps).reshape(n, 1)}, batch_size=[n])
+
+
+@pytest.mark.parametrize("env_cls", [LearnedModelEnv, _NoFastPath])
+def test_episode_end_masks_the_steps_past_it(env_cls):
+    env = env_cls(PointMassDynamics(), QuadraticReward(goal=(1.0, 0.0), num_members=2), Bounded(-1.0, 1.0, shape=(2,)))
+    planner = CEMPlanner(env, H, ITERS, K, TOP, episode_length=10, generator=_gen())
+    planner.record_next_call(4)
+    planner(_at_step([0, 6, 9, 12]))
+    c = planner.pop_candidates()
+    reward = c[keys.REWARD_HAT]
+    for i, left in enumerate([H, 4, 1, 0]):
+        assert (reward[i, :, left:] == 0).all()
+        assert (reward[i, :, :left] != 0).all()
+        torch.testing.assert_close(c[keys.MODEL_RETURN][i], reward[i].sum(-1))
+
+
+def test_episode_end_changes_the_plan_near_the_end():
+    env = LearnedModelEnv(PointMassDynamics(dt=0.25), _TwoPeaks(), Bounded(-1.0, 1.0, shape=(2,)))
+
+    def first_x(**kw):
+        planner = CEMPlanner(env, 12, 5, 200, 20, generator=_gen(), **kw)
+        return planner(_at_step([0, 38]))[keys.ACTION][:, 0]
+
+    fixed = first_x()
+    to_end = first_x(episode_length=40)
+    assert (fixed > 0.5).all()  # both head up the ramp
+    assert to_end[0] > 0.5  # 40 steps left: the same
+    assert to_end[1] < -0.5  # 2 steps left: only the bump is in reach
+
+
+def test_episode_end_needs_the_step_count():
+    planner = _planner(episode_length=10)
+    with pytest.raises(KeyError, match="StepCounter"):
+        planner(TensorDict({keys.OBS: torch.zeros(3, 2)}, batch_size=[3]))
+    with pytest.raises(ValueError, match=keys.STEP_COUNT):
+        planner(TensorDict({keys.OBS: torch.zeros(3, 2), keys.STEP_COUNT: torch.zeros(3, 2, dtype=torch.long)}, [3]))
+    # the unbatched form TorchRL's StepCounter writes, [1]
+    td = planner(TensorDict({keys.OBS: torch.zeros(2), keys.STEP_COUNT: torch.tensor([3])}, []))
+    assert td[keys.ACTION].shape == (2,)
+
+
 def test_warm_start_shifts_previous_mean():
     env = make_toy_model_env()
     planner = CEMPlanner(env, H, 1, 16, 4, warm_start=True, init_std=1e-4, generator=_gen())
@@ -244,6 +298,8 @@ def test_register_collector_is_noop_and_pickles():
         (dict(momentum=1.0), "momentum"),
         (dict(init_std=0.0), "init_std"),
         (dict(dtype="float16"), "dtype"),
+        (dict(episode_length=0), "episode_length"),
+        (dict(episode_length=True), "episode_length"),
     ],
 )
 def test_constructor_validation(kw, match):

@@ -39,3 +39,25 @@ def test_sweep_parameters_exist_in_recipe_config(sweep):
 @pytest.mark.parametrize("group", ["logger=csv", "logger=wandb", "labeler.mode=tie", "query.strategy=random"])
 def test_config_groups_compose(group):
     F.validate_mop_rl(_compose(group))
+
+
+def test_to_episode_end_counts_env_steps_and_sets_the_planner():
+    import pickle
+
+    import torch
+
+    from moprl import keys
+    from moprl.testing import make_toy_model_env
+
+    off, on = _compose(), _compose("planner.to_episode_end=true")
+    F.validate_mop_rl(on)
+    assert keys.STEP_COUNT not in F.make_env_fn(off)(seed=0).reset().keys()
+    make_env = pickle.loads(pickle.dumps(F.make_env_fn(on)))  # collectors ship it to workers
+    env = make_env(seed=0)
+    td = env.rollout(3)
+    assert td.get(keys.STEP_COUNT).flatten().tolist() == [0, 1, 2]
+    model_env = make_toy_model_env()
+    assert F.make_planner(off, model_env, torch.Generator()).episode_length is None
+    assert F.make_planner(on, model_env, torch.Generator()).episode_length == on.domain.episode_length
+    with pytest.raises(F.ConfigError, match="planner.to_episode_end"):
+        F.validate_mop_rl(_compose("planner.to_episode_end=sometimes"))

@@ -93,6 +93,19 @@ def test_rnd_sac_progress_and_bad_arguments():
             collect_rnd_sac(ItchScratchEnv(horizon=5), 1, **kwargs)
 
 
+def test_explorers_take_an_env_that_counts_its_own_steps():
+    from torchrl.envs import StepCounter, TransformedEnv
+
+    def counting():
+        return TransformedEnv(ItchScratchEnv(horizon=5), StepCounter())
+
+    for collect, kw in ((collect_random, {}), (collect_rnd_sac, {"updates_per_step": 0, **TINY_NETS})):
+        with pytest.raises(ValueError, match="StepCounter"):
+            collect(counting(), 2, max_steps=5, seed=0, **kw)
+        buffer, steps = collect(counting(), 2, seed=0, **kw)  # the env's own horizon ends the episodes
+        assert steps == 10 and buffer[:][keys.STEP_COUNT].reshape(2, 5).tolist() == [list(range(5))] * 2
+
+
 def test_state_coverage_counts_cells_and_spread():
     grid = torch.stack(torch.meshgrid(torch.arange(4.0), torch.arange(4.0), indexing="ij"), -1).reshape(-1, 2)
     wide = state_coverage(grid, low=torch.zeros(2), high=torch.full((2,), 4.0), bins=4)
@@ -102,6 +115,16 @@ def test_state_coverage_counts_cells_and_spread():
     assert (wide["range_1_99"] > narrow["range_1_99"]).all()
     with pytest.raises(ValueError, match="bins"):
         state_coverage(grid, bins=0)
+
+
+def _benchmark_module():
+    import importlib.util
+
+    path = Path(__file__).resolve().parents[1] / "benchmarks" / "state_domains.py"
+    spec = importlib.util.spec_from_file_location("state_domains_bench", path)
+    sd = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(sd)
+    return sd
 
 
 # ---------------------------------------------------------- recipe smoke
@@ -147,6 +170,11 @@ def test_hopper_recipe_in_process_and_config_checks(tmp_path):
 
     res = run(_cfg("hopper", tmp_path, "exploration.num_trajectories=2", random_exploration=True))
     assert res["config"]["exploration"]["method"] == "random"
+    assert res["config"]["planner"]["to_episode_end"]  # domain=hopper: the env counts steps, plans stop at the end
+    # the benchmark's coverage table explores again with random actions beside the run's data
+    cov = _benchmark_module().coverage(_cfg("hopper", tmp_path, "exploration.num_trajectories=2",
+                                            random_exploration=True), tmp_path)
+    assert cov["random"]["cells"] >= 1 and cov["rnd_sac"]["max_rotations"] >= 0
     assert 0.0 <= res["eval/success_rate"] <= 1.0 and res["episodes"] == 2
     with pytest.raises(F.ConfigError, match="demos.num"):
         F.validate_mop_rl(_cfg("itch", tmp_path, "demos=scripted"))
@@ -159,14 +187,9 @@ def test_hopper_recipe_in_process_and_config_checks(tmp_path):
 def test_benchmark_cache_reads_configs_saved_before_a_key_was_added(tmp_path):
     # benchmarks/state_domains.py --reuse: a MoP-RL run saved before train.keep_steps existed still
     # counts as keep_steps=1, and a PEBBLE config (which has no such key) is not given one
-    import importlib.util
-
     from omegaconf import OmegaConf
 
-    path = Path(__file__).resolve().parents[1] / "benchmarks" / "state_domains.py"
-    spec = importlib.util.spec_from_file_location("state_domains_bench", path)
-    sd = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(sd)
+    sd = _benchmark_module()
     for saved, now, expected in (
         ({"train": {"m_keep": 10}}, {"train": {"m_keep": 10, "keep_steps": 1}}, True),
         ({"train": {"m_keep": 10}}, {"train": {"m_keep": 10, "keep_steps": 4}}, False),

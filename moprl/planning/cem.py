@@ -65,7 +65,17 @@ class CEMPlanner(_TorchRLCEMPlanner):
     ``mean <- momentum * mean + (1 - momentum) * elite_mean`` (the same for
     ``std``), then ``std <- max(std, min_std)``. The action is the first step
     of the final mean (with ``momentum=0``, the final elite mean), as in the
-    paper. The horizon stays fixed near the end of an episode.
+    paper. By default the horizon stays fixed near the end of an episode; with
+    ``episode_length`` it stops there (see below).
+
+    **Episode end.** With ``episode_length=T``, each start state's planning
+    reward is summed over its remaining steps only: step ``k`` of a plan
+    from a state at episode step ``t`` (read from ``step_count_key``, as
+    TorchRL's :class:`~torchrl.envs.transforms.StepCounter` writes it)
+    counts iff ``t + k < T``. With ``planning_horizon >= T`` this is the
+    authors' "whole remaining episode" horizon. The recorded candidates keep
+    all ``H`` steps; their ``REWARD_HAT`` and ``MODEL_RETURN`` are the masked
+    ones the ranking used.
 
     If ``env`` has an ``imagine(obs0, actions)`` method (as
     :class:`~moprl.envs.model_env.LearnedModelEnv` does), the whole population
@@ -109,6 +119,10 @@ class CEMPlanner(_TorchRLCEMPlanner):
         generator: the generator for all sampling; ``None`` uses torch's global RNG.
         obs_key: the observation key for the fast path; defaults to
             ``env.obs_key`` or :data:`moprl.keys.OBS`.
+        episode_length: the real episode length ``T``; ``None`` (default)
+            plans the full horizon at every step.
+        step_count_key: where the input holds the episode step ``t``
+            (int, ``[*B]`` or ``[*B, 1]``); needed only with ``episode_length``.
 
     Examples:
         >>> import torch
@@ -143,6 +157,8 @@ class CEMPlanner(_TorchRLCEMPlanner):
         dtype: Literal["float32", "bfloat16"] = "float32",
         generator: torch.Generator | None = None,
         obs_key: NestedKey | None = None,
+        episode_length: int | None = None,
+        step_count_key: NestedKey = keys.STEP_COUNT,
     ) -> None:
         if not isinstance(planning_horizon, int) or planning_horizon < 1:
             raise ValueError(f"planning_horizon must be an int >= 1, got {planning_horizon!r}")
@@ -160,6 +176,10 @@ class CEMPlanner(_TorchRLCEMPlanner):
             raise ValueError(f"init_std must be > 0, got {init_std}")
         if dtype not in _DTYPES:
             raise ValueError(f"dtype must be one of {_DTYPES}, got {dtype!r}")
+        if episode_length is not None and (
+            isinstance(episode_length, bool) or not isinstance(episode_length, int) or episode_length < 1
+        ):
+            raise ValueError(f"episode_length must be None or an int >= 1, got {episode_length!r}")
         super().__init__(
             env,
             planning_horizon=planning_horizon,
@@ -178,6 +198,8 @@ class CEMPlanner(_TorchRLCEMPlanner):
         self.generator = generator
         self.obs_key = obs_key if obs_key is not None else getattr(env, "obs_key", keys.OBS)
         self.members_key = getattr(env, "members_key", keys.REWARD_MEMBERS)
+        self.episode_length = episode_length
+        self.step_count_key = step_count_key
         full = env.full_action_spec
         spec = full[action_key] if action_key in full.keys(True, True) else env.action_spec
         # MPCPlannerBase projects onto ``self.action_spec``: use the leaf under action_key
@@ -264,6 +286,7 @@ class CEMPlanner(_TorchRLCEMPlanner):
                     f"got {tuple(obs0.shape)}"
                 )
             obs0 = obs0.reshape(n, obs0.shape[-1]).float()
+        live = self._live_steps(tensordict, n, h, device)
         with torch.no_grad():
             for it in range(self.optim_steps):
                 noise = torch.randn((n, self.num_candidates, h, a), generator=self.generator, device=device)
@@ -274,6 +297,8 @@ class CEMPlanner(_TorchRLCEMPlanner):
                     else:
                         obs, reward, members = self._rollout(tensordict, actions)
                 reward = reward.float()
+                if live is not None:
+                    reward = reward * live
                 returns = reward.sum(-1)
                 elite_idx = returns.topk(self.top_k, dim=1).indices
                 elites = actions.gather(1, elite_idx[..., None, None].expand(n, self.top_k, h, a))
@@ -302,6 +327,26 @@ class CEMPlanner(_TorchRLCEMPlanner):
         if self.dtype == "bfloat16":
             return torch.autocast(self._low.device.type, dtype=torch.bfloat16)
         return contextlib.nullcontext()
+
+    def _live_steps(self, tensordict: TensorDictBase, n: int, h: int, device) -> torch.Tensor | None:
+        """``[n, 1, H]``: 1.0 where a plan step falls before the episode end, else 0.0 (or ``None``)."""
+        if self.episode_length is None:
+            return None
+        steps = tensordict.get(self.step_count_key, None)
+        if steps is None:
+            raise KeyError(
+                f"episode_length={self.episode_length} needs the episode step under "
+                f"{self.step_count_key!r} (add torchrl.envs.StepCounter() to the env); "
+                f"the input has {sorted(map(str, tensordict.keys(True, True)))}"
+            )
+        batch = tensordict.batch_size
+        if steps.shape[: len(batch)] != batch or steps[(0,) * len(batch)].numel() != 1:
+            raise ValueError(
+                f"{self.step_count_key!r} must be shaped [*batch] or [*batch, 1] with batch "
+                f"{tuple(batch)}, got {tuple(steps.shape)}"
+            )
+        remaining = self.episode_length - steps.reshape(n, 1).to(device=device, dtype=torch.long)
+        return (torch.arange(h, device=device) < remaining).float().unsqueeze(1)
 
     def _rollout(
         self, tensordict: TensorDictBase, actions: torch.Tensor

@@ -54,6 +54,12 @@ def _open_env(
         raise ValueError(f"env must be an EnvBase or a callable returning one, got {type(env_obj).__name__}")
     if env_obj.batch_size != torch.Size([]):
         raise ValueError(f"{who} needs an unbatched env, got batch_size={list(env_obj.batch_size)}")
+    if max_steps is not None and keys.STEP_COUNT in env_obj.observation_spec.keys(True, True):
+        raise ValueError(
+            f"{who}: the env already counts its steps under {keys.STEP_COUNT!r} (a StepCounter), so "
+            f"TorchRL's collector cannot add the max_steps={max_steps} limit; pass max_steps=None "
+            "to let the env end its episodes, or an env without StepCounter"
+        )
     if seed is not None:
         env_obj.set_seed(seed)
     horizon = max_steps

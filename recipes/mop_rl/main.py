@@ -140,7 +140,8 @@ def run(cfg: DictConfig) -> dict[str, Any]:
     T = cfg.domain.episode_length
     transitions = F.make_transitions_buffer(F.transitions_capacity(cfg))
     candidates = F.make_candidates_buffer(F.candidates_capacity(cfg))
-    dynamics, explore_steps = explore_and_fit_dynamics(cfg, run_dir, make_env, transitions, gens["dynamics"], logger)
+    dynamics, explore_steps = explore_and_fit_dynamics(
+        cfg, run_dir, F.make_env_fn(cfg, count_steps=False), transitions, gens["dynamics"], logger)
     dynamics.eval()
 
     probe_env = make_env(seed=cfg.seed)

@@ -149,7 +149,7 @@ def run(cfg: DictConfig, pebble_cls: type[PEBBLE] = PEBBLE) -> dict[str, Any]:
     gens, run_dir, logger = start_run(cfg, "pebble", ["reward", "labeler", "buffers"])
     t_start = time.perf_counter()
 
-    make_env = F.make_env_fn(cfg)
+    make_env = F.make_env_fn(cfg, count_steps=False)  # no planner; SAC's collector counts the steps
     T = cfg.domain.episode_length
     probe = make_env(seed=cfg.seed)
     action_spec = probe.action_spec_unbatched

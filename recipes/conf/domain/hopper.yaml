@@ -33,10 +33,11 @@ reward:
     weight: 0.1
 
 planner:                    # authors: 5 / 200 / 20, horizon = the whole remaining episode (<= 40)
-  horizon: 20
-  iterations: 5
-  population: 200
-  elites: 20
+  horizon: 40
+  to_episode_end: true      # plans stop at the episode end: the authors' horizon. With the true reward
+  iterations: 5             # (3 x 64 / 8, horizon 20) it doubled the backflip rate against a fixed
+  population: 200           # horizon: 0.750 vs 0.375 on the simulator, 0.325 vs 0.150 on the learned
+  elites: 20                # models (docs/results/itch_hopper.md)
 
 query:
   pool_size: 20             # authors: 20 candidate pairs, 5 queries per episode

@@ -16,11 +16,15 @@ true env (the same eval starts as ``benchmarks/state_domains.py``):
   them).
 
 The planner settings are those of the run's config, with ``--planner``
-overrides (e.g. ``horizon=20``).
+overrides (e.g. ``horizon=20``). With ``--refit`` (dynamics overrides, e.g.
+``epochs=100``), each run's dynamics is first refit on its saved exploration
+data (``exploration_buffer/``) with its config's dynamics settings and the
+overrides; nothing else of the run changes.
 
 Usage:
     python benchmarks/hopper_planner_limits.py --runs runs/sd_hop300 --seeds 0 1 2 3 --planner horizon=20,to_episode_end=true
     python benchmarks/hopper_planner_limits.py --runs runs/sd_hop300 --seeds 0 --simulator-only --episodes 4
+    python benchmarks/hopper_planner_limits.py --runs runs/sd_hop300 --seeds 0 1 2 3 4 --learned-only --refit epochs=100
 
 Final line: ``simulator_backflip_rate=A learned_backflip_rate=B`` (B: the mean over the seeds).
 """
@@ -76,6 +80,20 @@ class SimulatorDynamics(nn.Module):
         return nxt, torch.zeros_like(nxt)
 
 
+def refit_dynamics(cfg, run_dir: Path, seed: int):
+    """A new dynamics model fit on the run's saved exploration data with ``cfg.dynamics``; (model, metrics)."""
+    from moprl.algorithms import load_replay_buffer
+    from recipes import factories as F
+
+    data = F.make_transitions_buffer(F.transitions_capacity(cfg))
+    load_replay_buffer(run_dir / "exploration_buffer", data)
+    with torch.random.fork_rng(devices=[]):  # the weight init: seeded, and the caller's RNG untouched
+        torch.manual_seed(seed)
+        model = F.make_dynamics(cfg)
+    metrics = F.make_dynamics_trainer(cfg, model, torch.Generator().manual_seed(seed)).train(data)
+    return model.eval(), {k: float(v) for k, v in metrics.items()}
+
+
 def backflip_rate(cfg, run_dir: Path, dynamics, episodes: int) -> tuple[float, float, list[int]]:
     """Plans with ``dynamics`` and the true reward; (backflip rate, mean true return, rotations per episode)."""
     import state_domains as SD
@@ -96,6 +114,7 @@ def main() -> None:
     p.add_argument("--runs", type=Path, required=True, help="a folder of hopper_seed<k> run folders")
     p.add_argument("--seeds", type=int, nargs="+", default=[0])
     p.add_argument("--planner", default="", help="planner overrides, e.g. horizon=20,iterations=5")
+    p.add_argument("--refit", default="", help="dynamics overrides; refit each run's dynamics first, e.g. epochs=100")
     p.add_argument("--episodes", type=int, default=8, help="eval episodes per model")
     p.add_argument("--simulator-only", action="store_true")
     p.add_argument("--learned-only", action="store_true")
@@ -108,15 +127,16 @@ def main() -> None:
         if not (run / "config.yaml").exists():
             raise SystemExit(f"no finished Hopper run in {run} (config.yaml missing)")
         cfg = OmegaConf.load(run / "config.yaml")
-        for item in filter(None, args.planner.split(",")):
-            key, value = item.split("=")
-            OmegaConf.update(cfg, f"planner.{key}", yaml.safe_load(value))
+        for group, spec in (("planner", args.planner), ("dynamics", args.refit)):
+            for item in filter(None, spec.split(",")):
+                key, value = item.split("=")
+                OmegaConf.update(cfg, f"{group}.{key}", yaml.safe_load(value))
         return run, cfg
 
     run0, cfg0 = config(args.seeds[0])
     planner = {k: cfg0.planner.get(k, False) for k in ("iterations", "population", "elites", "horizon", "to_episode_end")}
     print(f"planner {planner}, {args.episodes} eval episodes from seed {cfg0.eval.seed}", flush=True)
-    res: dict = {"planner": planner, "episodes": args.episodes, "learned": {}}
+    res: dict = {"planner": planner, "refit": args.refit or None, "episodes": args.episodes, "learned": {}}
     if not args.learned_only:
         t0 = time.perf_counter()
         rate, ret, rot = backflip_rate(cfg0, run0, SimulatorDynamics(**dict(cfg0.domain.env)), args.episodes)
@@ -126,8 +146,12 @@ def main() -> None:
     if not args.simulator_only:
         for seed in args.seeds:
             run, cfg = config(seed)
-            rate, ret, rot = backflip_rate(cfg, run, None, args.episodes)
-            res["learned"][seed] = {"backflip_rate": rate, "return": ret, "rotations": rot}
+            dynamics, fit = refit_dynamics(cfg, run, seed) if args.refit else (None, None)
+            if fit is not None:
+                print(f"refit (seed {seed}): val one-step RMSE {fit['val/one_step_rmse']:.3f}, "
+                      f"{fit['train/epochs']:.0f} epochs", flush=True)
+            rate, ret, rot = backflip_rate(cfg, run, dynamics, args.episodes)
+            res["learned"][seed] = {"backflip_rate": rate, "return": ret, "rotations": rot, "refit": fit}
             print(f"learned (seed {seed}): backflip rate {rate:.3f}, return {ret:.1f}, rotations {rot}", flush=True)
     if args.out is not None:
         args.out.write_text(json.dumps(res, indent=2))

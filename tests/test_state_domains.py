@@ -117,11 +117,11 @@ def test_state_coverage_counts_cells_and_spread():
         state_coverage(grid, bins=0)
 
 
-def _benchmark_module():
+def _benchmark_module(name: str = "state_domains"):
     import importlib.util
 
-    path = Path(__file__).resolve().parents[1] / "benchmarks" / "state_domains.py"
-    spec = importlib.util.spec_from_file_location("state_domains_bench", path)
+    path = Path(__file__).resolve().parents[1] / "benchmarks" / f"{name}.py"
+    spec = importlib.util.spec_from_file_location(f"{name}_bench", path)
     sd = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(sd)
     return sd
@@ -175,6 +175,13 @@ def test_hopper_recipe_in_process_and_config_checks(tmp_path):
     cov = _benchmark_module().coverage(_cfg("hopper", tmp_path, "exploration.num_trajectories=2",
                                             random_exploration=True), tmp_path)
     assert cov["random"]["cells"] >= 1 and cov["rnd_sac"]["max_rotations"] >= 0
+    # benchmarks/hopper_planner_limits.py --refit: a new model fit on the run's saved exploration data
+    limits = _benchmark_module("hopper_planner_limits")
+    refit_cfg = _cfg("hopper", tmp_path, "dynamics.epochs=3", random_exploration=True)
+    model, fit = limits.refit_dynamics(refit_cfg, tmp_path, 0)
+    assert fit["train/epochs"] == 3 and fit["val/one_step_rmse"] > 0 and not model.training
+    again, _ = limits.refit_dynamics(refit_cfg, tmp_path, 0)  # seeded: init and batches alike
+    assert all(torch.equal(a, b) for a, b in zip(model.state_dict().values(), again.state_dict().values(), strict=True))
     assert 0.0 <= res["eval/success_rate"] <= 1.0 and res["episodes"] == 2
     with pytest.raises(F.ConfigError, match="demos.num"):
         F.validate_mop_rl(_cfg("itch", tmp_path, "demos=scripted"))

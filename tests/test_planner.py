@@ -182,7 +182,7 @@ def test_slow_path_matches_fast_path_and_honours_action_key():
         torch.testing.assert_close(c_slow[key], c_fast[key])
 
 
-class _TwoPeaks(QuadraticReward):
+class _BumpAndRamp(QuadraticReward):
     """A small bump at x = -0.5 and a steep ramp past x = 0.6: worth the trip only with time left."""
 
     def members(self, obs, action=None):
@@ -212,7 +212,7 @@ def test_episode_end_masks_the_steps_past_it(env_cls):
 
 
 def test_episode_end_changes_the_plan_near_the_end():
-    env = LearnedModelEnv(PointMassDynamics(dt=0.25), _TwoPeaks(), Bounded(-1.0, 1.0, shape=(2,)))
+    env = LearnedModelEnv(PointMassDynamics(dt=0.25), _BumpAndRamp(), Bounded(-1.0, 1.0, shape=(2,)))
 
     def first_x(**kw):
         planner = CEMPlanner(env, 12, 5, 200, 20, generator=_gen(), **kw)

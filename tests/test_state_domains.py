@@ -174,7 +174,8 @@ def test_hopper_recipe_in_process_and_config_checks(tmp_path):
     # the benchmark's coverage table explores again with random actions beside the run's data
     cov = _benchmark_module().coverage(_cfg("hopper", tmp_path, "exploration.num_trajectories=2",
                                             random_exploration=True), tmp_path)
-    assert cov["random"]["cells"] >= 1 and cov["rnd_sac"]["max_rotations"] >= 0
+    for explorer in ("random", "rnd_sac"):  # both sides of the table, over the 11 state dimensions
+        assert cov[explorer]["cells"] >= 1 and len(cov[explorer]["std"]) == 11
     # benchmarks/hopper_planner_limits.py --refit: a new model fit on the run's saved exploration data
     limits = _benchmark_module("hopper_planner_limits")
     refit_cfg = _cfg("hopper", tmp_path, "dynamics.epochs=3", random_exploration=True)

@@ -225,6 +225,28 @@ def test_episode_end_changes_the_plan_near_the_end():
     assert to_end[1] < -0.5  # 2 steps left: only the bump is in reach
 
 
+def test_episode_end_rolls_out_only_the_steps_left():
+    class Spy(LearnedModelEnv):
+        def imagine(self, obs0, actions, generator=None):
+            self.horizons.append(actions.shape[-2])
+            return super().imagine(obs0, actions, generator)
+
+    def make(cls):
+        env = cls(PointMassDynamics(), QuadraticReward(goal=(1.0, 0.0), num_members=2), Bounded(-1.0, 1.0, shape=(2,)))
+        env.horizons = []
+        return env
+
+    spy = make(Spy)
+    planner = CEMPlanner(spy, H, ITERS, K, TOP, episode_length=10, generator=_gen())
+    a_fast = planner(_at_step([7, 8]))[keys.ACTION]
+    assert spy.horizons == [3] * ITERS  # the latest end in the batch: 3 steps left
+    slow = CEMPlanner(make(_NoFastPath), H, ITERS, K, TOP, episode_length=10, generator=_gen())
+    torch.testing.assert_close(slow(_at_step([7, 8]))[keys.ACTION], a_fast)
+    planner.record_next_call(2)  # recording keeps all H steps
+    planner(_at_step([7, 8]))
+    assert spy.horizons[ITERS:] == [H] * ITERS and planner.pop_candidates()[keys.OBS].shape[-2] == H
+
+
 def test_episode_end_needs_the_step_count():
     planner = _planner(episode_length=10)
     with pytest.raises(KeyError, match="StepCounter"):

@@ -37,7 +37,7 @@ from moprl import keys
 from moprl.algorithms.checkpoint import CheckpointDir
 from moprl.algorithms.evaluation import evaluate_policy, kept_num_threads
 from moprl.collectors.distributed import BACKENDS, make_planning_collector, push_planner_weights
-from moprl.collectors.planning import PlanningCollector
+from moprl.collectors.planning import PlanningCollector, check_keep_steps
 from moprl.preferences.dataset import SOURCES, PreferenceDataset
 from moprl.preferences.labelers import Labeler
 from moprl.preferences.query import QuerySelector
@@ -180,8 +180,7 @@ class MoPRL:
         self.rnd = rnd
         self.dynamics = dynamics
         self.m_keep = m_keep
-        if isinstance(keep_steps, bool) or not isinstance(keep_steps, int) or not 1 <= keep_steps <= episode_length:
-            raise ValueError(f"keep_steps must be an int in [1, episode_length={episode_length}], got {keep_steps!r}")
+        check_keep_steps(keep_steps, episode_length)  # up front, before any collector is built
         self.keep_steps = keep_steps
         self.queries_per_episode = queries_per_episode
         self.max_queries = max_queries

@@ -36,6 +36,12 @@ from moprl import keys
 __all__ = ["CandidateRecorder", "PlanningCollector"]
 
 
+def check_keep_steps(keep_steps: int, episode_length: int) -> None:
+    """Raises ``ValueError`` unless ``keep_steps`` is an int in ``[1, episode_length]``."""
+    if isinstance(keep_steps, bool) or not isinstance(keep_steps, int) or not 1 <= keep_steps <= episode_length:
+        raise ValueError(f"keep_steps must be an int in [1, episode_length={episode_length}], got {keep_steps!r}")
+
+
 class CandidateRecorder(TensorDictModuleBase):
     """Wraps a recording planner: picks ``t_keep`` per episode and keeps the candidates.
 
@@ -83,8 +89,7 @@ class CandidateRecorder(TensorDictModuleBase):
             raise ValueError(f"m_keep must be an int >= 1, got {m_keep!r}")
         if not isinstance(episode_length, int) or episode_length < 1:
             raise ValueError(f"episode_length must be an int >= 1, got {episode_length!r}")
-        if isinstance(keep_steps, bool) or not isinstance(keep_steps, int) or not 1 <= keep_steps <= episode_length:
-            raise ValueError(f"keep_steps must be an int in [1, episode_length={episode_length}], got {keep_steps!r}")
+        check_keep_steps(keep_steps, episode_length)
         for attr in ("record_next_call", "pop_candidates"):
             if not hasattr(planner, attr):
                 raise TypeError(f"planner must define {attr}() to record candidates")

@@ -75,7 +75,8 @@ class CEMPlanner(_TorchRLCEMPlanner):
     counts iff ``t + k < T``. With ``planning_horizon >= T`` this is the
     authors' "whole remaining episode" horizon. The recorded candidates keep
     all ``H`` steps; their ``REWARD_HAT`` and ``MODEL_RETURN`` are the masked
-    ones the ranking used.
+    ones the ranking used. Calls that don't record roll out only up to the
+    latest episode end in the batch, so plans near the end cost less.
 
     If ``env`` has an ``imagine(obs0, actions)`` method (as
     :class:`~moprl.envs.model_env.LearnedModelEnv` does), the whole population
@@ -287,18 +288,20 @@ class CEMPlanner(_TorchRLCEMPlanner):
                 )
             obs0 = obs0.reshape(n, obs0.shape[-1]).float()
         live = self._live_steps(tensordict, n, h, device)
+        # steps past every start state's episode end are not rolled out (recording keeps all H)
+        h_roll = h if live is None or record_m is not None else max(1, int(live.sum(-1).max()))
         with torch.no_grad():
             for it in range(self.optim_steps):
                 noise = torch.randn((n, self.num_candidates, h, a), generator=self.generator, device=device)
                 actions = torch.clamp(mean.unsqueeze(1) + std.unsqueeze(1) * noise, self._low, self._high)
                 with self._precision():
                     if fast:
-                        obs, reward, members = self.env.imagine(obs0, actions)
+                        obs, reward, members = self.env.imagine(obs0, actions[..., :h_roll, :])
                     else:
-                        obs, reward, members = self._rollout(tensordict, actions)
+                        obs, reward, members = self._rollout(tensordict, actions[..., :h_roll, :])
                 reward = reward.float()
                 if live is not None:
-                    reward = reward * live
+                    reward = reward * live[..., :h_roll]
                 returns = reward.sum(-1)
                 elite_idx = returns.topk(self.top_k, dim=1).indices
                 elites = actions.gather(1, elite_idx[..., None, None].expand(n, self.top_k, h, a))
@@ -352,11 +355,11 @@ class CEMPlanner(_TorchRLCEMPlanner):
         self, tensordict: TensorDictBase, actions: torch.Tensor
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
         """The generic path through ``env.rollout`` (any EnvBase that takes any batch)."""
-        n, k = actions.shape[:2]
+        n, k, h = actions.shape[:3]
         start = tensordict.select(*self.in_keys, strict=False).reshape(n)
         start = start.unsqueeze(-1).expand(n, k).clone()
         rollout = self.env.rollout(
-            max_steps=self.planning_horizon,
+            max_steps=h,
             policy=_ActionSequenceSetter(actions, self.action_key),
             auto_reset=False,
             tensordict=start,
@@ -370,7 +373,7 @@ class CEMPlanner(_TorchRLCEMPlanner):
         )
         obs = rollout.get((keys.NEXT, self.obs_key), None)
         members = rollout.get((keys.NEXT, self.members_key), None)
-        return obs, reward.reshape(n, k, self.planning_horizon), members
+        return obs, reward.reshape(n, k, h), members
 
     def _keep(
         self,

@@ -129,7 +129,10 @@ def main() -> None:
         cfg = OmegaConf.load(run / "config.yaml")
         for group, spec in (("planner", args.planner), ("dynamics", args.refit)):
             for item in filter(None, spec.split(",")):
-                key, value = item.split("=")
+                key, sep, value = item.partition("=")
+                if not sep or not key:
+                    raise SystemExit(f"--{'planner' if group == 'planner' else 'refit'} takes KEY=VALUE items "
+                                     f"separated by commas, got {item!r}")
                 OmegaConf.update(cfg, f"{group}.{key}", yaml.safe_load(value))
         return run, cfg
 

@@ -129,6 +129,29 @@ def references(cfg, run_dir: Path) -> dict[str, float]:
     return {"random": rand["eval/return"], "oracle": oracle["eval/return"]}
 
 
+def itch_closeness(cfg, policy) -> dict[str, float]:
+    """``policy`` on the itch run's eval starts: its mean true return, the fraction of steps that earn the
+    scratch bonus (:func:`~moprl.envs.itch_scratching`) and the mean tip distance over the last 10 steps (m)."""
+    from moprl import keys
+    from moprl.algorithms.evaluation import evaluate_policy
+    from moprl.envs import itch_scratching
+    from recipes import factories as F
+
+    out, td = evaluate_policy(F.make_env_fn(cfg), policy, cfg.eval.num_rollouts, cfg.domain.episode_length,
+                              cfg.eval.seed)
+    nxt = td[keys.NEXT_OBS]
+    return {"return": out["eval/return"], "scratch_fraction": float(itch_scratching(nxt).float().mean()),
+            "distance": float(nxt[..., -10:, :3].norm(dim=-1).mean())}
+
+
+def scripted_reference(cfg) -> dict[str, float]:
+    """The itch task's ceiling: :func:`itch_closeness` of :class:`~moprl.envs.ItchReachController`, which
+    reads the true state."""
+    from moprl.envs import ItchReachController
+
+    return itch_closeness(cfg, ItchReachController(step_size=cfg.domain.env.step_size))
+
+
 def run_exploration_data(cfg, run_dir: Path):
     """The RND-SAC data a finished run explored with (its saved ``exploration_buffer``) and its time (s)."""
     from moprl.algorithms.checkpoint import load_replay_buffer
@@ -312,6 +335,16 @@ def write_md(res: dict, path: Path) -> None:
             f"MoP-RL used {it['env_steps']} real env steps per seed (exploration + training).",
             "",
         ]
+    if it.get("reference"):
+        ref = it["reference"]
+        lines += [
+            f"**Task ceiling**: the scripted reference controller (`moprl.envs.ItchReachController`, which reads "
+            f"the true state) returns {ref['return']:.2f} on the same eval starts and earns the scratch bonus on "
+            f"{100 * ref['scratch_fraction']:.0f} % of the steps. The oracle reaches "
+            f"{100 * (it['oracle_mean'] - it['random_mean']) / (ref['return'] - it['random_mean']):.0f} % of its "
+            f"gain over random actions, and ours {100 * (it['ours_mean'] - it['random_mean']) / (ref['return'] - it['random_mean']):.0f} %.",
+            "",
+        ]
     lines += [
         "The normalised score is (ours − random) / (oracle − random) of the seed means. Returns sum the",
         "per-step reward `-|d| - 0.01|a| + 10·[|d| < 0.025 and 0 < f < 10 N]` over the episode; our MuJoCo",
@@ -370,8 +403,9 @@ def main() -> None:
     p.add_argument("--hopper-episodes", type=int, default=8)
     p.add_argument("--hopper-queries", type=int, default=40)
     p.add_argument("--updates-per-step", type=float, default=0.25, help="RND-SAC updates per env step (authors: 1)")
-    p.add_argument("--planner", default="horizon=8,iterations=3,population=64,elites=8",
-                   help="itch CEM overrides (paper: 5 iterations, 200 / 20, the whole remaining episode)")
+    p.add_argument("--planner", default="horizon=8",
+                   help="itch CEM overrides (default: the config's 5 iterations, 200 / 20, with a horizon of 8; "
+                        "paper: the whole remaining episode)")
     p.add_argument("--hopper-planner", default="",
                    help="Hopper CEM overrides (default: none, the config's 5 x 200 / 20 to the episode end)")
     p.add_argument("--dynamics-epochs", type=int, default=20, help="itch dynamics epochs (authors: 50)")
@@ -472,7 +506,7 @@ def main() -> None:
             "ours_std": statistics.pstdev(s["ours"] for s in seeds),
             "normalized": (ours_m - rand_m) / (orc_m - rand_m), "episodes": cfg.train.num_episodes,
             "queries": cfg.train.max_queries, "eval_rollouts": cfg.eval.num_rollouts,
-            "horizon": cfg.domain.episode_length}
+            "horizon": cfg.domain.episode_length, "reference": scripted_reference(cfg)}
 
     if pebble:
         by_seed = {x["seed"]: x for x in seeds}

@@ -116,16 +116,10 @@ def test_seeding_is_deterministic():
     assert not torch.equal(a[keys.OBS][0], c[keys.OBS][0])
 
 
-def test_simulator_dynamics_of_the_planner_limits_benchmark_matches_the_env():
+def test_simulator_dynamics_of_the_planner_limits_benchmark_matches_the_env(load_benchmark):
     # benchmarks/hopper_planner_limits.py plans on the true simulator stepped from each observation;
     # that model must reproduce the env's own transitions (below the ±10 velocity clip)
-    import importlib.util
-    from pathlib import Path
-
-    path = Path(__file__).resolve().parents[1] / "benchmarks" / "hopper_planner_limits.py"
-    spec = importlib.util.spec_from_file_location("hopper_planner_limits", path)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
+    mod = load_benchmark("hopper_planner_limits")
     model = mod.SimulatorDynamics()
     env = HopperBackflipEnv(seed=3)
     td = env.rollout(6, RandomPolicy(env.action_spec))

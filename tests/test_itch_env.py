@@ -11,7 +11,7 @@ from torchrl.envs import SerialEnv
 from torchrl.envs.utils import RandomPolicy, check_env_specs
 
 from moprl import keys
-from moprl.envs import ItchReachController, ItchScratchEnv, itch_reward
+from moprl.envs import ItchReachController, ItchScratchEnv, itch_reward, itch_scratching
 from moprl.envs.ground_truth import GROUND_TRUTH_REWARDS
 from moprl.envs.itch import ARM_RADIUS
 
@@ -83,6 +83,11 @@ def test_reward_at_hand_checked_points():
         itch_reward(s, None)
     with pytest.raises(ValueError, match=r"\[..., 4\]"):
         itch_reward(torch.zeros(3, 2), torch.zeros(3, 3))
+    # the bonus condition alone, on the same points: only the gentle touch on the itch scratches
+    assert itch_scratching(s).tolist() == [True, False, False, False]
+    assert torch.equal(itch_scratching(s), (itch_reward(s, torch.zeros(4, 3)) > 5))
+    with pytest.raises(ValueError, match="itch_scratching"):
+        itch_scratching(torch.zeros(3, 2))
 
 
 def test_env_reward_is_the_ground_truth_of_next_state_and_action():

@@ -117,18 +117,8 @@ def test_state_coverage_counts_cells_and_spread():
         state_coverage(grid, bins=0)
 
 
-def _benchmark_module(name: str = "state_domains"):
-    import importlib.util
-
-    path = Path(__file__).resolve().parents[1] / "benchmarks" / f"{name}.py"
-    spec = importlib.util.spec_from_file_location(f"{name}_bench", path)
-    sd = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(sd)
-    return sd
-
-
 # ---------------------------------------------------------- recipe smoke
-def test_itch_recipe_smoke_run(tmp_path):
+def test_itch_recipe_smoke_run(tmp_path, load_benchmark):
     from recipes.mop_rl.main import run
 
     res = run(_cfg("itch", tmp_path))
@@ -150,6 +140,30 @@ def test_itch_recipe_smoke_run(tmp_path):
     sd = state["reward_model"]
     assert bool(sd["input_normalizer.fitted"]) and sd["input_normalizer.std"].shape == (4,)  # state-only reward
     assert sd["input_normalizer.std"][3] == 1.0  # the force never varied without contact: left unscaled
+    # benchmarks/itch_diagnostics.py on this run: the reward's peak lies on its grid, one start per episode
+    from omegaconf import OmegaConf
+
+    diag = load_benchmark("itch_diagnostics")
+    cfg = OmegaConf.load(tmp_path / "config.yaml")
+    peak = diag.reward_peak(diag.final_reward(cfg, tmp_path), extent=0.02, step=0.01)
+    assert peak.shape == (3,) and peak.abs().max() <= 0.02 + 1e-6
+    # --refit-inits: a refit on the stored labels is seeded, and z-scores its inputs as the run did
+    refit = diag.refit_reward(cfg, tmp_path, 0)
+    again = diag.refit_reward(cfg, tmp_path, 0)
+    assert all(torch.equal(a, b) for a, b in zip(refit.state_dict().values(), again.state_dict().values(), strict=True))
+    assert torch.equal(refit.input_normalizer.std, diag.final_reward(cfg, tmp_path).input_normalizer.std)
+    starts = diag.query_starts(cfg, tmp_path)
+    assert len(starts) == 2 and all(0.0 < d < 0.6 for d in starts)
+
+
+def test_benchmark_itch_ceiling_is_the_scripted_controller_on_the_eval_starts(tmp_path, load_benchmark):
+    # benchmarks/state_domains.py: the page's task ceiling beside random actions, on the same starts
+    sd = load_benchmark("state_domains")
+    cfg = _cfg("itch", tmp_path, "domain.env.horizon=20", "eval.num_rollouts=2")
+    ref = sd.scripted_reference(cfg)
+    assert ref["scratch_fraction"] > 0.5 and ref["distance"] < 0.025  # it reaches the itch, then scratches
+    assert ref["return"] > 0.5 * 20 * 10 * 0.5  # about 10 per scratching step over 20 steps
+    assert sd.scripted_reference(cfg) == ref  # the same eval starts every time
 
 
 @pytest.mark.slow
@@ -164,7 +178,7 @@ def test_hopper_recipe_smoke_run_from_the_command_line(tmp_path):
     assert 0.0 <= res["eval/success_rate"] <= 1.0  # the backflip rate
 
 
-def test_hopper_recipe_in_process_and_config_checks(tmp_path):
+def test_hopper_recipe_in_process_and_config_checks(tmp_path, load_benchmark):
     pytest.importorskip("gymnasium")
     from recipes.mop_rl.main import run
 
@@ -172,12 +186,12 @@ def test_hopper_recipe_in_process_and_config_checks(tmp_path):
     assert res["config"]["exploration"]["method"] == "random"
     assert res["config"]["planner"]["to_episode_end"]  # domain=hopper: the env counts steps, plans stop at the end
     # the benchmark's coverage table explores again with random actions beside the run's data
-    cov = _benchmark_module().coverage(_cfg("hopper", tmp_path, "exploration.num_trajectories=2",
+    cov = load_benchmark("state_domains").coverage(_cfg("hopper", tmp_path, "exploration.num_trajectories=2",
                                             random_exploration=True), tmp_path)
     for explorer in ("random", "rnd_sac"):  # both sides of the table, over the 11 state dimensions
         assert cov[explorer]["cells"] >= 1 and len(cov[explorer]["std"]) == 11
     # benchmarks/hopper_planner_limits.py --refit: a new model fit on the run's saved exploration data
-    limits = _benchmark_module("hopper_planner_limits")
+    limits = load_benchmark("hopper_planner_limits")
     refit_cfg = _cfg("hopper", tmp_path, "dynamics.epochs=3", random_exploration=True)
     model, fit = limits.refit_dynamics(refit_cfg, tmp_path, 0)
     assert fit["train/epochs"] == 3 and fit["val/one_step_rmse"] > 0 and not model.training
@@ -192,12 +206,12 @@ def test_hopper_recipe_in_process_and_config_checks(tmp_path):
         F.validate_mop_rl(_cfg("itch", tmp_path, "reward.normalize_inputs=3"))
 
 
-def test_benchmark_cache_reads_configs_saved_before_a_key_was_added(tmp_path):
+def test_benchmark_cache_reads_configs_saved_before_a_key_was_added(tmp_path, load_benchmark):
     # benchmarks/state_domains.py --reuse: a MoP-RL run saved before train.keep_steps existed still
     # counts as keep_steps=1, and a PEBBLE config (which has no such key) is not given one
     from omegaconf import OmegaConf
 
-    sd = _benchmark_module()
+    sd = load_benchmark("state_domains")
     for saved, now, expected in (
         ({"train": {"m_keep": 10}}, {"train": {"m_keep": 10, "keep_steps": 1}}, True),
         ({"train": {"m_keep": 10}}, {"train": {"m_keep": 10, "keep_steps": 4}}, False),

@@ -111,6 +111,26 @@ ITCH_BONUS = 10.0
 ITCH_ACTION_WEIGHT = 0.01
 
 
+def itch_scratching(states: torch.Tensor) -> torch.Tensor:
+    """Whether each step earns the itch task's scratch bonus: ``|d| < 0.025`` and ``0 < f < 10 N``.
+
+    Args:
+        states: ``[..., 4]``: ``(d_x, d_y, d_z, f)``.
+
+    Returns:
+        A bool tensor shaped ``states.shape[:-1]``.
+
+    Examples:
+        >>> import torch
+        >>> s = torch.tensor([[0.0, 0.0, 0.01, 4.0], [0.0, 0.0, 0.01, 12.0], [0.0, 0.0, 0.03, 4.0]])
+        >>> itch_scratching(s)
+        tensor([ True, False, False])
+    """
+    _check_last_dim(states, 4, "itch_scratching")
+    force = states[..., 3]
+    return (states[..., :3].norm(dim=-1) < ITCH_RADIUS) & (force > 0) & (force < ITCH_FORCE_LIMIT)
+
+
 def itch_reward(states: torch.Tensor, actions: torch.Tensor | None) -> torch.Tensor:
     """The itch task's ground-truth reward per step (the authors' reduction of Assistive Gym's).
 
@@ -140,8 +160,7 @@ def itch_reward(states: torch.Tensor, actions: torch.Tensor | None) -> torch.Ten
             f"itch_reward: actions {tuple(actions.shape)} must match states {tuple(states.shape)} but the last dim"
         )
     dist = states[..., :3].norm(dim=-1)
-    force = states[..., 3]
-    bonus = (dist < ITCH_RADIUS) & (force > 0) & (force < ITCH_FORCE_LIMIT)
+    bonus = itch_scratching(states)
     return -dist - ITCH_ACTION_WEIGHT * actions.to(states.dtype).norm(dim=-1) + ITCH_BONUS * bonus.to(states.dtype)
 
 

@@ -23,7 +23,8 @@ Usage:
     python benchmarks/itch_diagnostics.py --runs runs/sd_mkeep10 --seeds 0 1 2 3 4 5 6 7
     python benchmarks/itch_diagnostics.py --runs runs/sd_mkeep10 --seeds 0 1 --refit-inits 0 1 --refit activation=silu
 
-Final line: ``peak_cm=[...]`` (the learned reward's peak distance per seed, cm).
+Final line: ``peak_cm=[...]`` (the learned reward's peak distance per seed, cm); with
+``--refit-inits``: ``refit_peak_cm_mean=A within_2cm=B`` (over all refits).
 """
 
 from __future__ import annotations
@@ -137,6 +138,10 @@ def refit_peaks(args) -> None:
     print(f"refit_peak_cm_mean={sum(peaks) / len(peaks):.2f} within_2cm={near:.2f}")
 
 
+def _fmt(r: dict | None) -> str:
+    return "–" if r is None else f"{r['return']:.1f}, {r['scratch_fraction']:.2f}, {100 * r['distance']:.1f} cm"
+
+
 def main() -> None:
     import state_domains as SD
 
@@ -164,11 +169,8 @@ def main() -> None:
         ours, oracle = (None, None) if args.peaks_only else (closeness(cfg, run), closeness(cfg, run, SD.oracle_reward(cfg)))
         peak = float(reward_peak(final_reward(cfg, run), args.extent, args.step).norm()) * 100
         peaks.append(round(peak, 1))
-        def fmt(r):
-            return "–" if r is None else f"{r['return']:.1f}, {r['scratch_fraction']:.2f}, {100 * r['distance']:.1f} cm"
-
         starts = " ".join(f"{100 * d:.0f}" for d in query_starts(cfg, run))
-        print(f"| {seed} | {fmt(ours)} | {fmt(oracle)} | {peak:.1f} cm | {starts} |", flush=True)
+        print(f"| {seed} | {_fmt(ours)} | {_fmt(oracle)} | {peak:.1f} cm | {starts} |", flush=True)
     print(f"peak_cm={peaks}")
 
 

@@ -42,7 +42,6 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
-import yaml  # noqa: E402
 from omegaconf import OmegaConf  # noqa: E402
 from torch import nn  # noqa: E402
 
@@ -82,11 +81,11 @@ class SimulatorDynamics(nn.Module):
 
 def refit_dynamics(cfg, run_dir: Path, seed: int):
     """A new dynamics model fit on the run's saved exploration data with ``cfg.dynamics``; (model, metrics)."""
-    from moprl.algorithms import load_replay_buffer
+    import state_domains as SD
+
     from recipes import factories as F
 
-    data = F.make_transitions_buffer(F.transitions_capacity(cfg))
-    load_replay_buffer(run_dir / "exploration_buffer", data)
+    data, _ = SD.run_exploration_data(cfg, run_dir)
     with torch.random.fork_rng(devices=[]):  # the weight init: seeded, and the caller's RNG untouched
         torch.manual_seed(seed)
         model = F.make_dynamics(cfg)
@@ -121,19 +120,15 @@ def main() -> None:
     p.add_argument("--out", type=Path, default=None, help="write the figures as JSON here")
     args = p.parse_args()
     torch.set_num_threads(1)
+    import state_domains as SD
 
     def config(seed: int):
         run = args.runs / f"hopper_seed{seed}"
         if not (run / "config.yaml").exists():
             raise SystemExit(f"no finished Hopper run in {run} (config.yaml missing)")
         cfg = OmegaConf.load(run / "config.yaml")
-        for group, spec in (("planner", args.planner), ("dynamics", args.refit)):
-            for item in filter(None, spec.split(",")):
-                key, sep, value = item.partition("=")
-                if not sep or not key:
-                    raise SystemExit(f"--{'planner' if group == 'planner' else 'refit'} takes KEY=VALUE items "
-                                     f"separated by commas, got {item!r}")
-                OmegaConf.update(cfg, f"{group}.{key}", yaml.safe_load(value))
+        SD.apply_overrides(cfg, "planner", args.planner, "--planner")
+        SD.apply_overrides(cfg, "dynamics", args.refit, "--refit")
         return run, cfg
 
     run0, cfg0 = config(args.seeds[0])

@@ -44,33 +44,19 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "benchmarks"))  # state_domains: the run's planner rebuilt
 
 
-def final_reward(cfg, run_dir: Path):
-    """The run's final reward ensemble (its latest checkpoint), in eval mode."""
-    from moprl.algorithms.checkpoint import CheckpointDir
-    from recipes import factories as F
-
-    state, _ = CheckpointDir(run_dir / "checkpoints").load_latest()
-    reward = F.make_reward(cfg)
-    reward.load_state_dict(state["reward_model"])
-    return reward.eval()
-
-
 def refit_reward(cfg, run_dir: Path, init: int):
     """A reward ensemble refit on the run's stored labels as the loop fit it: seeded init (``init``), inputs
     z-scored on the saved exploration data (``reward.normalize_inputs``), one fit per training episode on
     the labels up to it, the optimiser kept."""
+    import state_domains as SD
+
     from moprl import keys
-    from moprl.algorithms import load_replay_buffer
     from recipes import factories as F
 
     with torch.random.fork_rng(devices=[]):
         torch.manual_seed(init)
         reward = F.make_reward(cfg)
-    if cfg.reward.normalize_inputs:
-        data = F.make_transitions_buffer(F.transitions_capacity(cfg))
-        load_replay_buffer(run_dir / "exploration_buffer", data)
-        seen = data[: len(data)]
-        reward.fit_input_normalizer(seen.get(keys.NEXT_OBS), seen.get(keys.ACTION) if reward.uses_action else None)
+    F.fit_reward_inputs(cfg, reward, SD.run_exploration_data(cfg, run_dir)[0])
     pairs = F.make_dataset(run_dir, cfg.planner.horizon).as_tensordict(answered_only=True)
     episode = pairs.get(keys.EPISODE_ID)[:, 0]
     trainer = F.make_reward_trainer(cfg, reward, torch.Generator().manual_seed(init))
@@ -110,17 +96,13 @@ def closeness(cfg, run_dir: Path, reward_override=None) -> dict[str, float]:
 
 def run_config(runs: Path, seed: int, overrides: str = ""):
     """``(run folder, its config with reward overrides)`` of ``runs/itch_seed<seed>``."""
-    import yaml
+    import state_domains as SD
 
     run = runs / f"itch_seed{seed}"
     if not (run / "config.yaml").exists():
         raise SystemExit(f"no finished itch run in {run} (config.yaml missing)")
     cfg = OmegaConf.load(run / "config.yaml")
-    for item in filter(None, overrides.split(",")):
-        key, sep, value = item.partition("=")
-        if not sep or not key:
-            raise SystemExit(f"--refit takes KEY=VALUE items separated by commas, got {item!r}")
-        OmegaConf.update(cfg, f"reward.{key}", yaml.safe_load(value))
+    SD.apply_overrides(cfg, "reward", overrides, "--refit")
     return run, cfg
 
 
@@ -167,7 +149,7 @@ def main() -> None:
     for seed in args.seeds:
         run, cfg = run_config(args.runs, seed)
         ours, oracle = (None, None) if args.peaks_only else (closeness(cfg, run), closeness(cfg, run, SD.oracle_reward(cfg)))
-        peak = float(reward_peak(final_reward(cfg, run), args.extent, args.step).norm()) * 100
+        peak = float(reward_peak(SD.trained_reward(cfg, run)[0], args.extent, args.step).norm()) * 100
         peaks.append(round(peak, 1))
         starts = " ".join(f"{100 * d:.0f}" for d in query_starts(cfg, run))
         print(f"| {seed} | {_fmt(ours)} | {_fmt(oracle)} | {peak:.1f} cm | {starts} |", flush=True)

@@ -41,7 +41,6 @@ Final line: ``itch_normalized=A hopper_backflip_rate=B``.
 from __future__ import annotations
 
 import argparse
-import functools
 import json
 import os
 import statistics
@@ -81,10 +80,37 @@ def oracle_reward(cfg):
     return OracleReward(GROUND_TRUTH_REWARDS[cfg.domain.kind], uses_action=True, action_dim=cfg.domain.action_dim)
 
 
+def apply_overrides(cfg, group: str, spec: str, flag: str) -> None:
+    """Sets ``group.KEY`` to each ``KEY=VALUE`` of the comma-separated ``spec`` (values read as YAML)."""
+    import yaml
+    from omegaconf import OmegaConf
+
+    for item in filter(None, spec.split(",")):
+        key, sep, value = item.partition("=")
+        if not sep or not key:
+            raise SystemExit(f"{flag} takes KEY=VALUE items separated by commas, got {item!r}")
+        OmegaConf.update(cfg, f"{group}.{key}", yaml.safe_load(value))
+
+
+def trained_reward(cfg, run_dir: Path):
+    """A finished run's final reward ensemble and RND bonus (``None`` if it has none), from its latest
+    checkpoint, in eval mode."""
+    from moprl.algorithms.checkpoint import CheckpointDir
+    from recipes import factories as F
+
+    state, _ = CheckpointDir(run_dir / "checkpoints").load_latest()
+    reward = F.make_reward(cfg)
+    reward.load_state_dict(state["reward_model"])
+    rnd = F.make_rnd(cfg)
+    if rnd is not None and state["rnd"] is not None:
+        rnd.load_state_dict(state["rnd"])
+        rnd.eval()
+    return reward.eval(), rnd
+
+
 def rebuild_planner(cfg, run_dir: Path, reward_override=None, dynamics_override=None):
     """The trained planner of a finished run: its dynamics (or ``dynamics_override``) and its reward
     (or ``reward_override``)."""
-    from moprl.algorithms.checkpoint import CheckpointDir
     from moprl.models import DynamicsModel
     from recipes import factories as F
 
@@ -95,14 +121,7 @@ def rebuild_planner(cfg, run_dir: Path, reward_override=None, dynamics_override=
     if reward_override is not None:
         model_env = F.make_model_env(cfg, dynamics, reward_override, None, action_spec)
     else:
-        state, _ = CheckpointDir(run_dir / "checkpoints").load_latest()
-        reward = F.make_reward(cfg)
-        reward.load_state_dict(state["reward_model"])
-        rnd = F.make_rnd(cfg)
-        if rnd is not None and state["rnd"] is not None:
-            rnd.load_state_dict(state["rnd"])
-            rnd.eval()
-        model_env = F.make_model_env(cfg, dynamics, reward.eval(), rnd, action_spec)
+        model_env = F.make_model_env(cfg, dynamics, *trained_reward(cfg, run_dir), action_spec)
     gen = torch.Generator().manual_seed(int(cfg.seed) * 1000 + 2)
     return F.make_planner(cfg, model_env, gen).eval()
 
@@ -203,16 +222,13 @@ def render_hopper(cfg, run_dir: Path, path: Path) -> dict:
 
     from moprl import keys
     from moprl.envs.ground_truth import hopper_rotations
-    from moprl.envs.hopper import HopperBackflipEnv
     from recipes import factories as F
 
-    env_kwargs = dict(cfg.domain.env)
-    # the planner may read the episode step (planner.to_episode_end)
-    make = functools.partial(F.with_step_counter, HopperBackflipEnv) if F.plans_to_episode_end(cfg) else HopperBackflipEnv
+    make = F.make_env_fn(cfg)  # the recipe's env: with a StepCounter where the planner reads the episode step
     planner = rebuild_planner(cfg, run_dir)
     best = None
     for i in range(3):  # the first of 3 eval episodes with a backflip (else the one that turned most)
-        env = make(**env_kwargs, seed=int(cfg.eval.seed) + i, render=True, render_size=200)
+        env = make(seed=int(cfg.eval.seed) + i, render=True, render_size=200)
         frames = []
         start = env.reset()
         frames.append(env.render_frame())
@@ -337,12 +353,15 @@ def write_md(res: dict, path: Path) -> None:
         ]
     if it.get("reference"):
         ref = it["reference"]
+
+        def share(mean: float) -> float:  # of the ceiling's gain over random actions, in %
+            return 100 * (mean - it["random_mean"]) / (ref["return"] - it["random_mean"])
+
         lines += [
             f"**Task ceiling**: the scripted reference controller (`moprl.envs.ItchReachController`, which reads "
             f"the true state) returns {ref['return']:.2f} on the same eval starts and earns the scratch bonus on "
             f"{100 * ref['scratch_fraction']:.0f} % of the steps. The oracle reaches "
-            f"{100 * (it['oracle_mean'] - it['random_mean']) / (ref['return'] - it['random_mean']):.0f} % of its "
-            f"gain over random actions, and ours {100 * (it['ours_mean'] - it['random_mean']) / (ref['return'] - it['random_mean']):.0f} %.",
+            f"{share(it['oracle_mean']):.0f} % of its gain over random actions, and ours {share(it['ours_mean']):.0f} %.",
             "",
         ]
     lines += [

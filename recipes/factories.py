@@ -360,6 +360,15 @@ def make_reward(cfg: DictConfig):
     )
 
 
+def fit_reward_inputs(cfg: DictConfig, reward, transitions) -> None:
+    """With ``reward.normalize_inputs``, z-scores ``reward``'s inputs on ``transitions`` (a TensorDict of
+    the exploration data: next observations, and actions when the reward reads them); else nothing."""
+    if OmegaConf.select(cfg, "reward.normalize_inputs", default=False):
+        reward.fit_input_normalizer(
+            transitions.get(keys.NEXT_OBS), transitions.get(keys.ACTION) if reward.uses_action else None
+        )
+
+
 def make_reward_trainer(cfg: DictConfig, reward, generator: torch.Generator):
     from moprl.preferences.trainer import RewardTrainer
 

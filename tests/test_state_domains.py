@@ -143,15 +143,16 @@ def test_itch_recipe_smoke_run(tmp_path, load_benchmark):
     # benchmarks/itch_diagnostics.py on this run: the reward's peak lies on its grid, one start per episode
     from omegaconf import OmegaConf
 
-    diag = load_benchmark("itch_diagnostics")
+    diag, sd = load_benchmark("itch_diagnostics"), load_benchmark("state_domains")
     cfg = OmegaConf.load(tmp_path / "config.yaml")
-    peak = diag.reward_peak(diag.final_reward(cfg, tmp_path), extent=0.02, step=0.01)
+    final, _ = sd.trained_reward(cfg, tmp_path)
+    peak = diag.reward_peak(final, extent=0.02, step=0.01)
     assert peak.shape == (3,) and peak.abs().max() <= 0.02 + 1e-6
     # --refit-inits: a refit on the stored labels is seeded, and z-scores its inputs as the run did
     refit = diag.refit_reward(cfg, tmp_path, 0)
     again = diag.refit_reward(cfg, tmp_path, 0)
     assert all(torch.equal(a, b) for a, b in zip(refit.state_dict().values(), again.state_dict().values(), strict=True))
-    assert torch.equal(refit.input_normalizer.std, diag.final_reward(cfg, tmp_path).input_normalizer.std)
+    assert torch.equal(refit.input_normalizer.std, final.input_normalizer.std)
     starts = diag.query_starts(cfg, tmp_path)
     assert len(starts) == 2 and all(0.0 < d < 0.6 for d in starts)
 

@@ -146,9 +146,7 @@ def run(cfg: DictConfig) -> dict[str, Any]:
 
     probe_env = make_env(seed=cfg.seed)
     reward = F.make_reward(cfg)
-    if OmegaConf.select(cfg, "reward.normalize_inputs", default=False):  # z-score from the exploration data
-        data = transitions[: len(transitions)]
-        reward.fit_input_normalizer(data.get(keys.NEXT_OBS), data.get(keys.ACTION) if reward.uses_action else None)
+    F.fit_reward_inputs(cfg, reward, transitions[: len(transitions)])  # z-scored on the exploration data
     rnd = F.make_rnd(cfg)
     model_env = F.make_model_env(cfg, dynamics, reward, rnd, probe_env.action_spec_unbatched)
     probe_env.close()

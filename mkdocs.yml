@@ -32,3 +32,4 @@ nav:
       - Maze domain reference: results/maze_reference.md
       - Maze-LowDim Table I: results/maze_lowdim.md
       - Itch and Hopper: results/itch_hopper.md
+      - Itch along longer runs: results/itch_budget.md

@@ -53,6 +53,7 @@ os.environ.setdefault("WANDB_MODE", "offline")
 
 import torch  # noqa: E402
 from hydra import compose, initialize_config_dir  # noqa: E402
+from omegaconf import OmegaConf  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 CONF = str(ROOT / "recipes" / "conf")
@@ -108,13 +109,26 @@ def trained_reward(cfg, run_dir: Path):
     return reward.eval(), rnd
 
 
-def rebuild_planner(cfg, run_dir: Path, reward_override=None, dynamics_override=None):
-    """The trained planner of a finished run: its dynamics (or ``dynamics_override``) and its reward
-    (or ``reward_override``)."""
+def trained_dynamics(cfg, run_dir: Path, final: bool = True):
+    """A finished run's dynamics in eval mode: with ``final``, as its latest checkpoint holds it (refit
+    online with ``train.dynamics_update_every``), else the exploration fit (``dynamics.pt``)."""
+    from moprl.algorithms.checkpoint import CheckpointDir
     from moprl.models import DynamicsModel
+
+    dynamics = DynamicsModel.load(run_dir / "dynamics.pt")
+    if final:
+        state, _ = CheckpointDir(run_dir / "checkpoints").load_latest()
+        if state is not None and state.get("dynamics") is not None:
+            dynamics.load_state_dict(state["dynamics"])
+    return dynamics.eval()
+
+
+def rebuild_planner(cfg, run_dir: Path, reward_override=None, dynamics_override=None):
+    """The trained planner of a finished run: its final dynamics (or ``dynamics_override``) and its
+    reward (or ``reward_override``)."""
     from recipes import factories as F
 
-    dynamics = dynamics_override if dynamics_override is not None else DynamicsModel.load(run_dir / "dynamics.pt").eval()
+    dynamics = dynamics_override if dynamics_override is not None else trained_dynamics(cfg, run_dir)
     probe = F.make_env_fn(cfg)(seed=0)
     action_spec = probe.action_spec_unbatched
     probe.close()
@@ -145,7 +159,11 @@ def references(cfg, run_dir: Path) -> dict[str, float]:
     rand, _ = evaluate_policy(make_env, random_policy, n, T, seed)
     planner = rebuild_planner(cfg, run_dir, reward_override=oracle_reward(cfg))
     oracle, _ = evaluate_policy(make_env, planner, n, T, seed)
-    return {"random": rand["eval/return"], "oracle": oracle["eval/return"]}
+    out = {"random": rand["eval/return"], "oracle": oracle["eval/return"]}
+    if OmegaConf.select(cfg, "train.dynamics_update_every", default=0):  # also on the model before the refits
+        planner = rebuild_planner(cfg, run_dir, oracle_reward(cfg), trained_dynamics(cfg, run_dir, final=False))
+        out["oracle_exploration_model"] = evaluate_policy(make_env, planner, n, T, seed)[0]["eval/return"]
+    return out
 
 
 def itch_closeness(cfg, policy) -> dict[str, float]:
@@ -251,7 +269,7 @@ def render_hopper(cfg, run_dir: Path, path: Path) -> dict:
 
 #: Config keys added after runs were saved, with the value that reproduces what those runs did.
 #: A saved config without the key is read as having this value.
-ADDED_KEYS = {("train", "keep_steps"): 1, ("planner", "to_episode_end"): False}
+ADDED_KEYS = {("train", "keep_steps"): 1, ("planner", "to_episode_end"): False, ("train", "dynamics_update_every"): 0}
 
 
 def read_cached(run_dir: Path, cfg) -> dict | None:

@@ -173,6 +173,7 @@ def validate_mop_rl(cfg: DictConfig) -> None:
     _bool(cfg, "train.retrain_on_same_labels")
     _int(cfg, "train.rnd_update_every", 1)
     _int(cfg, "train.rnd_update_steps", 0)
+    _int(cfg, "train.dynamics_update_every", 0)
     _int(cfg, "eval.every", 1)
     eps = OmegaConf.select(cfg, "eval.episodes")
     _require(eps is not None and all(isinstance(e, int) and e >= 0 for e in eps),

@@ -173,6 +173,43 @@ def test_sigkill_mid_training_resumes_without_losing_labels(tmp_path):
     assert stored.get(keys.EPISODE_ID).unique().numel() == stored.get(keys.START_ID).unique().numel() == 6
 
 
+def test_online_dynamics_refit_fits_the_training_transitions_better(tmp_path):
+    # train.dynamics_update_every=1 refits the model on exploration + training transitions after every
+    # episode: the final model (in the checkpoint) predicts the real training steps better than the
+    # exploration fit (dynamics.pt) does, and off (the default) the checkpoint keeps the exploration fit
+    from moprl.algorithms.checkpoint import CheckpointDir
+    from moprl.models import DynamicsModel
+
+    res = _run(_cfg(tmp_path / "on", "train.dynamics_update_every=1", "eval.num_rollouts=1"))
+    explored = DynamicsModel.load(tmp_path / "on" / "dynamics.pt").eval()
+    final = DynamicsModel.load(tmp_path / "on" / "dynamics.pt")
+    state, ckpt = CheckpointDir(tmp_path / "on" / "checkpoints").load_latest()
+    final.load_state_dict(state["dynamics"])
+    final.eval()
+    assert state["dynamics_trainer"]["optimizer"]["state"]  # the refits' AdamW moments, for a resume
+    rb = F.make_transitions_buffer(1000)
+    assert CheckpointDir.load_buffer(ckpt, "transitions", rb)
+    online = rb[res["env_steps_exploration"] : len(rb)]
+    assert online.shape[0] == 3 * 6
+
+    def error(model):  # one-step squared error in the env's units (the two normalisers differ)
+        with torch.no_grad():
+            pred, _ = model.predict(online.get(keys.OBS), online.get(keys.ACTION))
+        return float((pred - online.get(keys.NEXT_OBS)).pow(2).mean())
+
+    assert error(final) < error(explored)
+    # a resume with one more episode restores the refits' optimiser and refits once more
+    more = _run(_cfg(tmp_path / "on", "train.dynamics_update_every=1", "eval.num_rollouts=1", "train.num_episodes=4"))
+    assert more["episodes"] == 4
+    after = _learned_state(tmp_path / "on")["dynamics"]
+    assert any(not torch.equal(after[k], v) for k, v in state["dynamics"].items())
+    _run(_cfg(tmp_path / "off", "eval.num_rollouts=1"))
+    kept = _learned_state(tmp_path / "off")["dynamics"]
+    assert _learned_state(tmp_path / "off")["dynamics_trainer"] is None
+    for name, tensor in DynamicsModel.load(tmp_path / "off" / "dynamics.pt").state_dict().items():
+        assert torch.equal(tensor, kept[name]), name
+
+
 @pytest.mark.parametrize(
     "override, message",
     [
@@ -183,6 +220,7 @@ def test_sigkill_mid_training_resumes_without_losing_labels(tmp_path):
         ("planner.elites=500", "planner.elites"),
         ("train.keep_steps=0", "train.keep_steps"),
         ("train.keep_steps=1000", "train.keep_steps"),
+        ("train.dynamics_update_every=-1", "train.dynamics_update_every"),
     ],
 )
 def test_bad_config_fails_up_front_with_one_clear_error(tmp_path, override, message):

@@ -217,8 +217,33 @@ def test_benchmark_cache_reads_configs_saved_before_a_key_was_added(tmp_path, lo
         ({"train": {"m_keep": 10}}, {"train": {"m_keep": 10, "keep_steps": 1}}, True),
         ({"train": {"m_keep": 10}}, {"train": {"m_keep": 10, "keep_steps": 4}}, False),
         ({"train": {"num_episodes": 100}}, {"train": {"num_episodes": 100}}, True),  # PEBBLE's train group
+        ({"train": {"m_keep": 10}}, {"train": {"m_keep": 10, "dynamics_update_every": 0}}, True),
+        ({"train": {"m_keep": 10}}, {"train": {"m_keep": 10, "dynamics_update_every": 1}}, False),
     ):
         run_dir = tmp_path / f"run{len(list(tmp_path.iterdir()))}"
         run_dir.mkdir()
         (run_dir / "benchmark_result.json").write_text(json.dumps({"config": saved, "result": {"x": 1}}))
         assert (sd.read_cached(run_dir, OmegaConf.create(now)) is not None) is expected
+
+
+def test_itch_budget_scores_every_evaluation_against_the_seed_references(tmp_path, load_benchmark):
+    # benchmarks/itch_budget.py: each evaluation of ours, pooled over seeds with the seeds' references
+    budget = load_benchmark("itch_budget")
+    for seed, (rand, orc, at8, at16) in enumerate(((-8.0, 100.0, 10.0, 60.0), (-10.0, 200.0, 50.0, 150.0))):
+        run = tmp_path / f"itch_seed{seed}"
+        run.mkdir()
+        history = [{"episode": e, "eval/return": r, "budget/queries_asked": 10 * e} for e, r in ((8, at8), (16, at16))]
+        history.insert(1, {"episode": 9})  # a training episode without an evaluation
+        (run / "results.json").write_text(json.dumps({"history": history, "config": {"train": {}}}))
+        (run / "benchmark_result.json").write_text(json.dumps({"result": {"seed": seed, "random": rand, "oracle": orc}}))
+    rows = [budget.seed_row(tmp_path / f"itch_seed{s}") for s in (0, 1)]
+    summary = budget.summarise(rows)
+    assert list(summary) == [8, 16] and summary[16]["queries"] == 160
+    assert summary[8]["normalized"] == pytest.approx((30.0 + 9.0) / (150.0 + 9.0))
+    assert summary[16]["normalized"] == pytest.approx((105.0 + 9.0) / (150.0 + 9.0))
+    final = budget.write_md(rows, summary, tmp_path, tmp_path / "page.md")
+    assert final == f"itch_normalized_by_episode=8:{summary[8]['normalized']:.3f},16:{summary[16]['normalized']:.3f}"
+    assert "| **normalised** |" in (tmp_path / "page.md").read_text()
+    (tmp_path / "itch_seed1" / "benchmark_result.json").unlink()
+    with pytest.raises(SystemExit, match="no benchmark_result.json"):
+        budget.seed_row(tmp_path / "itch_seed1")

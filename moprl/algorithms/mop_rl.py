@@ -12,8 +12,10 @@ them from a config) and runs the online loop one episode at a time:
    is persisted by the :class:`~moprl.preferences.dataset.PreferenceDataset`
    before anything else happens;
 4. every ``reward_update_every`` episodes the reward ensemble is retrained on
-   all labels, and every ``rnd_update_every`` episodes the RND bonus is updated
-   on the states visited;
+   all labels, every ``rnd_update_every`` episodes the RND bonus is updated
+   on the states visited, and (off by default, as in the paper) every
+   ``dynamics_update_every`` episodes the dynamics is refit on all real
+   transitions so far;
 5. a checkpoint is written (models, optimisers, buffers, RNG states, counters).
 
 The ground truth never reaches this loop: the env's reward is stored in the
@@ -69,7 +71,15 @@ class MoPRL:
 
     Keyword Args:
         rnd: the :class:`~moprl.models.RNDBonus` in the planning reward, or ``None``.
-        dynamics: the dynamics model (checkpointed; not retrained online).
+        dynamics: the dynamics model (checkpointed). The paper fits it once,
+            before the loop; with ``dynamics_trainer`` and
+            ``dynamics_update_every`` it is also refit online.
+        dynamics_trainer: fits ``dynamics`` to ``transitions`` (``train(buffer)
+            -> dict``, e.g. :class:`~moprl.models.DynamicsTrainer`), which holds
+            the exploration data plus every real training step so far.
+        dynamics_update_every: refit the dynamics every this many episodes
+            (0: never, the paper). Real contact, say, that exploration never
+            reached then enters the model the planner and the queries use.
         m_keep: candidates kept per CEM iteration at ``t_keep``.
         keep_steps: ``t_keep`` steps drawn per episode and worker (the paper:
             1). More steps give the query selector pairs from more start states.
@@ -129,6 +139,8 @@ class MoPRL:
         *,
         rnd: Any | None = None,
         dynamics: Any | None = None,
+        dynamics_trainer: Any | None = None,
+        dynamics_update_every: int = 0,
         m_keep: int = 10,
         keep_steps: int = 1,
         queries_per_episode: int = 10,
@@ -164,9 +176,11 @@ class MoPRL:
             if not isinstance(value, int) or value < 1:
                 raise ValueError(f"{name} must be an int >= 1, got {value!r}")
         for name, value in (("queries_per_episode", queries_per_episode), ("max_queries", max_queries),
-                            ("rnd_update_steps", rnd_update_steps)):
-            if not isinstance(value, int) or value < 0:
+                            ("rnd_update_steps", rnd_update_steps), ("dynamics_update_every", dynamics_update_every)):
+            if not isinstance(value, int) or isinstance(value, bool) or value < 0:
                 raise ValueError(f"{name} must be an int >= 0, got {value!r}")
+        if dynamics_update_every > 0 and (dynamics is None or dynamics_trainer is None):
+            raise ValueError("dynamics_update_every > 0 needs both dynamics and dynamics_trainer")
         self.make_env = make_env
         self.planner = planner
         self.reward_model = reward_model
@@ -179,6 +193,8 @@ class MoPRL:
         self.episode_length = episode_length
         self.rnd = rnd
         self.dynamics = dynamics
+        self.dynamics_trainer = dynamics_trainer
+        self.dynamics_update_every = dynamics_update_every
         self.m_keep = m_keep
         check_keep_steps(keep_steps, episode_length)  # up front, before any collector is built
         self.keep_steps = keep_steps
@@ -311,6 +327,10 @@ class MoPRL:
                 for k, v in self.reward_trainer.train(pairs).items():
                     metrics[f"reward/{k}"] = float(v)
                 self._pairs_at_last_fit = n_pairs
+        if self.dynamics_update_every and self.episode % self.dynamics_update_every == 0:
+            for k, v in self.dynamics_trainer.train(self.transitions).items():
+                metrics[f"dynamics/{k}"] = float(v)
+            self.dynamics.eval()
         if self.rnd is not None and self.episode % self.rnd_update_every == 0 and self.rnd_update_steps:
             visited = batch.get(keys.NEXT_OBS).reshape(-1, *batch.get(keys.NEXT_OBS).shape[batch.ndim:])
             for k, v in self.rnd.update(visited, num_steps=self.rnd_update_steps).items():
@@ -385,6 +405,7 @@ class MoPRL:
             "reward_trainer": self.reward_trainer.state_dict(),
             "rnd": _module_state(self.rnd),
             "dynamics": _module_state(self.dynamics),
+            "dynamics_trainer": self.dynamics_trainer.state_dict() if self.dynamics_update_every else None,
             "generator": self.generator.get_state(),
             "torch_rng": torch.get_rng_state(),
             "num_labels_at_checkpoint": len(self.dataset),
@@ -430,6 +451,8 @@ class MoPRL:
             self.rnd.load_state_dict(state["rnd"])
         if self.dynamics is not None and state["dynamics"] is not None:
             self.dynamics.load_state_dict(state["dynamics"])
+        if self.dynamics_update_every and state.get("dynamics_trainer") is not None:
+            self.dynamics_trainer.load_state_dict(state["dynamics_trainer"])
         self.generator.set_state(state["generator"])
         torch.set_rng_state(state["torch_rng"])
         CheckpointDir.load_buffer(path, "transitions", self.transitions)

@@ -21,6 +21,7 @@ import copy
 import logging
 import math
 from collections.abc import Callable
+from typing import Any
 
 import torch
 from tensordict import TensorDict, TensorDictBase
@@ -247,6 +248,14 @@ class DynamicsTrainer:
             "train/epochs": float(epoch + 1),
             "train/best_epoch": float(best_epoch),
         }
+
+    def state_dict(self) -> dict[str, Any]:
+        """The optimiser's state (the model saves itself), for checkpoints of online refits."""
+        return {"optimizer": self.optimizer.state_dict()}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Restore what :meth:`state_dict` returned."""
+        self.optimizer.load_state_dict(state["optimizer"])
 
     @torch.no_grad()
     def open_loop_rmse(

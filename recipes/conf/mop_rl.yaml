@@ -32,6 +32,7 @@ train:
   retrain_on_same_labels: false   # true: also refit when no new label arrived (authors' loop)
   rnd_update_every: 1
   rnd_update_steps: 50
+  dynamics_update_every: 0  # refit the dynamics on all real transitions every this many episodes (0: never, the paper)
 
 eval:
   every: 18                 # episodes between evaluations (and after the last); 16 rollouts cost 16 episodes of planning

@@ -1,0 +1,126 @@
+"""Itch: our normalised score at each evaluation of longer runs (more training rollouts and queries).
+
+Reads the ``itch_seed<k>`` run folders that ``benchmarks/state_domains.py --no-write`` wrote with
+evaluations along the way (``--itch-override eval.every=K``), and scores every evaluation of ours
+against that seed's random-action and oracle references (the oracle plans on the run's final
+dynamics, which the loop does not change unless ``train.dynamics_update_every > 0``; the table says
+so when it does). The score is ``(ours - random) / (oracle - random)`` of the seed means, as on the
+main itch page.
+
+Usage (the page in ``docs/results/itch_budget.md``; its header gives the commands)::
+
+    python benchmarks/state_domains.py --seeds 0 1 2 3 4 5 6 7 --hopper-seeds --pebble-seeds --no-write \\
+        --itch-episodes 16 --itch-queries 160 --itch-override eval.every=8 --runs runs/itch_budget
+    python benchmarks/itch_budget.py --runs runs/itch_budget --made-by "<the command above>"
+
+Final line: ``itch_normalized_by_episode=E1:A,E2:B,...``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+OUT = ROOT / "docs" / "results" / "itch_budget.md"
+
+
+def seed_row(run_dir: Path) -> dict:
+    """One seed: its references and ours at every evaluation (``{episode: (return, queries)}``)."""
+    for name in ("results.json", "benchmark_result.json"):
+        if not (run_dir / name).exists():
+            raise SystemExit(f"{run_dir} has no {name}: run benchmarks/state_domains.py on it first")
+    results = json.loads((run_dir / "results.json").read_text())
+    ref = json.loads((run_dir / "benchmark_result.json").read_text())["result"]
+    evals = {int(h["episode"]): (float(h["eval/return"]), int(h["budget/queries_asked"]))
+             for h in results["history"] if "eval/return" in h}
+    if not evals:
+        raise SystemExit(f"{run_dir}/results.json holds no evaluation")
+    train = results["config"]["train"]
+    return {"seed": int(ref["seed"]), "random": float(ref["random"]), "oracle": float(ref["oracle"]),
+            "evals": evals, "refits": int(train.get("dynamics_update_every", 0)),
+            "budget": {k: train.get(k) for k in ("num_episodes", "queries_per_episode", "max_queries")}}
+
+
+def summarise(rows: list[dict]) -> dict[int, dict]:
+    """Per evaluation episode that every seed reached: the mean of ours and the pooled normalised score."""
+    episodes = sorted(set.intersection(*(set(r["evals"]) for r in rows)))
+    if not episodes:
+        raise SystemExit("the seeds share no evaluation episode")
+    rand = statistics.mean(r["random"] for r in rows)
+    orc = statistics.mean(r["oracle"] for r in rows)
+    out = {}
+    for e in episodes:
+        ours = [r["evals"][e][0] for r in rows]
+        out[e] = {"ours_mean": statistics.mean(ours), "ours_std": statistics.pstdev(ours),
+                  "queries": max(r["evals"][e][1] for r in rows),
+                  "normalized": (statistics.mean(ours) - rand) / (orc - rand)}
+    return out
+
+
+def write_md(rows: list[dict], summary: dict[int, dict], runs: Path, path: Path, made_by: str = "") -> str:
+    episodes = list(summary)
+    final = "itch_normalized_by_episode=" + ",".join(f"{e}:{summary[e]['normalized']:.3f}" for e in episodes)
+    head = " | ".join(f"ours after {e} ({summary[e]['queries']} queries)" for e in episodes)
+    lines = [
+        "# Itch: the score along longer runs",
+        "",
+        f"Written by `benchmarks/itch_budget.py --runs {runs}` on {time.strftime('%Y-%m-%d')}, from "
+        f"{len(rows)} seeds' run folders (each folder's `config.yaml` holds its full config). "
+        "The main itch page (`itch_hopper.md`) scores 8 training rollouts with 80 queries.",
+        "",
+        "Budget of the runs (`train.*`): " + ", ".join(f"{k}={v}" for k, v in rows[0]["budget"].items()) + ".",
+        "",
+        *([f"The runs were made with:\n\n```bash\n{made_by}\n```", ""] if made_by else []),
+        f"| seed | random actions | oracle | {head} |",
+        "|---|---|---|" + "---|" * len(episodes),
+    ]
+    for r in rows:
+        cells = " | ".join(f"{r['evals'][e][0]:.2f}" for e in episodes)
+        lines.append(f"| {r['seed']} | {r['random']:.2f} | {r['oracle']:.2f} | {cells} |")
+    mean_cells = " | ".join(f"{summary[e]['ours_mean']:.2f} ± {summary[e]['ours_std']:.2f}" for e in episodes)
+    norm_cells = " | ".join(f"**{summary[e]['normalized']:.3f}**" for e in episodes)
+    lines += [
+        f"| **mean** | {statistics.mean(r['random'] for r in rows):.2f} | "
+        f"{statistics.mean(r['oracle'] for r in rows):.2f} | {mean_cells} |",
+        f"| **normalised** | | | {norm_cells} |",
+        "",
+        "The oracle is the same CEM with the true reward on the run's final learned dynamics"
+        + (" (refit online: `train.dynamics_update_every > 0`)." if any(r["refits"] for r in rows)
+           else ", which the loop left as the exploration fit made it, so one oracle serves every column."),
+        "",
+        f"Final line: `{final}`",
+        "",
+    ]
+    path.write_text("\n".join(lines))
+    return final
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--runs", type=Path, required=True, help="a folder of itch_seed<k> run folders")
+    p.add_argument("--seeds", type=int, nargs="*", default=None, help="default: every itch_seed<k> folder")
+    p.add_argument("--out", type=Path, default=OUT)
+    p.add_argument("--made-by", default="", help="the command that made the runs, shown on the page")
+    args = p.parse_args()
+    if args.seeds is None:
+        dirs = sorted(args.runs.glob("itch_seed*"), key=lambda d: int(d.name.removeprefix("itch_seed")))
+    else:
+        dirs = [args.runs / f"itch_seed{s}" for s in args.seeds]
+    if not dirs:
+        raise SystemExit(f"no itch_seed<k> folders in {args.runs}")
+    rows = [seed_row(d) for d in dirs]
+    summary = summarise(rows)
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    final = write_md(rows, summary, args.runs, args.out, args.made_by)
+    args.out.with_suffix(".json").write_text(json.dumps({"seeds": rows, "summary": summary}, indent=2))
+    sys.stdout.write(args.out.read_text())
+    print(final)
+
+
+if __name__ == "__main__":
+    main()

@@ -84,7 +84,6 @@ def oracle_reward(cfg):
 def apply_overrides(cfg, group: str, spec: str, flag: str) -> None:
     """Sets ``group.KEY`` to each ``KEY=VALUE`` of the comma-separated ``spec`` (values read as YAML)."""
     import yaml
-    from omegaconf import OmegaConf
 
     for item in filter(None, spec.split(",")):
         key, sep, value = item.partition("=")
@@ -274,8 +273,6 @@ ADDED_KEYS = {("train", "keep_steps"): 1, ("planner", "to_episode_end"): False, 
 
 def read_cached(run_dir: Path, cfg) -> dict | None:
     """The saved outcome of a finished run of the same config (``run_dir`` aside), or ``None``."""
-    from omegaconf import OmegaConf
-
     path = run_dir / "benchmark_result.json"
     if not path.exists():
         return None
@@ -320,8 +317,6 @@ def run_seeds(seeds, runs: Path, prefix: str, make_cfg, compute, reuse: bool, de
 
 
 def write_cached(run_dir: Path, cfg, result: dict) -> None:
-    from omegaconf import OmegaConf
-
     from recipes.common import write_json
 
     write_json(run_dir / "benchmark_result.json", {"config": OmegaConf.to_container(cfg, resolve=True),
@@ -380,6 +375,14 @@ def write_md(res: dict, path: Path) -> None:
             f"the true state) returns {ref['return']:.2f} on the same eval starts and earns the scratch bonus on "
             f"{100 * ref['scratch_fraction']:.0f} % of the steps. The oracle reaches "
             f"{share(it['oracle_mean']):.0f} % of its gain over random actions, and ours {share(it['ours_mean']):.0f} %.",
+            "",
+        ]
+    refit = [s for s in it["seeds"] if "oracle_exploration_model" in s]
+    if refit:  # train.dynamics_update_every > 0: the oracle column plans on the refit models
+        lines += [
+            "The dynamics was refit online (`train.dynamics_update_every`), so the oracle column plans on each "
+            "run's final model. The oracle on the exploration fit, per seed: "
+            + ", ".join(f"{s['seed']}: {s['oracle_exploration_model']:.2f}" for s in refit) + ".",
             "",
         ]
     lines += [

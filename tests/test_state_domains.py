@@ -247,3 +247,18 @@ def test_itch_budget_scores_every_evaluation_against_the_seed_references(tmp_pat
     (tmp_path / "itch_seed1" / "benchmark_result.json").unlink()
     with pytest.raises(SystemExit, match="no benchmark_result.json"):
         budget.seed_row(tmp_path / "itch_seed1")
+
+
+def test_results_page_is_written_from_its_json_and_names_refit_oracles(tmp_path, load_benchmark):
+    # the committed page's generated part is what write_md makes of the committed JSON (the hand
+    # notes follow it); a run with online dynamics refits also lists the exploration-fit oracles
+    sd = load_benchmark("state_domains")
+    results = Path(__file__).resolve().parents[1] / "docs" / "results"
+    res = json.loads((results / "itch_hopper.json").read_text())
+    sd.write_md(res, tmp_path / "page.md")
+    written = (tmp_path / "page.md").read_text()
+    assert (results / "itch_hopper.md").read_text().startswith(written.rstrip("\n"))
+    assert "oracle on the exploration fit" not in written
+    res["itch"]["seeds"][0]["oracle_exploration_model"] = 12.5
+    sd.write_md(res, tmp_path / "refit.md")
+    assert f"exploration fit, per seed: {res['itch']['seeds'][0]['seed']}: 12.50." in (tmp_path / "refit.md").read_text()

@@ -173,19 +173,19 @@ def test_sigkill_mid_training_resumes_without_losing_labels(tmp_path):
     assert stored.get(keys.EPISODE_ID).unique().numel() == stored.get(keys.START_ID).unique().numel() == 6
 
 
-def test_online_dynamics_refit_fits_the_training_transitions_better(tmp_path):
+def test_online_dynamics_refit_fits_the_training_transitions_better(tmp_path, load_benchmark):
     # train.dynamics_update_every=1 refits the model on exploration + training transitions after every
     # episode: the final model (in the checkpoint) predicts the real training steps better than the
     # exploration fit (dynamics.pt) does, and off (the default) the checkpoint keeps the exploration fit
     from moprl.algorithms.checkpoint import CheckpointDir
     from moprl.models import DynamicsModel
 
-    res = _run(_cfg(tmp_path / "on", "train.dynamics_update_every=1", "eval.num_rollouts=1"))
-    explored = DynamicsModel.load(tmp_path / "on" / "dynamics.pt").eval()
-    final = DynamicsModel.load(tmp_path / "on" / "dynamics.pt")
+    trained_dynamics = load_benchmark("state_domains").trained_dynamics
+    cfg = _cfg(tmp_path / "on", "train.dynamics_update_every=1", "eval.num_rollouts=1")
+    res = _run(cfg)
+    explored = trained_dynamics(cfg, tmp_path / "on", final=False)
+    final = trained_dynamics(cfg, tmp_path / "on")
     state, ckpt = CheckpointDir(tmp_path / "on" / "checkpoints").load_latest()
-    final.load_state_dict(state["dynamics"])
-    final.eval()
     assert state["dynamics_trainer"]["optimizer"]["state"]  # the refits' AdamW moments, for a resume
     rb = F.make_transitions_buffer(1000)
     assert CheckpointDir.load_buffer(ckpt, "transitions", rb)

@@ -166,7 +166,8 @@ def run(cfg: DictConfig) -> dict[str, Any]:
         T,
         rnd=rnd,
         dynamics=dynamics,
-        dynamics_trainer=F.make_dynamics_trainer(cfg, dynamics, gens["dynamics"]),
+        dynamics_trainer=(F.make_dynamics_trainer(cfg, dynamics, gens["dynamics"])
+                          if cfg.train.dynamics_update_every else None),
         dynamics_update_every=cfg.train.dynamics_update_every,
         m_keep=cfg.train.m_keep,
         keep_steps=cfg.train.keep_steps,

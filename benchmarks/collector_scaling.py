@@ -41,9 +41,9 @@ from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 
 from moprl import keys
 from moprl.collectors import make_planning_collector
-from recipes import factories as F
+from moprl_recipes import factories as F
 
-CONF = str(Path(__file__).resolve().parents[1] / "recipes" / "conf")
+CONF = str(Path(__file__).resolve().parents[1] / "moprl_recipes" / "conf")
 
 
 def build(steps: int):

@@ -83,7 +83,7 @@ def refit_dynamics(cfg, run_dir: Path, seed: int):
     """A new dynamics model fit on the run's saved exploration data with ``cfg.dynamics``; (model, metrics)."""
     import state_domains as SD
 
-    from recipes import factories as F
+    from moprl_recipes import factories as F
 
     data, _ = SD.run_exploration_data(cfg, run_dir)
     with torch.random.fork_rng(devices=[]):  # the weight init: seeded, and the caller's RNG untouched
@@ -100,7 +100,7 @@ def backflip_rate(cfg, run_dir: Path, dynamics, episodes: int) -> tuple[float, f
     from moprl import keys
     from moprl.algorithms.evaluation import evaluate_policy
     from moprl.envs.ground_truth import hopper_rotations
-    from recipes import factories as F
+    from moprl_recipes import factories as F
 
     planner = SD.rebuild_planner(cfg, run_dir, reward_override=SD.oracle_reward(cfg), dynamics_override=dynamics)
     out, td = evaluate_policy(F.make_env_fn(cfg), planner, episodes, cfg.domain.episode_length, cfg.eval.seed)

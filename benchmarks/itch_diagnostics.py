@@ -51,7 +51,7 @@ def refit_reward(cfg, run_dir: Path, init: int):
     import state_domains as SD
 
     from moprl import keys
-    from recipes import factories as F
+    from moprl_recipes import factories as F
 
     with torch.random.fork_rng(devices=[]):
         torch.manual_seed(init)
@@ -79,7 +79,7 @@ def reward_peak(reward, extent: float = 0.1, step: float = 0.005) -> torch.Tenso
 def query_starts(cfg, run_dir: Path) -> list[float]:
     """The mean distance (m) from the itch of each training episode's ``t_keep`` start states (stored labels)."""
     from moprl import keys
-    from recipes import factories as F
+    from moprl_recipes import factories as F
 
     pairs = F.make_dataset(run_dir, cfg.planner.horizon).as_tensordict(sources=["synthetic", "human"])  # not D-REX pairs
     episode = pairs.get(keys.EPISODE_ID)[:, 0]

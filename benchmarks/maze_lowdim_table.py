@@ -1,6 +1,6 @@
 """Reproduces Table I (Maze-LowDim) of the MoP-RL paper: success over 16 eval rollouts.
 
-Runs the ``recipes.mop_rl`` recipe once per seed with the paper's budget (1000
+Runs the ``moprl_recipes.mop_rl`` recipe once per seed with the paper's budget (1000
 random exploration trajectories, 60 queries in all) and evaluates on the true
 env after 18, 24 and 30 training rollouts. Results are merged into
 ``docs/results/maze_lowdim.json`` (one entry per method) and rendered as
@@ -97,11 +97,11 @@ def run_seed(seed: int, checkpoints: list[int], overrides: list[str], out_root: 
     Checkpoint 0 means an evaluation before the first training rollout
     (``eval.at_start``): with demos, the D-REX pre-trained reward alone.
     """
-    from recipes.mop_rl.main import run
+    from moprl_recipes.mop_rl.main import run
 
     later = [c for c in checkpoints if c > 0]
 
-    with initialize_config_dir(config_dir=str(ROOT / "recipes" / "conf"), version_base="1.3"):
+    with initialize_config_dir(config_dir=str(ROOT / "moprl_recipes" / "conf"), version_base="1.3"):
         cfg = compose(
             "mop_rl",
             overrides=[

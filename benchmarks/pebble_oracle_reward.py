@@ -1,6 +1,6 @@
 """Diagnostic for the PEBBLE rows: PEBBLE's SAC trained on the *true* reward.
 
-Everything runs as in ``recipes.pebble`` (the same unsupervised phase, the
+Everything runs as in ``moprl_recipes.pebble`` (the same unsupervised phase, the
 same critic reset, the same queries and reward learning), except that the
 replay buffer's reward column holds the ground-truth maze reward instead of
 the learned one. If this also fails to reach the goal within the training
@@ -33,7 +33,7 @@ if str(ROOT) not in sys.path:
 
 from hydra import compose, initialize_config_dir  # noqa: E402
 
-import recipes.pebble.main as pebble_recipe  # noqa: E402
+import moprl_recipes.pebble.main as pebble_recipe  # noqa: E402
 from moprl.baselines import PEBBLE  # noqa: E402
 from moprl.baselines.pebble import relabel_rewards  # noqa: E402
 from moprl.envs.ground_truth import maze_reward  # noqa: E402
@@ -80,7 +80,7 @@ def main() -> None:
         if args.collect:
             res = json.loads((run_dir / "results.json").read_text())
         else:
-            with initialize_config_dir(config_dir=str(ROOT / "recipes" / "conf"), version_base="1.3"):
+            with initialize_config_dir(config_dir=str(ROOT / "moprl_recipes" / "conf"), version_base="1.3"):
                 cfg = compose("pebble", overrides=[
                     f"seed={seed}", f"train.num_episodes={max(args.checkpoints)}",
                     f"eval.episodes=[{','.join(map(str, args.checkpoints))}]",

@@ -1,6 +1,6 @@
 """The PEBBLE rows of Table I (Maze-LowDim): success over 16 eval rollouts at 50, 100 and 200 training rollouts.
 
-Runs ``recipes.pebble`` once per seed with the paper's budget (150
+Runs ``moprl_recipes.pebble`` once per seed with the paper's budget (150
 unsupervised rollouts, 60 queries in all, the same synthetic labeler as
 MoP-RL) and evaluates on the true env after 50, 100 and 200 training
 rollouts. The rows are merged into ``docs/results/maze_lowdim.json`` under
@@ -61,9 +61,9 @@ def run_seed(seed: int, checkpoints: list[int], unsup: int, queries: int, overri
              threads: int) -> dict:
     """Runs one seed of the recipe; returns its results dict."""
     os.environ.setdefault("WANDB_MODE", "offline")
-    from recipes.pebble.main import run
+    from moprl_recipes.pebble.main import run
 
-    with initialize_config_dir(config_dir=str(ROOT / "recipes" / "conf"), version_base="1.3"):
+    with initialize_config_dir(config_dir=str(ROOT / "moprl_recipes" / "conf"), version_base="1.3"):
         cfg = compose("pebble", overrides=seed_overrides(seed, checkpoints, unsup, queries, overrides,
                                                          Path(out_root) / f"seed{seed}", threads))
     t0 = time.perf_counter()

@@ -1,6 +1,6 @@
 """Itch and Hopper results: MoP-RL beside random actions and an oracle, and a Hopper backflip video.
 
-Itch: for each seed the ``recipes.mop_rl`` recipe runs on ``domain=itch``
+Itch: for each seed the ``moprl_recipes.mop_rl`` recipe runs on ``domain=itch``
 (RND-SAC exploration, dynamics fit, ``--itch-episodes`` training rollouts
 with ``--itch-queries`` queries, evaluation on the true env). Two references
 use the same eval starts: uniform random actions, and an *oracle*: the same
@@ -8,7 +8,7 @@ CEM planner on the same learned dynamics with the ground-truth reward
 (:class:`moprl.models.OracleReward` around
 :func:`moprl.envs.ground_truth.itch_reward`). The score is
 ``(ours - random) / (oracle - random)`` of the average true return per episode.
-With ``--pebble-seeds`` the PEBBLE recipe (``recipes.pebble``) runs on the same
+With ``--pebble-seeds`` the PEBBLE recipe (``moprl_recipes.pebble``) runs on the same
 task, episode length, label budget and eval starts, scored the same way.
 
 Hopper: one recipe run per seed on ``domain=hopper``; the backflip rate is
@@ -56,7 +56,7 @@ from hydra import compose, initialize_config_dir  # noqa: E402
 from omegaconf import OmegaConf  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
-CONF = str(ROOT / "recipes" / "conf")
+CONF = str(ROOT / "moprl_recipes" / "conf")
 RESULTS_MD = ROOT / "docs" / "results" / "itch_hopper.md"
 VIDEO = ROOT / "docs" / "assets" / "hopper_backflip.gif"
 
@@ -96,7 +96,7 @@ def trained_reward(cfg, run_dir: Path):
     """A finished run's final reward ensemble and RND bonus (``None`` if it has none), from its latest
     checkpoint, in eval mode."""
     from moprl.algorithms.checkpoint import CheckpointDir
-    from recipes import factories as F
+    from moprl_recipes import factories as F
 
     state, _ = CheckpointDir(run_dir / "checkpoints").load_latest()
     reward = F.make_reward(cfg)
@@ -125,7 +125,7 @@ def trained_dynamics(cfg, run_dir: Path, final: bool = True):
 def rebuild_planner(cfg, run_dir: Path, reward_override=None, dynamics_override=None):
     """The trained planner of a finished run: its final dynamics (or ``dynamics_override``) and its
     reward (or ``reward_override``)."""
-    from recipes import factories as F
+    from moprl_recipes import factories as F
 
     dynamics = dynamics_override if dynamics_override is not None else trained_dynamics(cfg, run_dir)
     probe = F.make_env_fn(cfg)(seed=0)
@@ -143,7 +143,7 @@ def references(cfg, run_dir: Path) -> dict[str, float]:
     """Random actions and the oracle on the run's eval starts."""
     from moprl import keys
     from moprl.algorithms.evaluation import evaluate_policy
-    from recipes import factories as F
+    from moprl_recipes import factories as F
 
     make_env = F.make_env_fn(cfg)
     n, T, seed = cfg.eval.num_rollouts, cfg.domain.episode_length, cfg.eval.seed
@@ -171,7 +171,7 @@ def itch_closeness(cfg, policy) -> dict[str, float]:
     from moprl import keys
     from moprl.algorithms.evaluation import evaluate_policy
     from moprl.envs import itch_scratching
-    from recipes import factories as F
+    from moprl_recipes import factories as F
 
     out, td = evaluate_policy(F.make_env_fn(cfg), policy, cfg.eval.num_rollouts, cfg.domain.episode_length,
                               cfg.eval.seed)
@@ -191,7 +191,7 @@ def scripted_reference(cfg) -> dict[str, float]:
 def run_exploration_data(cfg, run_dir: Path):
     """The RND-SAC data a finished run explored with (its saved ``exploration_buffer``) and its time (s)."""
     from moprl.algorithms.checkpoint import load_replay_buffer
-    from recipes import factories as F
+    from moprl_recipes import factories as F
 
     buffer = F.make_transitions_buffer(F.transitions_capacity(cfg))
     load_replay_buffer(run_dir / "exploration_buffer", buffer)
@@ -203,7 +203,7 @@ def coverage(cfg, run_dir: Path) -> dict[str, dict]:
     """RND-SAC (the run's own exploration data) against random actions at the same budget, on one grid."""
     from moprl import keys
     from moprl.pretrain.exploration import collect_random, state_coverage
-    from recipes import factories as F
+    from moprl_recipes import factories as F
 
     make_env = F.make_env_fn(cfg, count_steps=False)  # as the exploration: no StepCounter
     n, T = cfg.exploration.num_trajectories, cfg.domain.episode_length
@@ -239,7 +239,7 @@ def render_hopper(cfg, run_dir: Path, path: Path) -> dict:
 
     from moprl import keys
     from moprl.envs.ground_truth import hopper_rotations
-    from recipes import factories as F
+    from moprl_recipes import factories as F
 
     make = F.make_env_fn(cfg)  # the recipe's env: with a StepCounter where the planner reads the episode step
     planner = rebuild_planner(cfg, run_dir)
@@ -317,7 +317,7 @@ def run_seeds(seeds, runs: Path, prefix: str, make_cfg, compute, reuse: bool, de
 
 
 def write_cached(run_dir: Path, cfg, result: dict) -> None:
-    from recipes.common import write_json
+    from moprl_recipes.common import write_json
 
     write_json(run_dir / "benchmark_result.json", {"config": OmegaConf.to_container(cfg, resolve=True),
                                                    "result": result})
@@ -470,7 +470,7 @@ def main() -> None:
     torch.set_num_threads(1)
     t_start = time.perf_counter()
 
-    from recipes.mop_rl.main import run
+    from moprl_recipes.mop_rl.main import run
 
     common: list[str] = [f"eval.num_rollouts={args.eval_rollouts}", "resume=false"]
     itch_budget: list[str] = []
@@ -513,7 +513,7 @@ def main() -> None:
                  f"eval.episodes=[{args.pebble_rollouts}]", f"eval.num_rollouts={args.eval_rollouts}"]
 
     def pebble_run(pcfg, _run_dir: Path, seed: int) -> dict:
-        from recipes.pebble.main import run as run_pebble
+        from moprl_recipes.pebble.main import run as run_pebble
 
         res = run_pebble(pcfg)
         return {"seed": seed, "pebble": res["eval/return"], "queries": res["num_queries"], "env_steps": res["env_steps"]}

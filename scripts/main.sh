@@ -5,4 +5,4 @@ set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
 . scripts/setup_env.sh
 set -euo pipefail
-exec python -m recipes.mop_rl "$@"
+exec python -m moprl_recipes.mop_rl "$@"

@@ -22,7 +22,7 @@ from moprl.collectors import make_planning_collector, push_planner_weights
 from moprl.envs import MazeEnv
 from moprl.planning import CEMPlanner
 from moprl.testing import make_toy_model_env
-from recipes import factories as F
+from moprl_recipes import factories as F
 
 ROOT = Path(__file__).resolve().parents[1]
 T = 4
@@ -237,7 +237,7 @@ def test_factory_rejects_bad_arguments():
 
 
 def _cfg(run_dir, *extra):
-    with initialize_config_dir(config_dir=str(ROOT / "recipes" / "conf"), version_base="1.3"):
+    with initialize_config_dir(config_dir=str(ROOT / "moprl_recipes" / "conf"), version_base="1.3"):
         return compose("mop_rl", overrides=[f"run_dir={run_dir}", *extra])
 
 
@@ -281,7 +281,7 @@ TINY = [
 
 @pytest.mark.slow
 def test_mop_rl_recipe_on_two_async_worker_processes(tmp_path):
-    from recipes.mop_rl.main import run
+    from moprl_recipes.mop_rl.main import run
 
     # sync=false: each training episode takes the first 2 worker episodes to finish (MultiAsyncCollector)
     res = run(_cfg(tmp_path, *TINY, "collector=multiprocess", "collector.sync=false"))

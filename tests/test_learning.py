@@ -12,7 +12,7 @@ from pathlib import Path
 import pytest
 from hydra import compose, initialize_config_dir
 
-CONF = str(Path(__file__).resolve().parents[1] / "recipes" / "conf")
+CONF = str(Path(__file__).resolve().parents[1] / "moprl_recipes" / "conf")
 
 REDUCED = [
     "dynamics.num_cells=128", "dynamics.epochs=40",
@@ -24,7 +24,7 @@ REDUCED = [
 
 
 def _run(run_dir, *overrides):
-    from recipes.mop_rl.main import run
+    from moprl_recipes.mop_rl.main import run
 
     with initialize_config_dir(config_dir=CONF, version_base="1.3"):
         cfg = compose("mop_rl", overrides=[*REDUCED, f"run_dir={run_dir}", *overrides])

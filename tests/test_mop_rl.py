@@ -16,10 +16,10 @@ from hydra import compose, initialize_config_dir
 
 from moprl import keys
 from moprl.envs import MazeEnv
-from recipes import factories as F
+from moprl_recipes import factories as F
 
 ROOT = Path(__file__).resolve().parents[1]
-CONF = str(ROOT / "recipes" / "conf")
+CONF = str(ROOT / "moprl_recipes" / "conf")
 
 TINY = [
     "exploration.num_trajectories=12",
@@ -39,7 +39,7 @@ def _cfg(run_dir, *extra):
 
 
 def _run(cfg):
-    from recipes.mop_rl.main import run
+    from moprl_recipes.mop_rl.main import run
 
     return run(cfg)
 
@@ -135,7 +135,7 @@ def test_ground_truth_does_not_leak_into_training(tmp_path, monkeypatch):
 
 
 def _recipe_cmd(run_dir, *extra):
-    return [sys.executable, "-m", "recipes.mop_rl", *TINY, f"run_dir={run_dir}", *extra]
+    return [sys.executable, "-m", "moprl_recipes.mop_rl", *TINY, f"run_dir={run_dir}", *extra]
 
 
 def test_sigkill_mid_training_resumes_without_losing_labels(tmp_path):

@@ -30,10 +30,10 @@ from moprl.baselines import (
 from moprl.envs import MazeEnv
 from moprl.envs.ground_truth import maze_reward
 from moprl.preferences import RewardTrainer, SyntheticLabeler
-from recipes import factories as F
+from moprl_recipes import factories as F
 
 ROOT = Path(__file__).resolve().parents[1]
-CONF = str(ROOT / "recipes" / "conf")
+CONF = str(ROOT / "moprl_recipes" / "conf")
 
 TINY = [
     "unsup.num_episodes=4", "unsup.random_episodes=2",
@@ -51,7 +51,7 @@ def _cfg(run_dir, *extra):
 
 
 def _run(cfg):
-    from recipes.pebble.main import run
+    from moprl_recipes.pebble.main import run
 
     return run(cfg)
 
@@ -259,7 +259,7 @@ def test_smoke_run_writes_results_with_env_steps(tmp_path):
 
 def test_runs_on_the_itch_task_from_the_command_line(tmp_path):
     # the itch domain file overrides the MoP-RL explorer group: PEBBLE's config must compose with it
-    cmd = [sys.executable, "-m", "recipes.pebble", "domain=itch", *TINY, f"run_dir={tmp_path}"]
+    cmd = [sys.executable, "-m", "moprl_recipes.pebble", "domain=itch", *TINY, f"run_dir={tmp_path}"]
     out = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=300,
                          env=dict(os.environ, PYTHONPATH=str(ROOT), WANDB_MODE="offline"))
     assert out.returncode == 0, out.stderr[-2000:]

@@ -9,10 +9,10 @@ import yaml
 from hydra import compose, initialize_config_dir
 from omegaconf import OmegaConf
 
-from recipes import factories as F
+from moprl_recipes import factories as F
 
 ROOT = Path(__file__).resolve().parents[1]
-CONF = str(ROOT / "recipes" / "conf")
+CONF = str(ROOT / "moprl_recipes" / "conf")
 _MISSING = object()
 
 
@@ -25,7 +25,7 @@ def test_default_config_is_valid():
     F.validate_mop_rl(_compose())
 
 
-@pytest.mark.parametrize("sweep", sorted((ROOT / "recipes" / "sweeps").glob("*.yaml")), ids=lambda p: p.name)
+@pytest.mark.parametrize("sweep", sorted((ROOT / "moprl_recipes" / "sweeps").glob("*.yaml")), ids=lambda p: p.name)
 def test_sweep_parameters_exist_in_recipe_config(sweep):
     spec = yaml.safe_load(sweep.read_text())
     cfg = _compose()

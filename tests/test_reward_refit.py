@@ -10,7 +10,7 @@ from hydra import compose, initialize_config_dir
 
 from moprl.algorithms.checkpoint import CheckpointDir
 
-CONF = str(Path(__file__).resolve().parents[1] / "recipes" / "conf")
+CONF = str(Path(__file__).resolve().parents[1] / "moprl_recipes" / "conf")
 TINY = [
     "exploration.num_trajectories=8",
     "dynamics.num_cells=16", "dynamics.depth=1", "dynamics.epochs=2", "dynamics.batch_size=64",
@@ -32,7 +32,7 @@ def _states(run_dir: Path) -> list[dict]:
 
 @pytest.mark.parametrize("refit", [False, True])
 def test_reward_refit_only_on_new_labels(tmp_path, refit):
-    from recipes.mop_rl.main import run
+    from moprl_recipes.mop_rl.main import run
 
     with initialize_config_dir(config_dir=CONF, version_base="1.3"):
         cfg = compose("mop_rl", overrides=[*TINY, f"run_dir={tmp_path}", f"train.retrain_on_same_labels={refit}"])

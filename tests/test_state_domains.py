@@ -14,10 +14,10 @@ from hydra import compose, initialize_config_dir
 from moprl import keys
 from moprl.envs import ItchScratchEnv, itch_reward
 from moprl.pretrain.exploration import collect_random, collect_rnd_sac, state_coverage
-from recipes import factories as F
+from moprl_recipes import factories as F
 
 ROOT = Path(__file__).resolve().parents[1]
-CONF = str(ROOT / "recipes" / "conf")
+CONF = str(ROOT / "moprl_recipes" / "conf")
 
 TINY_NETS = {"num_cells": 16, "depth": 1, "rnd_num_cells": 16, "rnd_out_dim": 8}
 
@@ -119,7 +119,7 @@ def test_state_coverage_counts_cells_and_spread():
 
 # ---------------------------------------------------------- recipe smoke
 def test_itch_recipe_smoke_run(tmp_path, load_benchmark):
-    from recipes.mop_rl.main import run
+    from moprl_recipes.mop_rl.main import run
 
     res = run(_cfg("itch", tmp_path))
     assert res["episodes"] == 2 and res["num_queries"] == 3
@@ -170,7 +170,7 @@ def test_benchmark_itch_ceiling_is_the_scripted_controller_on_the_eval_starts(tm
 @pytest.mark.slow
 def test_hopper_recipe_smoke_run_from_the_command_line(tmp_path):
     pytest.importorskip("gymnasium")
-    cmd = [sys.executable, "-m", "recipes.mop_rl", "domain=hopper", *TINY, f"run_dir={tmp_path}"]
+    cmd = [sys.executable, "-m", "moprl_recipes.mop_rl", "domain=hopper", *TINY, f"run_dir={tmp_path}"]
     out = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=300)
     assert out.returncode == 0, out.stderr[-2000:]
     line = out.stdout.strip().splitlines()[-1]
@@ -181,7 +181,7 @@ def test_hopper_recipe_smoke_run_from_the_command_line(tmp_path):
 
 def test_hopper_recipe_in_process_and_config_checks(tmp_path, load_benchmark):
     pytest.importorskip("gymnasium")
-    from recipes.mop_rl.main import run
+    from moprl_recipes.mop_rl.main import run
 
     res = run(_cfg("hopper", tmp_path, "exploration.num_trajectories=2", random_exploration=True))
     assert res["config"]["exploration"]["method"] == "random"

@@ -120,7 +120,7 @@ class MoPRL:
             ``slurm_kwargs``, ``tcp_port``).
 
     Examples:
-        See ``recipes/mop_rl`` for the full set-up; ``tests/test_mop_rl.py``
+        See ``moprl_recipes/mop_rl`` for the full set-up; ``tests/test_mop_rl.py``
         builds one on a tiny budget.
     """
 

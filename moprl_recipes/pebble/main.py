@@ -2,12 +2,12 @@
 
 Usage::
 
-    python -m recipes.pebble                                  # Maze-LowDim, synthetic labeler
-    python -m recipes.pebble seed=1 feedback.strategy=entropy logger=csv
-    python -m recipes.pebble -m seed=0,1,2                    # a local hydra multirun
+    python -m moprl_recipes.pebble                                  # Maze-LowDim, synthetic labeler
+    python -m moprl_recipes.pebble seed=1 feedback.strategy=entropy logger=csv
+    python -m moprl_recipes.pebble -m seed=0,1,2                    # a local hydra multirun
 
 It uses the same ``domain``, ``labeler`` and ``logger`` groups as
-``recipes.mop_rl``, so ``domain=... labeler.mode=tie`` means the same task and
+``moprl_recipes.mop_rl``, so ``domain=... labeler.mode=tie`` means the same task and
 teacher for both methods. The run writes ``results.json`` (with the real env
 steps of each phase) and PNG plots into ``run_dir`` and prints the final
 success rate. There is no resume: a rerun starts over.
@@ -27,10 +27,10 @@ from tqdm.auto import tqdm
 from moprl.baselines import PEBBLE, SACAgent, TanhRewardEnsemble
 from moprl.preferences.dataset import PreferenceDataset
 from moprl.preferences.trainer import RewardTrainer
-from recipes import factories as F
-from recipes import plots
-from recipes import state_domains as SD
-from recipes.common import cli, finish_logger, set_aside, start_run, write_json
+from moprl_recipes import factories as F
+from moprl_recipes import plots
+from moprl_recipes import state_domains as SD
+from moprl_recipes.common import cli, finish_logger, set_aside, start_run, write_json
 
 STRATEGIES = ("disagreement", "entropy", "uniform")
 

@@ -1,4 +1,4 @@
-# MoP-RL (the paper's Algorithm 1). Run: python -m recipes.mop_rl [overrides]
+# MoP-RL (the paper's Algorithm 1). Run: python -m moprl_recipes.mop_rl [overrides]
 defaults:
   - exploration: random
   - demos: none

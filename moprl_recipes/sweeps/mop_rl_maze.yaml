@@ -1,8 +1,8 @@
 # wandb sweep over the MoP-RL recipe on Maze-LowDim (needs a wandb server/account):
-#   wandb sweep recipes/sweeps/mop_rl_maze.yaml && wandb agent <entity/project/sweep_id>
+#   wandb sweep moprl_recipes/sweeps/mop_rl_maze.yaml && wandb agent <entity/project/sweep_id>
 # Without a server, run the same grid with hydra locally:
-#   python -m recipes.mop_rl -m seed=0,1,2 query.strategy=info_gain,disagreement,random
-program: recipes/mop_rl/main.py
+#   python -m moprl_recipes.mop_rl -m seed=0,1,2 query.strategy=info_gain,disagreement,random
+program: moprl_recipes/mop_rl/main.py
 project: moprl
 method: grid
 metric:
@@ -23,5 +23,5 @@ command:
   - ${env}
   - python
   - -m
-  - recipes.mop_rl
+  - moprl_recipes.mop_rl
   - ${args_no_hyphens}

@@ -9,7 +9,7 @@ from typing import Any
 
 from omegaconf import DictConfig, OmegaConf
 
-from recipes.factories import DOMAINS
+from moprl_recipes.factories import DOMAINS
 
 #: The exploration config keys passed on to :func:`moprl.pretrain.exploration.collect_rnd_sac`.
 RND_SAC_KEYS = ("lr", "batch_size", "gamma", "tau", "bonus_scale", "updates_per_step", "random_trajectories",

@@ -1,4 +1,4 @@
-# PEBBLE baseline (Lee et al. 2021; rll-research/BPref). Run: python -m recipes.pebble [overrides]
+# PEBBLE baseline (Lee et al. 2021; rll-research/BPref). Run: python -m moprl_recipes.pebble [overrides]
 # Shares the domain, labeler and logger groups with mop_rl.yaml: the same task and the same labeler.
 defaults:
   # unused by PEBBLE (it explores by state entropy): listed, before the domain, so that a domain

@@ -2,9 +2,9 @@
 
 Usage::
 
-    python -m recipes.mop_rl                          # Maze-LowDim, synthetic labeler
-    python -m recipes.mop_rl seed=1 train.num_episodes=30 logger=csv
-    python -m recipes.mop_rl -m seed=0,1,2            # a local hydra multirun
+    python -m moprl_recipes.mop_rl                          # Maze-LowDim, synthetic labeler
+    python -m moprl_recipes.mop_rl seed=1 train.num_episodes=30 logger=csv
+    python -m moprl_recipes.mop_rl -m seed=0,1,2            # a local hydra multirun
 
 Rerunning with the same ``run_dir`` resumes from its last checkpoint. With
 ``resume=false`` the run starts afresh: the folder's earlier ``preferences/``
@@ -33,10 +33,10 @@ from moprl.algorithms import MoPRL
 from moprl.algorithms.checkpoint import load_replay_buffer
 from moprl.models import DynamicsModel
 from moprl.pretrain.exploration import collect_random
-from recipes import factories as F
-from recipes import plots
-from recipes import state_domains as SD
-from recipes.common import cli, finish_logger, set_aside, start_run, write_json
+from moprl_recipes import factories as F
+from moprl_recipes import plots
+from moprl_recipes import state_domains as SD
+from moprl_recipes.common import cli, finish_logger, set_aside, start_run, write_json
 
 
 def _bar(enabled: bool, **kw):

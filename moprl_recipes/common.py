@@ -13,8 +13,8 @@ from typing import Any
 import torch
 from omegaconf import DictConfig, OmegaConf
 
-from recipes import factories as F
-from recipes.factories import ConfigError
+from moprl_recipes import factories as F
+from moprl_recipes.factories import ConfigError
 
 
 def start_run(cfg: DictConfig, recipe: str, generators: list[str]) -> tuple[dict[str, torch.Generator], Path, Any]:

@@ -1,0 +1,1 @@
+"""The MoP-RL recipe (``python -m moprl_recipes.mop_rl``)."""

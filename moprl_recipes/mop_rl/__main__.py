@@ -1,0 +1,3 @@
+from moprl_recipes.mop_rl.main import main
+
+main()

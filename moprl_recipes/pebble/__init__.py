@@ -1,0 +1,1 @@
+"""The PEBBLE baseline recipe (``python -m moprl_recipes.pebble``)."""

@@ -1,0 +1,3 @@
+from moprl_recipes.pebble.main import main
+
+main()

@@ -1,1 +1,0 @@
-"""The MoP-RL recipe (``python -m recipes.mop_rl``)."""

@@ -1,3 +1,0 @@
-from recipes.mop_rl.main import main
-
-main()

@@ -1,1 +1,0 @@
-"""The PEBBLE baseline recipe (``python -m recipes.pebble``)."""

@@ -1,3 +1,0 @@
-from recipes.pebble.main import main
-
-main()

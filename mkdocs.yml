@@ -22,6 +22,7 @@ nav:
       - Planning: components/planning.md
       - Collectors: components/collectors.md
       - Preferences: components/preferences.md
+      - Agents (SAC): components/agents.md
       - Pre-training and D-REX: components/pretrain.md
       - MoP-RL loop: components/algorithms.md
       - Baselines: components/baselines.md

@@ -62,6 +62,7 @@ from torchrl.envs import EnvBase
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from moprl import keys
+from moprl.agents import SACAgent
 from moprl.algorithms.evaluation import evaluate_policy
 from moprl.baselines.pebble_reward import (
     _STRATEGIES,
@@ -76,7 +77,6 @@ from moprl.baselines.pebble_reward import (
     sample_segment_pairs,
     select_queries,
 )
-from moprl.baselines.sac import SACAgent
 from moprl.models import RewardEnsemble
 from moprl.preferences.dataset import PreferenceDataset
 from moprl.preferences.labelers import Labeler
@@ -148,7 +148,7 @@ class PEBBLE:
     Examples:
         >>> import torch
         >>> from moprl.baselines.pebble import PEBBLE, TanhRewardEnsemble
-        >>> from moprl.baselines.sac import SACAgent
+        >>> from moprl.agents import SACAgent
         >>> from moprl.envs import MazeEnv
         >>> from moprl.envs.ground_truth import maze_reward
         >>> from moprl.preferences import RewardTrainer, SyntheticLabeler

@@ -23,13 +23,13 @@ Examples:
 
 from __future__ import annotations
 
-import math
 from typing import Any, Literal
 
 import torch
 from tensordict import TensorDict, TensorDictBase
 from tensordict.utils import NestedKey
 from torchrl.data import TensorDictReplayBuffer
+from torchrl.envs.transforms import RunningMeanStd as TorchRLRunningMeanStd
 
 from moprl import keys
 from moprl.models import RewardEnsemble
@@ -99,8 +99,12 @@ def knn_state_entropy(
     return torch.kthvalue(dists, rank, dim=-1).values
 
 
-class RunningMeanStd:
-    """Running mean and variance over batches (parallel-variance update, as BPref normalises the entropy).
+class RunningMeanStd(TorchRLRunningMeanStd):
+    """TorchRL's scalar running mean and variance, with the std PEBBLE divides the entropy by.
+
+    The update is :class:`torchrl.envs.transforms.RunningMeanStd`'s (Welford's
+    parallel algorithm, float32 buffers, as BPref normalises the entropy); this
+    subclass only skips empty batches and adds :attr:`std`.
 
     Args:
         epsilon: the initial pseudo-count (keeps the first std finite).
@@ -109,32 +113,22 @@ class RunningMeanStd:
         >>> import torch
         >>> rms = RunningMeanStd()
         >>> rms.update(torch.tensor([1.0, 3.0]))
-        >>> round(rms.mean, 3), round(rms.std, 3)
+        >>> round(float(rms.mean), 3), round(float(rms.std), 3)
         (2.0, 1.0)
     """
 
     def __init__(self, epsilon: float = 1e-4) -> None:
-        self.mean, self.var, self.count = 0.0, 1.0, float(epsilon)
+        super().__init__(shape=(), epsilon=epsilon)
 
     def update(self, x: torch.Tensor) -> None:
-        """Fold a batch of values into the statistics."""
-        x = x.detach().double().flatten()
-        if x.numel() == 0:
-            return
-        b_mean, b_var, b_count = float(x.mean()), float(x.var(correction=0)), float(x.numel())
-        delta = b_mean - self.mean
-        tot = self.count + b_count
-        m2 = self.var * self.count + b_var * b_count + delta**2 * self.count * b_count / tot
-        self.mean, self.var, self.count = self.mean + delta * b_count / tot, m2 / tot, tot
+        """Fold a batch of values into the statistics (an empty batch changes nothing)."""
+        if x.numel() > 0:
+            super().update(x.detach())
 
     @property
-    def std(self) -> float:
-        """The running standard deviation."""
-        return math.sqrt(max(self.var, 1e-12))
-
-    def state_dict(self) -> dict[str, float]:
-        """Mean, variance and count."""
-        return {"mean": self.mean, "var": self.var, "count": self.count}
+    def std(self) -> torch.Tensor:
+        """The running standard deviation (a 0-d tensor)."""
+        return self.var.clamp_min(1e-12).sqrt()
 
 
 # ---------------------------------------------------------------- the reward

@@ -28,7 +28,7 @@ from torchrl.envs import EnvBase
 from torchrl.envs.utils import RandomPolicy
 
 from moprl import keys
-from moprl.baselines.sac import SACAgent
+from moprl.agents import SACAgent
 from moprl.models.rnd import RNDBonus
 
 __all__ = ["collect_random", "collect_rnd_sac", "state_coverage"]
@@ -194,7 +194,7 @@ def collect_rnd_sac(
 ) -> tuple[TensorDictReplayBuffer, int]:
     """Collect ``num_trajectories`` trajectories of SAC trained on the RND bonus alone.
 
-    The explorer is :class:`~moprl.baselines.sac.SACAgent` (TorchRL
+    The explorer is :class:`~moprl.agents.SACAgent` (TorchRL
     ``SACLoss``, TD(0), soft target updates, learned temperature) whose
     reward is ``bonus_scale`` times the normalised bonus of
     :class:`~moprl.models.RNDBonus` at the next state, recomputed for each

@@ -1,4 +1,4 @@
-"""Soft Actor-Critic built from TorchRL parts, for the PEBBLE baseline.
+"""Soft Actor-Critic built from TorchRL parts, for RND exploration and the PEBBLE baseline.
 
 :class:`SACAgent` bundles a tanh-Gaussian actor
 (:class:`~torchrl.modules.ProbabilisticActor` with
@@ -21,7 +21,7 @@ Examples:
     >>> from tensordict import TensorDict
     >>> from torchrl.data import Bounded
     >>> from moprl import keys
-    >>> from moprl.baselines.sac import SACAgent
+    >>> from moprl.agents.sac import SACAgent
     >>> _ = torch.manual_seed(0)
     >>> agent = SACAgent(2, Bounded(-2.0, 2.0, shape=(2,)), num_cells=16, depth=1,
     ...                  reward_key=keys.REWARD_HAT)

@@ -73,8 +73,12 @@ PREF_MASK = "label_mask"
 PREF_SOURCE = "source"
 PREF_TIME = "timestamp"
 PREF_LABELER = "labeler_id"
+#: A pair's position in its preference dataset, in append order (int64 ``[N]``, written on read): the
+#: join key between the dataset and the audit record (:mod:`moprl.preferences.audit`).
+PREF_INDEX = "pair_index"
+#: The undiscounted ground-truth return of each trajectory, ``[N, 2]``: audit record only, never in a stored pair.
 TRUE_RETURN = "true_return"
-#: The γ-weighted return the synthetic labeler judged by, ``[N, 2]``.
+#: The γ-weighted return the synthetic labeler judged by, ``[N, 2]``: audit record only, like ``TRUE_RETURN``.
 PERCEIVED_RETURN = "perceived_return"
 INFO_GAIN = "info_gain"
 #: Each D-REX trajectory's noise level ε (-1 for a demonstration).

@@ -29,7 +29,7 @@ def make_pairs(n: int, h: int = 4, d: int = 2, fill: float | None = None, seed: 
         keys.ACTION: torch.randn(n, 2, h, 1, generator=g),
         keys.PREF_LABEL: torch.randint(0, 3, (n,), generator=g).float() / 2,
         keys.PREF_MASK: torch.rand(n, generator=g) > 0.3,
-        keys.TRUE_RETURN: torch.randn(n, 2, generator=g),
+        keys.MODEL_RETURN: torch.randn(n, 2, generator=g),  # planner-side: allowed (not ground truth)
     }
     if cem:
         data[keys.CEM_ITER] = torch.randint(0, 5, (n, 2), generator=g)
@@ -54,10 +54,11 @@ def test_round_trip_across_reopen(tmp_path):
     assert again.labeler_ids == ["synthetic", "alice"]
     everything = again.as_tensordict()
     expected = torch.cat([a, b, c])
-    for key in (keys.OBS, keys.ACTION, keys.PREF_LABEL, keys.PREF_MASK, keys.TRUE_RETURN, keys.CEM_ITER):
+    for key in (keys.OBS, keys.ACTION, keys.PREF_LABEL, keys.PREF_MASK, keys.MODEL_RETURN, keys.CEM_ITER):
         assert torch.equal(everything[key], expected[key]), key
     assert everything[keys.PREF_SOURCE].tolist() == [0] * 3 + [1] * 5 + [0] * 2
     assert everything[keys.PREF_LABELER].tolist() == [0] * 3 + [1] * 5 + [0] * 2
+    assert everything[keys.PREF_INDEX].tolist() == list(range(10))  # the position, in append order
     stamps = everything[keys.PREF_TIME]
     assert stamps.dtype == torch.float64 and ((stamps >= t0 - 1) & (stamps <= t1 + 1)).all()
     # the in-memory view equals the reloaded one
@@ -81,7 +82,10 @@ def test_filter_by_source_and_answered(tmp_path):
     # mixed: the common keys only
     mixed = ds.as_tensordict()
     assert mixed.batch_size == (10,)
-    assert keys.CEM_ITER not in mixed.keys() and keys.TRUE_RETURN in mixed.keys()
+    assert keys.CEM_ITER not in mixed.keys() and keys.MODEL_RETURN in mixed.keys()
+    # a pair's position is its place among all stored pairs, whatever the filter
+    assert only_drex[keys.PREF_INDEX].tolist() == [6, 7, 8, 9]
+    assert learned[keys.PREF_INDEX].tolist() == list(range(6))
     answered = ds.as_tensordict(answered_only=True)
     n_ans = int(syn[keys.PREF_MASK].sum() + drex[keys.PREF_MASK].sum())
     assert answered.batch_size == (n_ans,) and answered[keys.PREF_MASK].all()
@@ -132,6 +136,47 @@ def test_refuses_mismatched_shapes_and_bad_input(tmp_path):
         PreferenceDataset(tmp_path, horizon=7)  # stored pairs have H = 4
     # nothing refused was written
     assert len(PreferenceDataset(tmp_path)) == 2
+
+
+@pytest.mark.parametrize(
+    "key", [keys.TRUE_RETURN, keys.PERCEIVED_RETURN, keys.REWARD, keys.NEXT_REWARD, keys.STATE, keys.NEXT_STATE]
+)
+def test_refuses_pairs_that_carry_ground_truth(tmp_path, key):
+    assert key in dataset_mod.GROUND_TRUTH_KEYS
+    ds = PreferenceDataset(tmp_path)
+    leaky = make_pairs(2)
+    leaky.set(key, torch.zeros(2, 2))
+    with pytest.raises(ValueError, match="ground-truth"):
+        ds.append(leaky, "synthetic", "synthetic")
+    assert len(ds) == 0 and not ds.chunk_paths()  # nothing was written
+    assert ds.append(leaky.exclude(key), "synthetic", "synthetic") == 0
+
+
+def test_stored_positions_are_not_stored_again(tmp_path):
+    ds = PreferenceDataset(tmp_path / "a")
+    ds.append(make_pairs(3), "synthetic", "synthetic")
+    read = ds.as_tensordict()  # carries PREF_INDEX, PREF_LABELER, PREF_SOURCE
+    other = PreferenceDataset(tmp_path / "b")
+    other.append(make_pairs(2, seed=1), "human", "a")
+    other.append(read, "synthetic", "synthetic")
+    assert other.as_tensordict()[keys.PREF_INDEX].tolist() == [0, 1, 2, 3, 4]
+
+
+def test_chunks_written_with_ground_truth_are_read_without_it(tmp_path):
+    # a chunk of a run from before the rule, when the labeler's returns travelled with the pairs
+    legacy = make_pairs(3).to_dict()
+    legacy[keys.TRUE_RETURN] = torch.randn(3, 2)
+    legacy[keys.PERCEIVED_RETURN] = torch.randn(3, 2)
+    legacy[keys.PREF_TIME] = torch.zeros(3, dtype=torch.float64)
+    legacy[keys.PREF_SOURCE] = torch.zeros(3, dtype=torch.int64)
+    blob = {"format": dataset_mod.FORMAT, "source": "synthetic", "labeler_id": "synthetic", "num_items": 3,
+            "created": 0.0, "data": legacy}
+    torch.save(blob, tmp_path / "chunk-00000000.pt")
+    ds = PreferenceDataset(tmp_path)
+    td = ds.as_tensordict()
+    assert len(ds) == 3 and keys.OBS in td.keys()
+    assert keys.TRUE_RETURN not in td.keys() and keys.PERCEIVED_RETURN not in td.keys()
+    assert ds.append(make_pairs(2), "synthetic", "synthetic") == 1  # the run goes on
 
 
 def test_temp_files_are_ignored(tmp_path):

@@ -42,7 +42,12 @@ def test_rational_labels_and_returns():
     assert out[keys.PREF_MASK].dtype == torch.bool
     assert out[keys.PREF_LABEL].tolist() == [1.0, 0.0]
     assert out[keys.PREF_MASK].tolist() == [True, True]
-    assert out[keys.TRUE_RETURN].tolist() == [[3.0, 1.0], [0.0, 0.5]]
+    # the pairs hold the label and mask only; the returns go to the audit record
+    assert keys.TRUE_RETURN not in out.keys() and PERCEIVED_RETURN not in out.keys()
+    assert set(out.keys()) == {keys.OBS, keys.PREF_LABEL, keys.PREF_MASK}
+    audit = lab.pop_audit()
+    assert audit.batch_size == (2,) and audit[keys.TRUE_RETURN].tolist() == [[3.0, 1.0], [0.0, 0.5]]
+    assert audit[keys.TRUE_RETURN].dtype == torch.float32
     # input not modified in place; obs carried over
     assert keys.PREF_LABEL not in pairs.keys()
     assert torch.equal(out[keys.OBS], pairs[keys.OBS])
@@ -142,9 +147,11 @@ def test_myopic_weighting_hand_case():
     first = torch.tensor([[4.0, 0.0, 0.0]])  # true return 4.0, perceived 4 * 0.25 = 1.0
     second = torch.tensor([[0.0, 0.0, 1.5]])  # true return 1.5, perceived 1.5 * 1.0 = 1.5
     pairs = pairs_from_rewards(first, second)
-    myopic = SyntheticLabeler(first_coord, gamma=0.5).label(pairs)
-    assert myopic[keys.TRUE_RETURN].tolist() == [[4.0, 1.5]]
-    assert myopic[PERCEIVED_RETURN].tolist() == [[1.0, 1.5]]
+    teacher = SyntheticLabeler(first_coord, gamma=0.5)
+    myopic = teacher.label(pairs)
+    audit = teacher.pop_audit()
+    assert audit[keys.TRUE_RETURN].tolist() == [[4.0, 1.5]]
+    assert audit[PERCEIVED_RETURN].tolist() == [[1.0, 1.5]]
     assert myopic[keys.PREF_LABEL].tolist() == [0.0]  # the myopic teacher prefers the late reward
     farsighted = SyntheticLabeler(first_coord, gamma=1.0).label(pairs)
     assert farsighted[keys.PREF_LABEL].tolist() == [1.0]
@@ -159,9 +166,10 @@ def test_maze_reward_on_imagined_states():
     at_start = torch.tensor([-0.2, 0.2]).expand(h, 2)
     obs = torch.stack([torch.stack([at_start, at_goal]), torch.stack([at_goal, at_start])])  # [2, 2, H, 2]
     pairs = TensorDict({keys.OBS: obs, keys.ACTION: torch.zeros(2, 2, h, 2)}, [2])
-    out = SyntheticLabeler(maze_reward, mode="tie", threshold=0.005).label(pairs)
+    lab = SyntheticLabeler(maze_reward, mode="tie", threshold=0.005)
+    out = lab.label(pairs)
     assert out[keys.PREF_LABEL].tolist() == [0.0, 1.0]
-    assert out[keys.TRUE_RETURN][0, 1].item() == pytest.approx(0.0)
+    assert lab.pop_audit()[keys.TRUE_RETURN][0, 1].item() == pytest.approx(0.0)
 
 
 def test_action_passed_to_reward_fn():
@@ -240,3 +248,43 @@ def test_human_style_labeler_interface():
     assert lab.stats() == {"num_asked": 3, "num_answered": 1, "num_skipped": 2, "num_ties": 0}
     with pytest.raises(TypeError):
         Labeler(labeler_id="x")  # abstract
+
+
+def test_audit_record_accumulates_in_order_and_is_popped_once():
+    lab = SyntheticLabeler(first_coord, mode="skip", threshold=0.1, true_return_key="t", perceived_return_key="p")
+    empty = lab.pop_audit()
+    assert empty.batch_size == (0,) and empty["t"].shape == (0, 2)
+    first, second = pairs_with_diff(torch.tensor([1.0, 0.0625])), pairs_with_diff(torch.tensor([-2.0]))
+    for pairs in (first, second):
+        out = lab.label(pairs)
+        assert set(out.keys()) == {keys.OBS, keys.PREF_LABEL, keys.PREF_MASK}
+    audit = lab.pop_audit()
+    # one row per pair asked (skipped ones too), in the order they were labelled
+    assert audit.batch_size == (3,) and audit["t"][:, 0].tolist() == [1.0, 0.0625, -2.0]
+    assert torch.equal(audit["t"], audit["p"])  # gamma = 1: perceived = true
+    assert lab.pop_audit().batch_size == (0,)  # handed over once
+
+
+def test_labels_do_not_depend_on_the_audit_record():
+    diffs = torch.linspace(-1, 1, 50)
+    a = SyntheticLabeler(first_coord, beta=1.0, eps_mistake=0.1, generator=7)
+    b = SyntheticLabeler(first_coord, beta=1.0, eps_mistake=0.1, generator=7)
+    la = a.label(pairs_with_diff(diffs))
+    a.pop_audit()[keys.TRUE_RETURN].fill_(float("nan"))  # poisoning what was handed over ...
+    lb = b.label(pairs_with_diff(diffs))
+    assert torch.equal(la[keys.PREF_LABEL], lb[keys.PREF_LABEL])
+    assert torch.equal(a.label(pairs_with_diff(diffs))[keys.PREF_LABEL], b.label(pairs_with_diff(diffs))[keys.PREF_LABEL])
+    assert not a.pop_audit()[keys.TRUE_RETURN].isnan().any()  # ... touches nothing the labeler keeps
+
+
+def test_a_human_labeler_has_no_audit_record():
+    class Human(Labeler):
+        source = "human"
+
+        def label(self, pairs):
+            out = self._prepare(pairs)
+            return self._finish(out, torch.ones(out.batch_size), torch.ones(out.batch_size, dtype=torch.bool))
+
+    lab = Human(labeler_id="bob")
+    lab.label(pairs_with_diff(torch.zeros(2)))
+    assert lab.pop_audit() is None

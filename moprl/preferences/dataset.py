@@ -28,6 +28,15 @@ other tensor entries of the appended pairs. Each label also records:
 * ``PREF_LABELER`` ``[N]`` int64 in :meth:`PreferenceDataset.as_tensordict`:
   an index into :attr:`PreferenceDataset.labeler_ids` (the string is kept in
   each chunk's metadata, as tensors cannot hold strings).
+* ``PREF_INDEX`` ``[N]`` int64 in :meth:`PreferenceDataset.as_tensordict`: each
+  pair's position in the dataset, in append order (the join key of the audit
+  record, :class:`~moprl.preferences.audit.AuditLog`).
+
+The dataset holds only what a person could give. :meth:`PreferenceDataset.append`
+refuses pairs that carry a ground-truth key (:data:`GROUND_TRUTH_KEYS`: the true
+and perceived returns, the env's reward, a pixel env's true state); those
+belong in the audit record. Chunks written before this rule are read without
+those keys.
 
 Examples:
     >>> import tempfile, torch
@@ -59,10 +68,11 @@ from pathlib import Path
 
 import torch
 from tensordict import NestedKey, TensorDict, TensorDictBase
+from tensordict.utils import unravel_key
 
 from moprl import keys
 
-__all__ = ["SOURCES", "SOURCE_CODES", "FORMAT", "PreferenceDataset"]
+__all__ = ["SOURCES", "SOURCE_CODES", "FORMAT", "GROUND_TRUTH_KEYS", "PreferenceDataset"]
 
 #: The label sources, in code order: ``PREF_SOURCE`` holds the index.
 SOURCES: tuple[str, ...] = ("synthetic", "human", "drex")
@@ -70,6 +80,9 @@ SOURCES: tuple[str, ...] = ("synthetic", "human", "drex")
 SOURCE_CODES: dict[str, int] = {name: code for code, name in enumerate(SOURCES)}
 #: The chunk file format tag.
 FORMAT = "moprl.preference_chunk/1"
+#: Keys no stored pair may carry: ground truth that no person gives (see :mod:`moprl.preferences.audit`).
+GROUND_TRUTH_KEYS: tuple[NestedKey, ...] = (
+    keys.TRUE_RETURN, keys.PERCEIVED_RETURN, keys.REWARD, keys.NEXT_REWARD, keys.STATE, keys.NEXT_STATE)
 
 _CHUNK_RE = re.compile(r"^chunk-(\d{8})\.pt$")
 _TEMP_RE = re.compile(r"^\.chunk-\d{8}\.(\d+)\.[0-9a-f]+\.tmp$")
@@ -120,6 +133,8 @@ class PreferenceDataset:
         source_key: where the source code is stored.
         time_key: where the label time is stored.
         labeler_key: where :meth:`as_tensordict` writes the labeler index.
+        index_key: where :meth:`as_tensordict` writes each pair's position.
+        ground_truth_keys: keys :meth:`append` refuses (and loading drops).
 
     Examples:
         >>> import tempfile, torch
@@ -149,6 +164,8 @@ class PreferenceDataset:
         source_key: NestedKey = keys.PREF_SOURCE,
         time_key: NestedKey = keys.PREF_TIME,
         labeler_key: NestedKey = keys.PREF_LABELER,
+        index_key: NestedKey = keys.PREF_INDEX,
+        ground_truth_keys: Sequence[NestedKey] = GROUND_TRUTH_KEYS,
     ) -> None:
         if horizon is not None and (not isinstance(horizon, int) or horizon < 1):
             raise ValueError(f"horizon must be a positive int or None, got {horizon!r}")
@@ -164,6 +181,8 @@ class PreferenceDataset:
         self.source_key = source_key
         self.time_key = time_key
         self.labeler_key = labeler_key
+        self.index_key = index_key
+        self.ground_truth_keys = tuple(unravel_key(k) for k in ground_truth_keys)
         self._chunks: list[_Chunk] = []
         self.remove_stale_temp_files()
         self.reload()
@@ -220,6 +239,7 @@ class PreferenceDataset:
                 raise RuntimeError(f"{str(path)!r} is not a {FORMAT} chunk")
             n = int(blob["num_items"])
             data = TensorDict(blob["data"], batch_size=[n])
+            data = data.exclude(*self._ground_truth_in(data))  # chunks written before the rule
             index = int(_CHUNK_RE.match(path.name).group(1))
             chunks.append(_Chunk(index, str(blob["source"]), str(blob["labeler_id"]), data))
         self._chunks = chunks
@@ -229,6 +249,10 @@ class PreferenceDataset:
                 raise ValueError(f"horizon={self.horizon} but the stored pairs have H={stored}")
 
     # ------------------------------------------------------------------ writing
+    def _ground_truth_in(self, pairs: TensorDictBase) -> list[NestedKey]:
+        names = pairs.keys(include_nested=True)
+        return [key for key in self.ground_truth_keys if key in names]
+
     def _validate(self, pairs: TensorDictBase, source: str, labeler_id: str) -> int:
         if not isinstance(pairs, TensorDictBase):
             raise TypeError(f"pairs must be a TensorDict, got {type(pairs)}")
@@ -239,6 +263,12 @@ class PreferenceDataset:
         if pairs.batch_dims != 1 or pairs.batch_size[0] < 1:
             raise ValueError(f"pairs must have a non-empty batch [N], got {tuple(pairs.batch_size)}")
         n = pairs.batch_size[0]
+        leaked = self._ground_truth_in(pairs)
+        if leaked:
+            raise ValueError(
+                f"pairs carry ground-truth keys {leaked}: a stored pair holds only what a person could give; "
+                "keep the ground truth in the audit record (moprl.preferences.audit.AuditLog)"
+            )
         names = pairs.keys(include_nested=True)
         for key in (self.obs_key, self.label_key, self.mask_key):
             if key not in names:
@@ -287,6 +317,7 @@ class PreferenceDataset:
                 ``PREF_LABEL [N]`` (stored as float32) and ``PREF_MASK [N]``
                 (bool). Every tensor entry is stored (on CPU). An optional
                 ``PREF_TIME [N]`` gives each label's time, else the append's.
+                No ground-truth key (:data:`GROUND_TRUTH_KEYS`) is allowed.
             source: ``"synthetic"``, ``"human"`` or ``"drex"``.
             labeler_id: who gave the labels.
 
@@ -294,8 +325,9 @@ class PreferenceDataset:
             The index of the chunk written (0, 1, 2, ...).
 
         Raises:
-            ValueError: on a malformed batch, an unknown source, or pairs whose
-                observation (or action) shape differs from the stored pairs'.
+            ValueError: on a malformed batch, an unknown source, pairs that carry
+                a ground-truth key, or pairs whose observation (or action) shape
+                differs from the stored pairs'.
         """
         n = self._validate(pairs, source, labeler_id)
         data = TensorDict(batch_size=[n])
@@ -304,6 +336,7 @@ class PreferenceDataset:
                 self.source_key,
                 self.time_key,
                 self.labeler_key,
+                self.index_key,
             ):
                 data.set(key, val.detach().to("cpu").contiguous().clone())
         data.set(self.label_key, data.get(self.label_key).to(torch.float32))
@@ -406,7 +439,8 @@ class PreferenceDataset:
 
         Returns:
             A TensorDict with batch ``[K]`` in append order, including
-            ``PREF_SOURCE``, ``PREF_TIME`` and ``PREF_LABELER``.
+            ``PREF_SOURCE``, ``PREF_TIME``, ``PREF_LABELER`` and ``PREF_INDEX``
+            (each pair's position among all the stored pairs).
         """
         if sources is not None:
             if isinstance(sources, str):
@@ -420,6 +454,9 @@ class PreferenceDataset:
                 return TensorDict(batch_size=[0])
             chunks = [dataclasses.replace(self._chunks[0], data=self._chunks[0].data[:0])]
         ids = {name: i for i, name in enumerate(self.labeler_ids)}
+        starts, offset = {}, 0
+        for c in self._chunks:
+            starts[c.index], offset = offset, offset + c.data.batch_size[0]
         first = chunks[0].data
         common = []
         for key, val in first.items(include_nested=True, leaves_only=True):
@@ -446,6 +483,7 @@ class PreferenceDataset:
                 [torch.full((c.data.batch_size[0],), ids[c.labeler_id], dtype=torch.int64) for c in chunks]
             ),
         )
+        out.set(self.index_key, torch.cat([torch.arange(c.data.batch_size[0]) + starts[c.index] for c in chunks]))
         if answered_only:
             out = out[out.get(self.mask_key)]
         return out

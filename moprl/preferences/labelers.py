@@ -8,6 +8,13 @@ A labeler takes a *pairs* TensorDict (batch ``[N]``, ``OBS [N, 2, H, *obs_shape]
 * ``PREF_MASK`` ``[N]`` bool: ``False`` = unanswered (skipped); the label of an
   unanswered pair is 0.5 and must be ignored.
 
+Nothing else is added: the returned pairs hold only what a person could give,
+and they are what the dataset stores and the reward trainer reads. What a
+labeler knows of the ground truth (a :class:`SyntheticLabeler`'s true and
+perceived returns) goes to a separate *audit record*, which
+:meth:`Labeler.pop_audit` hands over for :class:`~moprl.preferences.audit.AuditLog`
+and which no training code reads.
+
 :class:`Labeler` is the interface; a human labeling page implements the same
 ``label(pairs)`` method. :class:`SyntheticLabeler` answers with the domain's
 ground-truth reward applied to the *imagined* states and actions (the states
@@ -39,7 +46,9 @@ Examples:
     >>> out = lab.label(pairs)
     >>> out[keys.PREF_LABEL].tolist(), out[keys.PREF_MASK].tolist()
     ([0.0, 0.0, 1.0], [True, True, True])
-    >>> out[keys.TRUE_RETURN][:, 0]
+    >>> keys.TRUE_RETURN in out.keys()  # the ground truth stays with the labeler ...
+    False
+    >>> lab.pop_audit()[keys.TRUE_RETURN][:, 0]  # ... in the audit record
     tensor([1., 0., 4.])
 """
 
@@ -51,7 +60,7 @@ from collections.abc import Callable
 from typing import Literal
 
 import torch
-from tensordict import NestedKey, TensorDictBase
+from tensordict import NestedKey, TensorDict, TensorDictBase
 
 from moprl import keys
 
@@ -74,6 +83,8 @@ class Labeler(abc.ABC):
 
     Subclasses implement :meth:`label`. A synthetic labeler answers at once; a
     human labeling page may answer some pairs and leave the rest masked.
+    :meth:`label` adds the label and mask and nothing else; ground-truth
+    diagnostics, if a labeler has any, are handed over by :meth:`pop_audit`.
 
     Attributes:
         source: where labels come from: ``"synthetic"``, ``"human"`` or ``"drex"``
@@ -137,6 +148,19 @@ class Labeler(abc.ABC):
 
     def __call__(self, pairs: TensorDictBase) -> TensorDictBase:
         return self.label(pairs)
+
+    def pop_audit(self) -> TensorDictBase | None:
+        """Hands over (and forgets) the audit record of the pairs labelled since the last call.
+
+        The record is for diagnostics only (e.g. an
+        :class:`~moprl.preferences.audit.AuditLog`); no training code reads it.
+
+        Returns:
+            ``None``: this labeler knows no ground truth (a person). Labelers
+            that do (:class:`SyntheticLabeler`) return a TensorDict with one
+            row per pair, in the order the pairs were labelled.
+        """
+        return None
 
     def stats(self) -> dict[str, int]:
         """The counters, for logging.
@@ -226,10 +250,14 @@ class SyntheticLabeler(Labeler):
         obs_key: the pairs' observation key.
         action_key: the pairs' action key (passed to ``reward_fn`` when present).
         labeler_id: recorded with each label.
+        true_return_key: the audit record's key of the true returns.
+        perceived_return_key: the audit record's key of the perceived returns.
 
-    Writes, besides the label and mask: ``TRUE_RETURN [N, 2]`` (the undiscounted
-    true return of each trajectory) and :data:`PERCEIVED_RETURN` ``[N, 2]`` (the
-    γ-weighted return the decision used; equal to it when ``gamma = 1``).
+    :meth:`label` writes the label and mask only. The ground truth behind them
+    goes to the audit record that :meth:`pop_audit` returns: ``TRUE_RETURN
+    [N, 2]`` (the undiscounted true return of each trajectory) and
+    :data:`PERCEIVED_RETURN` ``[N, 2]`` (the γ-weighted return the decision
+    used; equal to it when ``gamma = 1``), one row per labelled pair.
 
     Examples:
         >>> import torch
@@ -245,6 +273,9 @@ class SyntheticLabeler(Labeler):
         tensor([1., 1.])
         >>> lab.stats()
         {'num_asked': 2, 'num_answered': 2, 'num_skipped': 0, 'num_ties': 0}
+        >>> audit = lab.pop_audit()  # the ground truth, kept apart from the pairs
+        >>> audit.batch_size, audit[keys.TRUE_RETURN].shape, lab.pop_audit().batch_size
+        (torch.Size([2]), torch.Size([2, 2]), torch.Size([0]))
     """
 
     source = "synthetic"
@@ -290,6 +321,7 @@ class SyntheticLabeler(Labeler):
         self.generator = torch.Generator().manual_seed(generator) if isinstance(generator, int) else generator
         self.true_return_key = true_return_key
         self.perceived_return_key = perceived_return_key
+        self._audit: list[TensorDict] = []
 
     def returns(self, pairs: TensorDictBase) -> tuple[torch.Tensor, torch.Tensor]:
         """The true and the perceived (γ-weighted) returns of each trajectory.
@@ -325,8 +357,8 @@ class SyntheticLabeler(Labeler):
             pairs: a pairs TensorDict, batch ``[N]``, ``OBS [N, 2, H, ...]``.
 
         Returns:
-            The pairs with ``PREF_LABEL``, ``PREF_MASK``, ``TRUE_RETURN`` and
-            :data:`PERCEIVED_RETURN` set.
+            The pairs with ``PREF_LABEL`` and ``PREF_MASK`` set (the returns go
+            to the audit record, see :meth:`pop_audit`).
         """
         out = self._prepare(pairs)
         true_ret, perceived = self.returns(out)
@@ -351,9 +383,27 @@ class SyntheticLabeler(Labeler):
         else:
             mask = ~small
         label = torch.where(tie, torch.full_like(label, 0.5), label)
-        out.set(self.true_return_key, true_ret.to(torch.float32))
-        out.set(self.perceived_return_key, perceived.to(torch.float32))
+        record = TensorDict(batch_size=[n])
+        record.set(self.true_return_key, true_ret.to("cpu", torch.float32))
+        record.set(self.perceived_return_key, perceived.to("cpu", torch.float32))
+        self._audit.append(record)
         return self._finish(out, label, mask)
+
+    def pop_audit(self) -> TensorDictBase:
+        """The true and perceived returns of the pairs labelled since the last call (then forgotten).
+
+        Returns:
+            A TensorDict, batch ``[N]`` (all pairs labelled since the last call,
+            in order; ``[0]`` if none), with ``TRUE_RETURN [N, 2]`` and
+            :data:`PERCEIVED_RETURN` ``[N, 2]`` (float32, CPU).
+        """
+        pending, self._audit = self._audit, []
+        if not pending:
+            empty = TensorDict(batch_size=[0])
+            empty.set(self.true_return_key, torch.zeros(0, 2))
+            empty.set(self.perceived_return_key, torch.zeros(0, 2))
+            return empty
+        return torch.cat(pending, 0)
 
     def __repr__(self) -> str:
         return (

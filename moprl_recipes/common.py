@@ -4,36 +4,72 @@ from __future__ import annotations
 
 import json
 import os
+import random
 import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import torch
-from omegaconf import DictConfig, OmegaConf
+from omegaconf import DictConfig, OmegaConf, open_dict
 
 from moprl_recipes import factories as F
 from moprl_recipes.factories import ConfigError
+from moprl_recipes.run_identity import check_run_dir, config_hash, link_latest, resolve_run_dir
 
 
 def start_run(cfg: DictConfig, recipe: str, generators: list[str]) -> tuple[dict[str, torch.Generator], Path, Any]:
-    """Seeds torch once, sets the thread count, makes the run folder, the logger and the named generators.
+    """Checks the run folder, seeds torch once, sets the thread count, makes the logger and the named generators.
 
-    Generator ``i`` of ``generators`` is seeded ``seed * 1000 + i``. The composed config is saved
-    as ``config.yaml`` in the run folder.
+    The folder is ``cfg.run_dir``, or with ``run_dir: null`` one per config
+    (:func:`~moprl_recipes.run_identity.resolve_run_dir`, with a ``latest`` link beside it);
+    ``cfg.run_dir`` is set to it. A folder that holds another config's run is refused before
+    anything is written. Generator ``i`` of ``generators`` is seeded ``seed * 1000 + i``. The
+    composed config is saved as ``config.yaml`` in the run folder.
 
     Returns:
         ``(generators, run_dir, logger)``.
+
+    Raises:
+        ConfigError: ``run_dir`` holds a run of another config (and ``resume`` is on).
     """
-    torch.manual_seed(cfg.seed)
+    derived = not cfg.get("run_dir")
+    run_dir = resolve_run_dir(cfg, recipe)
+    check_run_dir(cfg, run_dir)
+    with open_dict(cfg):
+        cfg.run_dir = str(run_dir)
+    seed_everything(cfg.seed)
+    warn_if_oversubscribed(cfg.threads)
     torch.set_num_threads(cfg.threads)
     gens = {name: torch.Generator().manual_seed(cfg.seed * 1000 + i) for i, name in enumerate(generators)}
-    run_dir = Path(cfg.run_dir).absolute()
     run_dir.mkdir(parents=True, exist_ok=True)
+    if derived:
+        link_latest(run_dir)
+    print(f"run folder: {run_dir} (config {config_hash(cfg)})", file=sys.stderr, flush=True)
     logger = F.make_logger(cfg, run_dir, f"{recipe}__{cfg.domain.name}__seed{cfg.seed}__{time.strftime('%Y%m%d-%H%M%S')}")
-    OmegaConf.save(cfg, run_dir / "config.yaml")
+    OmegaConf.save(cfg, run_dir / "config.yaml", resolve=True)
     return gens, run_dir, logger
+
+
+def seed_everything(seed: int) -> None:
+    """Seeds torch's, numpy's and Python's global RNGs (a checkpoint saves and restores all three)."""
+    torch.manual_seed(seed)
+    np.random.seed(seed % 2**32)
+    random.seed(seed)
+
+
+def warn_if_oversubscribed(threads: int) -> None:
+    """One line on stderr when ``threads`` exceeds the cores that the load average leaves free."""
+    try:
+        free = (os.cpu_count() or 1) - os.getloadavg()[0]
+    except OSError:
+        return
+    if threads > max(1.0, round(free)):
+        print(f"warning: threads={threads} but about {max(0.0, free):.1f} of {os.cpu_count()} cores are free "
+              "(load average); runs sharing the cores slow each other down many-fold: pass threads=1",
+              file=sys.stderr, flush=True)
 
 
 def set_aside(run_dir: Path, names: tuple[str, ...]) -> list[Path]:

@@ -17,7 +17,7 @@ import torch
 from omegaconf import DictConfig, OmegaConf
 from torch import nn
 from torchrl.data import LazyMemmapStorage, LazyTensorStorage, TensorDictReplayBuffer
-from torchrl.envs import EnvBase, StepCounter, TransformedEnv
+from torchrl.envs import Compose, EnvBase, StepCounter, TransformedEnv
 
 from moprl import keys
 from moprl.envs import ItchScratchEnv, MazeEnv
@@ -28,6 +28,7 @@ from moprl.envs.ground_truth import (
     maze_reward,
     maze_success,
 )
+from moprl.envs.episode_seed import EpisodeSeed
 from moprl.envs.hopper import make_hopper_backflip_env
 
 ACTIVATIONS: dict[str, type[nn.Module]] = {
@@ -207,9 +208,23 @@ def validate_collector(cfg: DictConfig) -> None:
 
 
 # ---------------------------------------------------------------------- envs
-def with_step_counter(make: Callable[..., EnvBase], seed: int | None = None, **kwargs) -> EnvBase:
-    """``make(seed=seed, **kwargs)`` with TorchRL's ``StepCounter`` (writes ``keys.STEP_COUNT``)."""
-    return TransformedEnv(make(seed=seed, **kwargs), StepCounter(step_count_key=keys.STEP_COUNT))
+def make_seeded_env(make: Callable[..., EnvBase], seed: int | None = None, count_steps: bool = False,
+                    **kwargs) -> EnvBase:
+    """``make(seed=seed, **kwargs)``, with per-episode seeds and optionally TorchRL's ``StepCounter``.
+
+    With a ``seed``, :class:`~moprl.envs.episode_seed.EpisodeSeed` makes episode ``n``'s start a
+    function of ``seed + n`` alone, so that an env made with ``seed + k`` at a resume starts where
+    the uninterrupted run's env started its ``k``-th episode. ``count_steps`` adds
+    ``StepCounter`` (writes ``keys.STEP_COUNT``).
+    """
+    parts = ([EpisodeSeed(seed)] if seed is not None else []) + (
+        [StepCounter(step_count_key=keys.STEP_COUNT)] if count_steps else [])
+    env = make(seed=seed, **kwargs)
+    if parts and isinstance(env, TransformedEnv):  # e.g. Hopper: extend its transforms rather than nest envs
+        for part in parts:
+            env.append_transform(part)
+        return env
+    return TransformedEnv(env, Compose(*parts)) if parts else env
 
 
 def plans_to_episode_end(cfg: DictConfig) -> bool:
@@ -231,9 +246,7 @@ def make_env_fn(cfg: DictConfig, count_steps: bool | None = None) -> Callable[..
     kwargs = OmegaConf.to_container(cfg.domain.env, resolve=True)
     if count_steps is None:
         count_steps = plans_to_episode_end(cfg)
-    if count_steps:
-        return functools.partial(with_step_counter, dom["env"], **kwargs)
-    return functools.partial(dom["env"], **kwargs)
+    return functools.partial(make_seeded_env, dom["env"], count_steps=bool(count_steps), **kwargs)
 
 
 def make_success_fn(cfg: DictConfig) -> Callable:

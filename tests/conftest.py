@@ -29,3 +29,9 @@ def load_benchmark():
         return module
 
     return load
+
+
+@pytest.fixture(autouse=True)
+def _runs_outside_the_checkout(tmp_path, monkeypatch):
+    """Default run folders and worlds (``runs_root``) go under the test's tmp_path, never into the checkout."""
+    monkeypatch.setenv("MOPRL_RUNS", str(tmp_path / "runs"))

@@ -34,8 +34,9 @@ TINY = [
 
 
 def _cfg(run_dir, *extra):
+    """The tiny config in ``run_dir``, with its own worlds folder there (two runs of one test do not share one)."""
     with initialize_config_dir(config_dir=CONF, version_base="1.3"):
-        return compose("mop_rl", overrides=[*TINY, f"run_dir={run_dir}", *extra])
+        return compose("mop_rl", overrides=[*TINY, f"run_dir={run_dir}", f"worlds_dir={run_dir}/worlds", *extra])
 
 
 def _run(cfg):
@@ -85,7 +86,7 @@ def test_resume_with_more_episodes_extends_the_saved_buffers(tmp_path):
     # run with a bigger budget reads the smaller saved buffers and goes on from the last checkpoint
     first = _run(_cfg(tmp_path, "train.num_episodes=2"))
     assert first["episodes"] == 2
-    more = _run(_cfg(tmp_path, "train.num_episodes=3", "train.keep_steps=2"))
+    more = _run(_cfg(tmp_path, "train.num_episodes=3"))
     assert more["episodes"] == 3 and more["env_steps_training"] == 3 * 6
     assert more["num_queries"] == 5 and more["env_steps_exploration"] == first["env_steps_exploration"]
 
@@ -135,7 +136,8 @@ def test_ground_truth_does_not_leak_into_training(tmp_path, monkeypatch):
 
 
 def _recipe_cmd(run_dir, *extra):
-    return [sys.executable, "-m", "moprl_recipes.mop_rl", *TINY, f"run_dir={run_dir}", *extra]
+    return [sys.executable, "-m", "moprl_recipes.mop_rl", *TINY, f"run_dir={run_dir}", f"worlds_dir={run_dir}/worlds",
+            *extra]
 
 
 def test_sigkill_mid_training_resumes_without_losing_labels(tmp_path):
@@ -203,10 +205,10 @@ def test_online_dynamics_refit_fits_the_training_transitions_better(tmp_path, lo
     assert more["episodes"] == 4
     after = _learned_state(tmp_path / "on")["dynamics"]
     assert any(not torch.equal(after[k], v) for k, v in state["dynamics"].items())
-    _run(_cfg(tmp_path / "off", "eval.num_rollouts=1"))
+    res_off = _run(_cfg(tmp_path / "off", "eval.num_rollouts=1"))
     kept = _learned_state(tmp_path / "off")["dynamics"]
     assert _learned_state(tmp_path / "off")["dynamics_trainer"] is None
-    for name, tensor in DynamicsModel.load(tmp_path / "off" / "dynamics.pt").state_dict().items():
+    for name, tensor in DynamicsModel.load(Path(res_off["world"]) / "dynamics.pt").state_dict().items():
         assert torch.equal(tensor, kept[name]), name
 
 
@@ -227,7 +229,7 @@ def test_bad_config_fails_up_front_with_one_clear_error(tmp_path, override, mess
     cfg = _cfg(tmp_path, override)
     with pytest.raises(F.ConfigError, match=message):
         F.validate_mop_rl(cfg)
-    assert not (tmp_path / "dynamics.pt").exists()
+    assert not (tmp_path / "worlds").exists()
 
 
 def test_bad_demo_refit_switch_fails_up_front(tmp_path):

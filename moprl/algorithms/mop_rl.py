@@ -26,17 +26,19 @@ labeler and :meth:`MoPRL.evaluate` do.
 from __future__ import annotations
 
 import os
+import random
 import time
 from collections.abc import Callable, Sequence
 from typing import Any
 
+import numpy as np
 import torch
 from tensordict import TensorDictBase
 from torchrl.data import ReplayBuffer
 from torchrl.envs import EnvBase
 
 from moprl import keys
-from moprl.algorithms.checkpoint import CheckpointDir
+from moprl.algorithms.checkpoint import CheckpointDir, NoValidCheckpointError  # noqa: F401 (documented raise)
 from moprl.algorithms.evaluation import evaluate_policy, kept_num_threads
 from moprl.collectors.distributed import BACKENDS, make_planning_collector, push_planner_weights
 from moprl.collectors.planning import PlanningCollector, check_keep_steps
@@ -51,6 +53,26 @@ SuccessFn = Callable[[TensorDictBase], torch.Tensor]
 
 def _module_state(module: Any) -> dict[str, Any] | None:
     return None if module is None else module.state_dict()
+
+
+def _host_rng_state() -> dict[str, Any]:
+    """torch's, numpy's and Python's global RNG states, as ``weights_only``-loadable containers."""
+    name, keys_, pos, has_gauss, gauss = np.random.get_state()
+    version, internal, gauss_next = random.getstate()
+    return {
+        "torch": torch.get_rng_state(),
+        "numpy": {"name": name, "keys": torch.from_numpy(keys_.astype(np.int64)), "pos": int(pos),
+                  "has_gauss": int(has_gauss), "gauss": float(gauss)},
+        "python": {"version": version, "internal": list(internal), "gauss_next": gauss_next},
+    }
+
+
+def _set_host_rng_state(state: dict[str, Any]) -> None:
+    torch.set_rng_state(state["torch"])
+    n = state["numpy"]
+    np.random.set_state((n["name"], n["keys"].numpy().astype(np.uint32), n["pos"], n["has_gauss"], n["gauss"]))
+    p = state["python"]
+    random.setstate((p["version"], tuple(p["internal"]), p["gauss_next"]))
 
 
 class MoPRL:
@@ -118,6 +140,9 @@ class MoPRL:
             :func:`~moprl.collectors.distributed.make_planning_collector`
             (``ray_init_config``, ``ray_remote_config``, ``launcher``,
             ``slurm_kwargs``, ``tcp_port``).
+        audit: an :class:`~moprl.preferences.audit.AuditLog` that receives the
+            labeler's ground-truth record of each batch of pairs (``None``: it is
+            dropped). Diagnostics only: nothing in training reads it.
 
     Examples:
         See ``moprl_recipes/mop_rl`` for the full set-up; ``tests/test_mop_rl.py``
@@ -158,6 +183,7 @@ class MoPRL:
         num_workers: int = 1,
         sync: bool = True,
         collector_options: dict[str, Any] | None = None,
+        audit: Any | None = None,
     ) -> None:
         if backend not in BACKENDS:
             raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
@@ -221,6 +247,7 @@ class MoPRL:
         self.num_workers = num_workers
         self.sync = sync
         self.collector_options = dict(collector_options or {})
+        self.audit = audit
         self.real_episodes = 0
         self.episode = 0
         self.env_steps = 0
@@ -228,6 +255,9 @@ class MoPRL:
         self._collector: PlanningCollector | None = None
         self._collector_iter = None
         self._counters: dict[str, int] = {"next_start_id": 0, "policy_version": 0}
+        self._rng_to_restore: dict[str, Any] | None = None
+        #: the checkpoint folder the last :meth:`resume` restored (``None``: none)
+        self.resumed_from = None
 
     # ------------------------------------------------------------- budgets
     @property
@@ -287,11 +317,18 @@ class MoPRL:
         if self._collector is None:
             self._collector = self._make_collector()
             self._collector_iter = iter(self._collector)
+            if self._rng_to_restore is not None:  # after the collector's dry run, as in the uninterrupted run
+                self._set_rng_state(self._rng_to_restore)
+                self._rng_to_restore = None
         self.planner.eval()
+        planned_before = getattr(self.planner, "model_steps", None)
         batch = self._next_batch()
         t_collect = time.perf_counter() - t0
         self.env_steps += batch.numel()
-        self.model_steps += batch.numel() * self._model_steps_per_call()
+        if planned_before is not None and self.backend == "single":  # counted by the planner itself
+            self.model_steps += self.planner.model_steps - planned_before
+        else:  # the workers' planners: the full horizon at every step (an upper bound near episode ends)
+            self.model_steps += batch.numel() * self._model_steps_per_call()
         self._counters = self._collector_counters()
         episode_key = keys.EPISODE_ID if keys.EPISODE_ID in batch.keys() else keys.TRAJ_IDS
         episode_ids = batch.get(episode_key).reshape(-1).unique()
@@ -309,6 +346,9 @@ class MoPRL:
             self.query_selector.num_queries = budget
             pairs = self.query_selector.select(cands)
             labelled = self.labeler.label(pairs)
+            record = self.labeler.pop_audit()  # the ground truth: to the audit record only, never to the dataset
+            if self.audit is not None and record is not None:
+                self.audit.append(record, first_index=len(self.dataset))  # keyed to the pairs' dataset positions
             self.dataset.append(labelled, source=self.labeler.source, labeler_id=self.labeler.labeler_id)
             answered = labelled.get(keys.PREF_MASK)
             metrics["train/queries_asked"] = float(answered.numel())
@@ -383,10 +423,22 @@ class MoPRL:
         reset_ws = getattr(self.planner, "reset_warm_start", None)
         if reset_ws is not None:
             reset_ws()
+        # its own planner generator and a forked host RNG: an evaluation draws nothing from the
+        # training's streams, so it is a function of the weights and ``seed`` alone, and a run
+        # resumed from a checkpoint goes on exactly as the uninterrupted run does
+        train_gen = getattr(self.planner, "generator", None)
+        planned = getattr(self.planner, "model_steps", None)
+        if train_gen is not None:
+            self.planner.generator = torch.Generator(device=train_gen.device).manual_seed(seed)
         try:
-            out, td = evaluate_policy(self.make_env, self.planner, num_rollouts, self.episode_length, seed,
-                                      self.success_fn)
+            with torch.random.fork_rng(devices=[]):
+                out, td = evaluate_policy(self.make_env, self.planner, num_rollouts, self.episode_length, seed,
+                                          self.success_fn)
         finally:
+            if train_gen is not None:
+                self.planner.generator = train_gen
+            if planned is not None:
+                self.planner.model_steps = planned
             if reset_ws is not None:
                 reset_ws()
         self.last_eval_rollout = td
@@ -406,11 +458,35 @@ class MoPRL:
             "rnd": _module_state(self.rnd),
             "dynamics": _module_state(self.dynamics),
             "dynamics_trainer": self.dynamics_trainer.state_dict() if self.dynamics_update_every else None,
-            "generator": self.generator.get_state(),
-            "torch_rng": torch.get_rng_state(),
+            "rnd_optimizer": None if self.rnd is None else self.rnd.optimizer.state_dict(),
+            "rng": self._rng_state(),
             "num_labels_at_checkpoint": len(self.dataset),
             "pairs_at_last_fit": self._pairs_at_last_fit,
         }
+
+    def _generators(self) -> dict[str, torch.Generator]:
+        """Every generator whose stream the loop draws from, by owner (shared ones once per owner)."""
+        owners = {"t_keep": self, "planner": self.planner, "query": self.query_selector, "labeler": self.labeler,
+                  "reward_trainer": self.reward_trainer, "dynamics_trainer": self.dynamics_trainer}
+        return {name: g for name, owner in owners.items()
+                if isinstance(g := getattr(owner, "generator", None), torch.Generator)}
+
+    def _rng_state(self) -> dict[str, Any]:
+        """The generators' and the host RNGs' states (a pending restore, if the collector is not made yet)."""
+        if self._rng_to_restore is not None:
+            return self._rng_to_restore
+        return {"generators": {name: g.get_state() for name, g in self._generators().items()},
+                "host": _host_rng_state()}
+
+    def _set_rng_state(self, state: dict[str, Any]) -> None:
+        gens = self._generators()
+        missing = sorted(set(gens) - set(state["generators"]))
+        if missing:
+            raise ValueError(f"the checkpoint holds no state for the generators {missing}; was it written by "
+                             "a run with another set-up?")
+        for name, g in gens.items():
+            g.set_state(state["generators"][name])
+        _set_host_rng_state(state["host"])
 
     def save_checkpoint(self) -> None:
         """Writes a checkpoint atomically (see :class:`CheckpointDir`)."""
@@ -429,14 +505,30 @@ class MoPRL:
         Labels written after the checkpoint (by an episode that crashed before it
         finished) stay in the dataset and count towards the query budget.
 
+        A checkpoint that does not load (a cut ``state.pt``, a damaged buffer
+        folder) is moved aside, kept, and the next newest one is used; see
+        :attr:`resumed_from` and ``self.checkpoints.skipped``. The generators,
+        the host RNGs and the optimisers are restored too, so that the resumed
+        run goes on exactly as the uninterrupted one (single backend, same
+        thread count).
+
         Returns:
             Whether a checkpoint was found.
+
+        Raises:
+            NoValidCheckpointError: there are checkpoints, but none loads.
         """
         if self.checkpoints is None:
             return False
-        state, path = self.checkpoints.load_latest()
+
+        def read_buffers(_state: dict, path) -> None:
+            CheckpointDir.load_buffer(path, "transitions", self.transitions)
+            CheckpointDir.load_buffer(path, "candidates", self.candidates)
+
+        state, path = self.checkpoints.load_latest(check=read_buffers, set_aside=True)
         if state is None:
             return False
+        self.resumed_from = path
         self.episode = int(state["episode"])
         self.real_episodes = int(state.get("real_episodes", self.episode))
         self.env_steps = int(state["env_steps"])
@@ -453,10 +545,18 @@ class MoPRL:
             self.dynamics.load_state_dict(state["dynamics"])
         if self.dynamics_update_every and state.get("dynamics_trainer") is not None:
             self.dynamics_trainer.load_state_dict(state["dynamics_trainer"])
-        self.generator.set_state(state["generator"])
-        torch.set_rng_state(state["torch_rng"])
-        CheckpointDir.load_buffer(path, "transitions", self.transitions)
-        CheckpointDir.load_buffer(path, "candidates", self.candidates)
+        if self.rnd is not None and state.get("rnd_optimizer") is not None:
+            self.rnd.optimizer.load_state_dict(state["rnd_optimizer"])
+        if "rng" in state:
+            # the generators go on from where the checkpoint left them, once the collector is made
+            # (its dry run draws from the planner's stream, as it did at the uninterrupted run's start)
+            self._rng_to_restore = state["rng"]
+            if self._collector is not None:
+                self._set_rng_state(self._rng_to_restore)
+                self._rng_to_restore = None
+        else:  # a checkpoint written before every generator was saved
+            self.generator.set_state(state["generator"])
+            torch.set_rng_state(state["torch_rng"])
         return True
 
     def close(self) -> None:

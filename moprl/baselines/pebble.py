@@ -78,6 +78,7 @@ from moprl.baselines.pebble_reward import (
     select_queries,
 )
 from moprl.models import RewardEnsemble
+from moprl.preferences.audit import AuditLog
 from moprl.preferences.dataset import PreferenceDataset
 from moprl.preferences.labelers import Labeler
 from moprl.preferences.trainer import RewardTrainer
@@ -144,6 +145,8 @@ class PEBBLE:
         success_fn: per-rollout success of an eval rollout ``[B, T]``.
         env_seed: the training env's seed.
         generator: seeds the segment sampler and the SAC replay sampler.
+        audit: an :class:`~moprl.preferences.audit.AuditLog` for the labeler's
+            ground-truth record of each feedback session (``None``: dropped; nothing here reads it).
 
     Examples:
         >>> import torch
@@ -197,6 +200,7 @@ class PEBBLE:
         success_fn: Callable[[TensorDictBase], torch.Tensor] | None = None,
         env_seed: int = 0,
         generator: torch.Generator | None = None,
+        audit: AuditLog | None = None,
     ) -> None:
         if not isinstance(agent, SACAgent):
             raise ValueError(f"agent must be a SACAgent, got {type(agent).__name__}")
@@ -239,6 +243,7 @@ class PEBBLE:
         self.reward_trainer = reward_trainer
         self.labeler = labeler
         self.dataset = dataset
+        self.audit = audit
         self.episode_length = episode_length
         self.unsup_episodes, self.random_episodes = unsup_episodes, random_episodes
         self.batch_size, self.updates_per_step, self.knn_k = batch_size, updates_per_step, knn_k
@@ -349,8 +354,9 @@ class PEBBLE:
         pairs = sample_segment_pairs(self.segments, pool, self.segment_len)
         pairs = select_queries(self.reward_model, pairs, n, strategy)
         labelled = self.labeler.label(pairs)
-        # the labeler's bookkeeping of true returns stays out of anything the learner reads
-        labelled = labelled.exclude(keys.TRUE_RETURN, keys.PERCEIVED_RETURN)
+        record = self.labeler.pop_audit()  # the ground truth: to the audit record only, never to the learner
+        if self.audit is not None and record is not None:
+            self.audit.append(record, first_index=len(self.dataset) if self.dataset is not None else self.num_queries)
         self.num_queries += n
         answered = labelled.get(keys.PREF_MASK)
         self.num_labels += int(answered.sum())

@@ -200,6 +200,8 @@ class CEMPlanner(_TorchRLCEMPlanner):
         self.obs_key = obs_key if obs_key is not None else getattr(env, "obs_key", keys.OBS)
         self.members_key = getattr(env, "members_key", keys.REWARD_MEMBERS)
         self.episode_length = episode_length
+        #: model steps rolled out so far (candidates x steps x iterations, over every call)
+        self.model_steps = 0
         self.step_count_key = step_count_key
         full = env.full_action_spec
         spec = full[action_key] if action_key in full.keys(True, True) else env.action_spec
@@ -290,6 +292,7 @@ class CEMPlanner(_TorchRLCEMPlanner):
         live = self._live_steps(tensordict, n, h, device)
         # steps past every start state's episode end are not rolled out (recording keeps all H)
         h_roll = h if live is None or record_m is not None else max(1, int(live.sum(-1).max()))
+        self.model_steps += n * self.num_candidates * h_roll * self.optim_steps
         with torch.no_grad():
             for it in range(self.optim_steps):
                 noise = torch.randn((n, self.num_candidates, h, a), generator=self.generator, device=device)

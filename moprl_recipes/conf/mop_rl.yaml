@@ -14,10 +14,18 @@ defaults:
   # _global_) can set per-domain values of the other groups and of train/eval; command-line
   # overrides still win
   - domain: maze_lowdim
+  - override hydra/job_logging: none   # no main.log: a run writes only into its run folder
 
 seed: 0
-# where checkpoints, labels, results.json and plots go; rerun with the same run_dir to resume
-run_dir: runs/mop_rl/${domain.name}/seed${seed}
+# where checkpoints, labels, results.json and plots go. null: one folder per config,
+# ${runs_root}/mop_rl/<domain>/seed<seed>-<config hash> (with a `latest` link beside it). Rerunning
+# the same command resumes there; an explicit run_dir that holds another config is refused
+# (only train.num_episodes, eval.*, progress, logger.*, threads and these paths may change)
+run_dir: null
+runs_root: ${oc.env:MOPRL_RUNS,runs}   # or set MOPRL_RUNS
+# exploration data + fitted dynamics, one folder per (seed, domain, exploration, dynamics) config,
+# shared by every run with those settings (e.g. the points of a query or reward sweep)
+worlds_dir: ${runs_root}/worlds
 resume: true
 device: cpu
 threads: 2          # torch.set_num_threads: 2 for one run on an idle 2-core machine; 1 when runs share the cores
@@ -42,3 +50,13 @@ eval:
   at_start: false
 
 progress: true              # tqdm bars
+
+# hydra writes nothing of its own (no outputs/ or multirun/ folders, no .hydra copies): the run
+# folder's config.yaml and results.json are the record
+hydra:
+  output_subdir: null
+  run:
+    dir: .
+  sweep:
+    dir: .
+    subdir: .

@@ -10,9 +10,13 @@ defaults:
   - labeler: synthetic
   - logger: wandb
   - _self_
+  - override hydra/job_logging: none   # no main.log: a run writes only into its run folder
 
 seed: 0
-run_dir: runs/pebble/${domain.name}/seed${seed}
+# null: one folder per config, ${runs_root}/pebble/<domain>/seed<seed>-<config hash>; an explicit
+# run_dir that holds another config's run is refused
+run_dir: null
+runs_root: ${oc.env:MOPRL_RUNS,runs}   # or set MOPRL_RUNS
 device: cpu
 threads: 2          # torch.set_num_threads
 
@@ -42,3 +46,13 @@ eval:
 
 progress: true              # tqdm bar
 plots: true                 # PNG plots in run_dir at the end
+
+# hydra writes nothing of its own (no outputs/ or multirun/ folders, no .hydra copies): the run
+# folder's config.yaml and results.json are the record
+hydra:
+  output_subdir: null
+  run:
+    dir: .
+  sweep:
+    dir: .
+    subdir: .

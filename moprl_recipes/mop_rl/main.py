@@ -7,10 +7,12 @@ Usage::
     python -m moprl_recipes.mop_rl -m seed=0,1,2            # a local hydra multirun
 
 Rerunning with the same ``run_dir`` resumes from its last checkpoint. With
-``resume=false`` the run starts afresh: the folder's earlier ``preferences/``
-and ``checkpoints/`` are renamed to ``*.old-<time>`` (kept, not read). The run
-writes ``results.json`` and PNG plots into ``run_dir`` and prints the final
-success rate.
+``resume=false`` the run starts afresh: the folder's earlier ``preferences/``,
+``audit/`` and ``checkpoints/`` are renamed to ``*.old-<time>`` (kept, not read).
+The run writes ``results.json`` and PNG plots into ``run_dir`` and prints the
+final success rate. The labeler's ground truth (true and perceived returns of
+each labelled pair) goes to ``audit/`` (:class:`~moprl.preferences.audit.AuditLog`),
+which nothing in training reads.
 """
 
 from __future__ import annotations
@@ -19,6 +21,7 @@ import json
 import os
 import shutil
 import sys
+import tempfile
 import time
 from pathlib import Path
 from typing import Any
@@ -30,67 +33,107 @@ from tqdm.auto import tqdm
 
 from moprl import keys
 from moprl.algorithms import MoPRL
-from moprl.algorithms.checkpoint import load_replay_buffer
+from moprl.algorithms.checkpoint import NoValidCheckpointError, load_replay_buffer
 from moprl.models import DynamicsModel
+from moprl.preferences.audit import AuditLog
 from moprl.pretrain.exploration import collect_random
 from moprl_recipes import factories as F
 from moprl_recipes import plots
 from moprl_recipes import state_domains as SD
-from moprl_recipes.common import cli, finish_logger, set_aside, start_run, write_json
+from moprl_recipes.common import cli, finish_logger, seed_everything, set_aside, start_run, write_json
+from moprl_recipes.run_identity import WORLD_KEYS, config_hash, subset_hash
 
 
 def _bar(enabled: bool, **kw):
     return tqdm(disable=not enabled, dynamic_ncols=True, file=sys.stderr, **kw)
 
 
-def explore_and_fit_dynamics(cfg: DictConfig, run_dir: Path, make_env, transitions, gen, logger) -> tuple[Any, int]:
-    """Phase 1: random exploration and the dynamics fit (cached in ``run_dir``)."""
-    dyn_path = run_dir / "dynamics.pt"
-    meta_path = run_dir / "exploration.json"
-    data_path = run_dir / "exploration_buffer"
-    if cfg.resume and dyn_path.exists() and meta_path.exists() and data_path.exists():
-        dynamics = DynamicsModel.load(dyn_path)
-        load_replay_buffer(data_path, transitions)
-        return dynamics, int(json.loads(meta_path.read_text())["env_steps"])
-    n = cfg.exploration.num_trajectories
-    scratch = run_dir / ".tmp-exploration-memmap"
-    shutil.rmtree(scratch, ignore_errors=True)
-    collect = collect_random if cfg.exploration.method == "random" else SD.make_explorer(cfg)
-    t_explore = time.perf_counter()
-    with _bar(cfg.progress, total=n, desc=f"explore ({cfg.exploration.method})", unit="traj") as bar:
-        buffer, env_steps = collect(
-            make_env(seed=cfg.seed + 1_000_000),
-            n,
-            max_steps=cfg.domain.episode_length,
-            storage_dir=str(scratch),
-            seed=cfg.seed,
-            progress=lambda done, _steps: bar.update(done - bar.n),
-        )
-    t_explore = time.perf_counter() - t_explore
-    transitions.extend(buffer[: len(buffer)].clone())
-    del buffer
-    shutil.rmtree(scratch, ignore_errors=True)
-    tmp = run_dir / ".tmp-exploration_buffer"
-    shutil.rmtree(tmp, ignore_errors=True)
-    transitions.dumps(tmp)
-    shutil.rmtree(data_path, ignore_errors=True)
-    os.replace(tmp, data_path)
-    dynamics = F.make_dynamics(cfg)
-    with _bar(cfg.progress, total=cfg.dynamics.epochs, desc="fit dynamics", unit="epoch") as bar:
-        def progress(epoch: int, m: dict) -> None:
-            bar.update(1)
-            bar.set_postfix(val=f"{m.get('val/loss', float('nan')):.4f}")
+def world_dir(cfg: DictConfig) -> Path:
+    """The folder of the world (exploration data + fitted dynamics) that ``cfg`` makes or reuses.
 
-        trainer = F.make_dynamics_trainer(cfg, dynamics, gen, progress=progress)
-        t0 = time.perf_counter()
-        metrics = trainer.train(transitions)
-    metrics["time/dynamics_fit_s"] = time.perf_counter() - t0
-    metrics["budget/exploration_env_steps"] = env_steps
-    metrics["time/exploration_s"] = t_explore
-    F.log_metrics(logger, {f"dynamics/{k}" if "/" not in k else k: v for k, v in metrics.items()}, 0)
-    dynamics.save(dyn_path)
-    write_json(meta_path, {"env_steps": env_steps, "metrics": {k: float(v) for k, v in metrics.items()}})
-    return dynamics, env_steps
+    ``<worlds_dir>/<domain>/seed<seed>-<hash>``, the hash over what produces a world
+    (:data:`~moprl_recipes.run_identity.WORLD_KEYS`: the seed, the domain, the exploration
+    and the dynamics settings).
+    """
+    digest, _ = subset_hash(cfg, WORLD_KEYS)
+    return Path(cfg.worlds_dir).absolute() / str(cfg.domain.name) / f"seed{cfg.seed}-{digest}"
+
+
+def _load_world(cfg: DictConfig, folder: Path, transitions) -> tuple[Any, int]:
+    meta = json.loads((folder / "world.json").read_text())
+    _, wanted = subset_hash(cfg, WORLD_KEYS)
+    saved = meta.get("config", {})
+    diffs = [f"{k} (world {saved.get(k, '<unset>')!r}, now {wanted.get(k, '<unset>')!r})"
+             for k in sorted(set(saved) | set(wanted)) if saved.get(k, "<unset>") != wanted.get(k, "<unset>")]
+    if diffs:
+        raise F.ConfigError(f"the world in {folder} was made by another config: {'; '.join(diffs)}; "
+                            "delete the folder or point worlds_dir elsewhere")
+    dynamics = DynamicsModel.load(folder / "dynamics.pt")
+    load_replay_buffer(folder / "exploration_buffer", transitions)
+    return dynamics, int(meta["env_steps"])
+
+
+def explore_and_fit_dynamics(cfg: DictConfig, make_env, transitions, gen, logger) -> tuple[Any, int, Path]:
+    """Phase 1: exploration and the dynamics fit, or the cached world that the same settings made.
+
+    A world is written whole under a temporary name and renamed into place, so a kill leaves
+    either no world or a complete one. It does not depend on the run's other settings, so runs
+    that differ only in, say, the query strategy share it.
+
+    Returns:
+        ``(dynamics, exploration env steps, world folder)``.
+    """
+    folder = world_dir(cfg)
+    if (folder / "world.json").exists():
+        dynamics, env_steps = _load_world(cfg, folder, transitions)
+        return dynamics, env_steps, folder
+    folder.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(dir=folder.parent, prefix=f".tmp-{folder.name}-"))
+    try:
+        n = cfg.exploration.num_trajectories
+        collect = collect_random if cfg.exploration.method == "random" else SD.make_explorer(cfg)
+        t_explore = time.perf_counter()
+        with _bar(cfg.progress, total=n, desc=f"explore ({cfg.exploration.method})", unit="traj") as bar:
+            buffer, env_steps = collect(
+                make_env(seed=cfg.seed + 1_000_000),
+                n,
+                max_steps=cfg.domain.episode_length,
+                storage_dir=str(tmp / "scratch"),
+                seed=cfg.seed,
+                progress=lambda done, _steps: bar.update(done - bar.n),
+            )
+        t_explore = time.perf_counter() - t_explore
+        transitions.extend(buffer[: len(buffer)].clone())
+        del buffer
+        shutil.rmtree(tmp / "scratch", ignore_errors=True)
+        transitions.dumps(tmp / "exploration_buffer")
+        dynamics = F.make_dynamics(cfg)
+        with _bar(cfg.progress, total=cfg.dynamics.epochs, desc="fit dynamics", unit="epoch") as bar:
+            def progress(epoch: int, m: dict) -> None:
+                bar.update(1)
+                bar.set_postfix(val=f"{m.get('val/loss', float('nan')):.4f}")
+
+            trainer = F.make_dynamics_trainer(cfg, dynamics, gen, progress=progress)
+            t0 = time.perf_counter()
+            metrics = trainer.train(transitions)
+        metrics["time/dynamics_fit_s"] = time.perf_counter() - t0
+        metrics["budget/exploration_env_steps"] = env_steps
+        metrics["time/exploration_s"] = t_explore
+        F.log_metrics(logger, {f"dynamics/{k}" if "/" not in k else k: v for k, v in metrics.items()}, 0)
+        dynamics.save(tmp / "dynamics.pt")
+        digest, subset = subset_hash(cfg, WORLD_KEYS)
+        write_json(tmp / "world.json", {"env_steps": env_steps, "hash": digest, "config": subset,
+                                        "metrics": {k: float(v) for k, v in metrics.items()}})
+        try:
+            os.replace(tmp, folder)
+        except OSError:  # another run made the same world meanwhile: use that one
+            if not (folder / "world.json").exists():
+                raise
+            transitions.empty()
+            dynamics, env_steps = _load_world(cfg, folder, transitions)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    return dynamics, env_steps, folder
 
 
 def pretrain_with_demos(cfg: DictConfig, make_env, algo: MoPRL, model_env, gen) -> dict[str, float]:
@@ -131,18 +174,25 @@ def _eval_now(cfg: DictConfig, episode: int) -> bool:
 def run(cfg: DictConfig) -> dict[str, Any]:
     """Runs the recipe on a composed config; returns the final results dict."""
     F.validate_mop_rl(cfg)
-    gens, run_dir, logger = start_run(cfg, "mop_rl", ["dynamics", "reward", "planner", "query", "labeler", "t_keep"])
+    gens, run_dir, logger = start_run(
+        cfg, "mop_rl", ["dynamics", "reward", "planner", "query", "labeler", "t_keep", "dynamics_refit"])
     if not cfg.resume:  # a fresh run: an earlier run's labels and checkpoints in this folder are kept aside, unread
-        set_aside(run_dir, ("preferences", "checkpoints"))
+        set_aside(run_dir, ("preferences", "audit", "checkpoints"))
     t_start = time.perf_counter()
 
     make_env = F.make_env_fn(cfg)
     T = cfg.domain.episode_length
     transitions = F.make_transitions_buffer(F.transitions_capacity(cfg))
     candidates = F.make_candidates_buffer(F.candidates_capacity(cfg))
-    dynamics, explore_steps = explore_and_fit_dynamics(
-        cfg, run_dir, F.make_env_fn(cfg, count_steps=False), transitions, gens["dynamics"], logger)
+    dynamics, explore_steps, world = explore_and_fit_dynamics(
+        cfg, F.make_env_fn(cfg, count_steps=False), transitions, gens["dynamics"], logger)
     dynamics.eval()
+    link = run_dir / "world"  # the run's world, for the benchmarks and for people
+    if not link.is_symlink() or link.resolve() != world:
+        link.unlink(missing_ok=True)
+        link.symlink_to(world)
+    # from here on the run draws the same numbers whether it made its world or found it made
+    seed_everything(cfg.seed * 1000 + 999)
 
     probe_env = make_env(seed=cfg.seed)
     reward = F.make_reward(cfg)
@@ -166,7 +216,7 @@ def run(cfg: DictConfig) -> dict[str, Any]:
         T,
         rnd=rnd,
         dynamics=dynamics,
-        dynamics_trainer=(F.make_dynamics_trainer(cfg, dynamics, gens["dynamics"])
+        dynamics_trainer=(F.make_dynamics_trainer(cfg, dynamics, gens["dynamics_refit"])
                           if cfg.train.dynamics_update_every else None),
         dynamics_update_every=cfg.train.dynamics_update_every,
         m_keep=cfg.train.m_keep,
@@ -183,10 +233,20 @@ def run(cfg: DictConfig) -> dict[str, Any]:
         success_fn=F.make_success_fn(cfg),
         env_seed=cfg.seed,
         **F.make_collector_settings(cfg),
+        audit=AuditLog(run_dir / "audit"),  # the labeler's ground truth, for diagnostics only
     )
     results_path = run_dir / "results.json"
     history: list[dict] = []
-    if cfg.resume and algo.resume():
+    try:
+        resumed = cfg.resume and algo.resume()
+    except NoValidCheckpointError as err:
+        raise F.ConfigError(str(err)) from err
+    for name, why in algo.checkpoints.skipped:
+        print(f"skipped damaged checkpoint {name} (kept in {algo.checkpoints.root / 'damaged'}): {why}",
+              file=sys.stderr, flush=True)
+    if resumed:
+        print(f"resumed from checkpoint {algo.resumed_from.name.rsplit('-', 1)[0]} (episode {algo.episode})",
+              file=sys.stderr, flush=True)
         if results_path.exists():
             history = json.loads(results_path.read_text()).get("history", [])
         history = [h for h in history if h["episode"] <= algo.episode]
@@ -227,6 +287,9 @@ def run(cfg: DictConfig) -> dict[str, Any]:
             "num_labels": algo.num_labels,
             "episodes": algo.episode,
             "seed": cfg.seed,
+            "config_hash": config_hash(cfg),
+            "run_dir": str(run_dir),
+            "world": str(world),
             "wall_clock_s": time.perf_counter() - t_start,
             "history": history,
             "config": OmegaConf.to_container(cfg, resolve=True),
@@ -236,6 +299,9 @@ def run(cfg: DictConfig) -> dict[str, Any]:
 
     if cfg.eval.at_start and not history:
         evaluate()
+    if resumed and algo.episode and _eval_now(cfg, algo.episode) and (
+            not history or history[-1]["episode"] != algo.episode):
+        evaluate()  # killed between the checkpoint and its evaluation (an evaluation draws on no training stream)
     with _bar(cfg.progress, total=cfg.train.num_episodes, initial=algo.episode, desc="episodes", unit="ep") as bar:
         while algo.episode < cfg.train.num_episodes:
             m = algo.train_episode()

@@ -25,6 +25,7 @@ from omegaconf import DictConfig, OmegaConf
 from tqdm.auto import tqdm
 
 from moprl.baselines import PEBBLE, SACAgent, TanhRewardEnsemble
+from moprl.preferences.audit import AuditLog
 from moprl.preferences.dataset import PreferenceDataset
 from moprl.preferences.trainer import RewardTrainer
 from moprl_recipes import factories as F
@@ -159,7 +160,7 @@ def run(cfg: DictConfig, pebble_cls: type[PEBBLE] = PEBBLE) -> dict[str, Any]:
     trainer = RewardTrainer(reward, lr=cfg.reward.lr, batch_size=cfg.reward.batch_size, epochs=1,
                             generator=gens["reward"])
     prefs_dir = run_dir / "preferences"
-    set_aside(run_dir, ("preferences",))  # no resume: keep old labels aside, start a fresh set
+    set_aside(run_dir, ("preferences", "audit"))  # no resume: keep old labels aside, start a fresh set
     algo = pebble_cls(
         make_env,
         agent,
@@ -187,6 +188,7 @@ def run(cfg: DictConfig, pebble_cls: type[PEBBLE] = PEBBLE) -> dict[str, Any]:
         success_fn=F.make_success_fn(cfg),
         env_seed=cfg.seed,
         generator=gens["buffers"],
+        audit=AuditLog(run_dir / "audit"),  # the labeler's ground truth, for diagnostics only
     )
     history: list[dict] = []
     results_path = run_dir / "results.json"

@@ -26,6 +26,10 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
+if str(ROOT) not in sys.path:
+    sys.path.insert(0, str(ROOT))
+from benchmarks import results_io as rio  # noqa: E402
+
 OUT = ROOT / "docs" / "results" / "itch_budget.md"
 
 
@@ -42,7 +46,8 @@ def seed_row(run_dir: Path) -> dict:
         raise SystemExit(f"{run_dir}/results.json holds no evaluation")
     train = results["config"]["train"]
     return {"seed": int(ref["seed"]), "random": float(ref["random"]), "oracle": float(ref["oracle"]),
-            "evals": evals, "refits": int(train.get("dynamics_update_every", 0)),
+            "eval_seed": results["config"].get("eval", {}).get("seed"), "run_dir": str(run_dir),
+            "config_hash": results.get("config_hash"), "evals": evals, "refits": int(train.get("dynamics_update_every", 0)),
             "budget": {k: train.get(k) for k in ("num_episodes", "queries_per_episode", "max_queries")}}
 
 
@@ -62,16 +67,37 @@ def summarise(rows: list[dict]) -> dict[int, dict]:
     return out
 
 
-def write_md(rows: list[dict], summary: dict[int, dict], runs: Path, path: Path, made_by: str = "") -> str:
-    episodes = list(summary)
-    final = "itch_normalized_by_episode=" + ",".join(f"{e}:{summary[e]['normalized']:.3f}" for e in episodes)
+def build(rows: list[dict], summary: dict[int, dict], runs: Path, made_by: str, prov: dict) -> dict:
+    """The page's results file: the per-seed rows, the summary, where the runs are and who made them."""
+    eval_seeds = sorted({r["eval_seed"] for r in rows if r.get("eval_seed") is not None})
+    return {"seeds": rows, "summary": summary, "runs": str(runs), "made_by": made_by,
+            "date": time.strftime("%Y-%m-%d"), "eval_seed": eval_seeds[0] if len(eval_seeds) == 1 else eval_seeds or None,
+            "provenance": prov}
+
+
+def render(record: dict, analysis: str | None = None) -> str:
+    """The page, from its results file alone (the dated ``analysis`` appended as it is)."""
+    rows, summary = record["seeds"], record["summary"]
+    episodes = sorted(summary, key=int)
+    seeds = [r["seed"] for r in rows]
+    splits = {rio.split_of(s) for s in seeds}
+    split = "held-out" if splits == {"heldout"} else "tuning" if splits == {"tuning"} else "mixed"
+    eval_seed = record.get("eval_seed")
+    made_by = record.get("made_by")
     head = " | ".join(f"ours after {e} ({summary[e]['queries']} queries)" for e in episodes)
     lines = [
         "# Itch: the score along longer runs",
         "",
-        f"Written by `benchmarks/itch_budget.py --runs {runs}` on {time.strftime('%Y-%m-%d')}, from "
-        f"{len(rows)} seeds' run folders (each folder's `config.yaml` holds its full config). "
-        "The main itch page (`itch_hopper.md`) scores 8 training rollouts with 80 queries.",
+        f"Written by `benchmarks/itch_budget.py --runs {record['runs']}` on {record['date']} into "
+        f"`itch_budget.json`, committed beside this page, from {len(rows)} seeds' run folders (each folder's "
+        "`config.yaml` holds its full config); every figure below is in that file. The main itch page "
+        "(`itch_hopper.md`) scores a shorter budget (its budget line).",
+        "",
+        f"Provenance: {rio.provenance_text(record.get('provenance'))}.",
+        "",
+        f"**Seeds: {split}.** Seeds {', '.join(map(str, seeds))}; evaluation starts from "
+        + ("`eval.seed` (not recorded in this file)" if eval_seed is None else f"`eval.seed={eval_seed}`")
+        + (". The itch defaults were tuned on these seeds, so nothing here is held out." if split == "tuning" else "."),
         "",
         "Budget of the runs (`train.*`): " + ", ".join(f"{k}={v}" for k, v in rows[0]["budget"].items()) + ".",
         "",
@@ -89,15 +115,33 @@ def write_md(rows: list[dict], summary: dict[int, dict], runs: Path, path: Path,
         f"{statistics.mean(r['oracle'] for r in rows):.2f} | {mean_cells} |",
         f"| **normalised** | | | {norm_cells} |",
         "",
-        "The oracle is the same CEM with the true reward on the run's final learned dynamics"
+        "The mean row gives the mean ± population standard deviation over seeds. The oracle is the same CEM "
+        "with the true reward on the run's final learned dynamics"
         + (" (refit online: `train.dynamics_update_every > 0`)." if any(r["refits"] for r in rows)
            else ", which the loop left as the exploration fit made it, so one oracle serves every column."),
         "",
-        f"Final line: `{final}`",
+        f"Final line: `{final_line(summary)}`",
         "",
     ]
-    path.write_text("\n".join(lines))
-    return final
+    text = "\n".join(lines)
+    if analysis:
+        text += "\n" + analysis.strip("\n") + "\n"
+    return text
+
+
+def final_line(summary: dict) -> str:
+    return "itch_normalized_by_episode=" + ",".join(f"{e}:{summary[e]['normalized']:.3f}" for e in sorted(summary, key=int))
+
+
+def write_md(rows: list[dict], summary: dict[int, dict], runs: Path, path: Path, made_by: str = "",
+             prov: dict | None = None) -> str:
+    """Writes the results file beside ``path`` (``.json``) and the page rendered from it; returns the final line."""
+    text = json.dumps(build(rows, summary, runs, made_by, prov or rio.provenance()), indent=2) + "\n"
+    path.with_suffix(".json").write_text(text)
+    record = json.loads(text)
+    analysis = path.with_name(f"{path.stem}_analysis.md")
+    path.write_text(render(record, analysis.read_text() if analysis.exists() else None))
+    return final_line(record["summary"])
 
 
 def main() -> None:
@@ -117,7 +161,6 @@ def main() -> None:
     summary = summarise(rows)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     final = write_md(rows, summary, args.runs, args.out, args.made_by)
-    args.out.with_suffix(".json").write_text(json.dumps({"seeds": rows, "summary": summary}, indent=2))
     sys.stdout.write(args.out.read_text())
     print(final)
 

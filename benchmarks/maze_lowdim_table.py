@@ -2,20 +2,33 @@
 
 Runs the ``moprl_recipes.mop_rl`` recipe once per seed with the paper's budget (1000
 random exploration trajectories, 60 queries in all) and evaluates on the true
-env after 18, 24 and 30 training rollouts. Results are merged into
-``docs/results/maze_lowdim.json`` (one entry per method) and rendered as
-``docs/results/maze_lowdim.md`` (mean ± std over seeds).
+env after 18, 24 and 30 training rollouts. Results go into
+``docs/results/maze_lowdim.json`` (one row per method, its runs kept per seed split) and
+the page ``docs/results/maze_lowdim.md`` is rendered from that file alone
+(:func:`render`; the dated analysis in ``docs/results/maze_lowdim_analysis.md`` is appended).
+
+Seeds (``benchmarks/results_io.py``): tuning seeds (0-2) are evaluated from
+``eval.seed=10000`` and a tuning invocation replaces the row's tuning runs; held-out seeds
+(100-104) are evaluated from ``eval.seed=20000``, and every invocation on one appends an
+attempt to the row's log (refused for a seed that has one, unless ``--reattempt``).
 
 Usage:
     python benchmarks/maze_lowdim_table.py --seeds 0 1 2
-    python benchmarks/maze_lowdim_table.py --seeds 0 --override planner.horizon=20
+    python benchmarks/maze_lowdim_table.py --seeds 0 --override planner.horizon=20 --no-write
     # Table I "w/ 2 demos": model-based D-REX pre-training; checkpoint 0 is the
     # pre-trained reward alone (evaluated before any query)
     python benchmarks/maze_lowdim_table.py --method "MoP-RL (w/ 2 demos)" \
         --checkpoints 0 10 18 24 30 --override demos=scripted
+    # a held-out seed (once; its attempt is logged in the JSON)
+    python benchmarks/maze_lowdim_table.py --seeds 100 --out ~/runs/heldout
+    # re-read run folders (seeds run elsewhere or in parallel) and rewrite the page
+    python benchmarks/maze_lowdim_table.py --seeds 100 --out ~/runs/heldout --collect
+    python benchmarks/maze_lowdim_table.py --render   # the page from the committed JSON only (and the
+                                                      # final line: held-out seeds where the row has any)
 
-Final line: ``success_18=A success_24=B success_30=C`` (mean over seeds); for the
-demo rows ``demo_success_10=A demo_success_18=B ... pretrain_only_success=C``.
+Final line: ``success_18=A success_24=B success_30=C split=S seeds=K,...`` (mean over the
+row's seeds of the split: all its reported held-out seeds, or the tuning seeds just run); for
+the demo rows ``demo_success_10=A demo_success_18=B ... pretrain_only_success=C split=...``.
 """
 
 from __future__ import annotations
@@ -24,62 +37,48 @@ import argparse
 import json
 import os
 import re
+import signal
 import statistics
+import sys
 import time
+from collections.abc import Callable
+from decimal import ROUND_HALF_UP, Decimal
 from pathlib import Path
 
-from hydra import compose, initialize_config_dir
-
 ROOT = Path(__file__).resolve().parents[1]
+if str(ROOT) not in sys.path:
+    sys.path.insert(0, str(ROOT))
+
+from benchmarks import results_io as rio  # noqa: E402
+
 RESULTS_JSON = ROOT / "docs" / "results" / "maze_lowdim.json"
 RESULTS_MD = ROOT / "docs" / "results" / "maze_lowdim.md"
+ANALYSIS_MD = ROOT / "docs" / "results" / "maze_lowdim_analysis.md"
+SCRIPT = "benchmarks/maze_lowdim_table.py"
+DEFAULT_METHOD = "MoP-RL (w/o demos)"
+DEFAULT_CHECKPOINTS = [18, 24, 30]
+DEFAULT_OUT = Path.home() / "runs" / "table1"
+#: Table I of the paper (success rates); a new results file starts with them, the page reads them from the file.
 PAPER = {
     "MoP-RL (w/o demos)": {18: 0.0, 24: 0.563, 30: 1.0},
     "MoP-RL (w/ 2 demos)": {18: 1.0, 24: 1.0, 30: 1.0},
     "PEBBLE": {50: 0.063, 100: 0.813, 200: 1.0},
 }
+ENV_STEPS = {"mop_rl": "exploration + training", "pebble": "unsupervised + training"}
 
 
-NOTES = [
-    "## What mattered (MoP-RL w/o demos)",
-    "",
-    "Two changes, made together (their separate effects were not measured):",
-    "",
-    "- **Spreading the 60 labels over 15 episodes** (`train.queries_per_episode=4`; the authors ask 10",
-    "  per episode, so their budget is spent after 6). With 10 per episode our seeds reached 87.5 %,",
-    "  0 % and 87.5 % at 18 rollouts (58.3 ± 41.2 %): the failed seed's reward, fixed after episode 6,",
-    "  had a maximum in the top-left corner and every rollout ended there. Asking fewer pairs per",
-    "  episode should let the labels follow the planner (when it heads somewhere wrong, its",
-    "  candidates there get asked about). With both changes the same three seeds reach 100 %, 93.8 % and 87.5 %",
-    "  at 18 rollouts (same exploration data and dynamics, same labeler).",
-    "- **No refit without new labels** (`train.retrain_on_same_labels=false`): once the budget is",
-    "  spent, further passes over the same labels only grow the reward's scale and cost time.",
-    "- Unchanged from the authors: CEM 5 iterations x 200 x 20 elites, m_keep 10, a 45-pair BALD",
-    "  pool, RND weight 0.1, 1000 random exploration trajectories. Ours: horizon 20 (not the whole",
-    "  remaining episode), 2x256 nets (not 3x512), coarse stepping.",
-    "",
-    "## What mattered (MoP-RL w/ 2 demos)",
-    "",
-    "- **Fine-tuning on the labels alone** (`demos.in_refit=false`, the paper's Algorithm 1) against",
-    "  refitting on the labels plus the 600 D-REX pairs: the same mean at 10 rollouts (56.2 % each)",
-    "  from the same pre-trained rewards, but on different seeds (81.3 / 87.5 / 0 % against",
-    "  12.5 / 68.8 / 87.5 %), and each refit is about 15x cheaper. Three seeds cannot tell the two apart.",
-    "- The goal of 100 % by 10 rollouts is not met. The failure at 10 (seed 2, 0 %) is a local optimum:",
-    "  every rollout ends against the middle wall, below its opening. By 18 rollouts the labels have",
-    "  moved it (93.8 %). Seed 0 dips at 24 (56.3 %) after its budget is spent at episode 15, as in the",
-    "  w/o-demos rows; the RND bonus, still updated and still in the evaluation planner's objective, is",
-    "  the untested suspect.",
-    "",
-    "## What mattered (PEBBLE)",
-    "",
-    "- BPref's settings are tuned for 1000-step episodes and ~1e6 updates; scaled to 30-step episodes",
-    "  and ~10k updates (entropy temperature, discount, reward-training floor, 15-step segments; see",
-    "  `docs/components/baselines.md`) 1 of 3 seeds reached the goal at 200 rollouts, and with the 60",
-    "  labels spread over 100 rollouts (`feedback.feed_every=20`, now the default) 2 of 3.",
-    "- With the true reward in the buffer (`benchmarks/pebble_oracle_reward.py`) the same SAC solves",
-    "  the maze by 200 rollouts on seeds 0 and 2 (by 50 on seed 2), so the learned reward is the limit",
-    "  at 200; SAC alone is not at 100 rollouts on seed 0.",
-]
+def empty_table() -> dict:
+    """A results file with no rows: the task, the split, the statistics and the paper's figures."""
+    return {
+        "schema": 2,
+        "about": {"task": "Maze-LowDim (Table I)", "eval_rollouts": 16,
+                  "success": "the final state's RMS distance to the goal is below 0.05",
+                  "paper_source": "Table I of the MoP-RL paper"},
+        "split": rio.SPLIT_RECORD,
+        "stats": rio.STATS_RECORD,
+        "paper": {m: {str(c): v for c, v in p.items()} for m, p in PAPER.items()},
+        "rows": {},
+    }
 
 
 def final_line(method: str, means: dict[str, float]) -> str:
@@ -91,153 +90,440 @@ def final_line(method: str, means: dict[str, float]) -> str:
     return " ".join(parts)
 
 
-def run_seed(seed: int, checkpoints: list[int], overrides: list[str], out_root: Path) -> dict:
-    """Runs the recipe for one seed (resuming if its run folder has a checkpoint).
+def slug(method: str) -> str:
+    return re.sub(r"[^A-Za-z0-9]+", "_", method).strip("_")
+
+
+# ------------------------------------------------------------------------------------------- per-seed records
+
+
+def run_record(res: dict, run_dir: Path) -> dict:
+    """One MoP-RL run's figures at each evaluation, from its ``results.json``."""
+    hist = {int(h["episode"]): h for h in res["history"] if "eval/success_rate" in h}
+    cfg = res.get("config") or {}
+    return {
+        "seed": int(res["seed"]),
+        "eval_seed": cfg.get("eval", {}).get("seed"),
+        "run_dir": str(Path(run_dir).absolute()),
+        "config_hash": res.get("config_hash"),
+        "commit": res.get("commit"),
+        "wall_clock_s": res.get("wall_clock_s"),
+        "episodes": res.get("episodes"),
+        "eval_rollouts": cfg.get("eval", {}).get("num_rollouts"),
+        "queries_budget": cfg.get("train", {}).get("max_queries"),
+        "success": {str(e): float(h["eval/success_rate"]) for e, h in sorted(hist.items())},
+        "env_steps": {str(e): int(res["env_steps_exploration"] + h["budget/env_steps"]) for e, h in sorted(hist.items())},
+        "queries": {str(e): int(h["budget/queries_asked"]) for e, h in sorted(hist.items()) if "budget/queries_asked" in h},
+    }
+
+
+def tuning_set(records: list[dict], checkpoints: list[int], command: str, settings: str, prov: dict,
+               wall_clock_s_per_seed: float | None) -> dict:
+    """A row's tuning runs (replacing the earlier ones)."""
+    records = sorted(records, key=lambda r: r["seed"])
+    return {
+        "label": rio.split_label("tuning", [r["seed"] for r in records], rio.TUNING_EVAL_SEED),
+        "seeds": [r["seed"] for r in records],
+        "eval_seed": rio.TUNING_EVAL_SEED,
+        "checkpoints": checkpoints,
+        "runs": records,
+        "wall_clock_s_per_seed": wall_clock_s_per_seed,
+        "command": command,
+        "settings": settings,
+        "provenance": prov,
+    }
+
+
+# ------------------------------------------------------------------------------------------- the page
+
+
+def _pct(x: float) -> str:
+    """A rate in % to one decimal, halves rounded up (13/16 -> 81.3, as the paper writes it)."""
+    return str(Decimal(repr(100 * x)).quantize(Decimal("0.1"), rounding=ROUND_HALF_UP))
+
+
+def _spread(values: list) -> str:
+    vals = sorted({int(v) for v in values if v is not None})
+    if not vals:
+        return "–"
+    return f"{vals[0]:,}" if len(vals) == 1 else f"{vals[0]:,}–{vals[-1]:,}"
+
+
+def table_header() -> list[str]:
+    return ["| method | training rollouts | queries asked | success: mean ± std | 95 % bootstrap interval | "
+            "per seed | paper | real env steps | seeds |",
+            "|---|---|---|---|---|---|---|---|---|"]
+
+
+def table_rows(method: str, row: dict, result: dict, runs: list[dict], paper: dict, stats: dict) -> list[str]:
+    """Lines of one row's split (``runs``: one record per seed; ``result``: the split's record, for the
+    fields runs made before a field existed lack)."""
+    cks = sorted({int(c) for r in runs for c in r["success"]})
+    out = []
+    for ck in cks:
+        have = [r for r in runs if str(ck) in r["success"]]
+        vals = [r["success"][str(ck)] for r in have]
+        s = rio.summarize(vals, stats["resamples"], stats["seed"])
+        mean_std = f"{_pct(s['mean'])} %" if s["std"] is None else f"{_pct(s['mean'])} ± {_pct(s['std'])} %"
+        ci = "– (one seed)" if s["ci95"] is None else f"[{_pct(s['ci95'][0])}, {_pct(s['ci95'][1])}] %"
+        steps = [r.get("env_steps", {}).get(str(ck)) for r in have]
+        if all(v is None for v in steps):
+            steps = [result.get("env_steps", {}).get(str(ck))]
+        queries = [r.get("queries", {}).get(str(ck)) for r in have]
+        if all(q is None for q in queries):  # runs that did not record it: the config's schedule, or the budget
+            per, budget = result.get("queries_per_episode"), result.get("queries_budget")
+            queries_cell = (f"{min(budget, per * ck)} (schedule)" if per is not None else f"≤ {budget} (budget)")
+        else:
+            queries_cell = _spread(queries)
+        p = paper.get(str(ck))
+        label = f"{ck} (pre-training only)" if ck == 0 else str(ck)
+        out.append(f"| {method} | {label} | {queries_cell} | {mean_std} | {ci} | "
+                   f"{' / '.join(_pct(v) for v in vals)} | {'–' if p is None else f'{_pct(p)} %'} | "
+                   f"{_spread(steps)} ({ENV_STEPS[row['kind']]}) | {', '.join(str(r['seed']) for r in have)} |")
+    return out
+
+
+def _duration(s: float | None) -> str:
+    return "–" if s is None else f"{s:.0f} s"
+
+
+def render(table: dict, analysis: str | None = None) -> str:
+    """The page, from the results file alone (and the dated analysis, appended as it is)."""
+    about, split, stats, paper = table["about"], table["split"], table["stats"], table["paper"]
+    tun, held = split["tuning"], split["heldout"]
+    rows = table["rows"]
+    lines = [
+        "# Maze-LowDim: Table I",
+        "",
+        "Written by `benchmarks/maze_lowdim_table.py` (MoP-RL rows) and `benchmarks/pebble_table.py` (PEBBLE "
+        "rows) from [`maze_lowdim.json`](maze_lowdim.json), committed beside this page: every figure below is in "
+        "that file, and a run or a `--collect` rewrites the page from it. Success is the share of "
+        f"{about['eval_rollouts']} evaluation rollouts on the true MuJoCo env in which {about['success']}. "
+        f"The paper's figures: {about['paper_source']}.",
+        "",
+        f"**Seeds.** Tuning seeds {', '.join(map(str, tun['seeds']))} are evaluated from `eval.seed={tun['eval_seed']}`; "
+        "the defaults were tuned on them, so their rows are not held out. Held-out seeds "
+        f"{', '.join(map(str, held['seeds']))} are evaluated from `eval.seed={held['eval_seed']}` and run once each "
+        "with the row's frozen config. Every attempt is logged in the JSON and none is dropped; a seed's first "
+        "finished attempt is the one reported.",
+        "",
+        f"**Statistics over seeds.** Mean ± {stats['std']}, and the {stats['interval']} "
+        f"({stats['resamples']:,} resamples, generator seed {stats['seed']}). A difference between two rows is "
+        "within noise when it is smaller than the larger of their intervals' half-widths. One seed gives neither.",
+        "",
+        "## Held-out seeds (frozen config)",
+        "",
+    ]
+    reported = {m: rio.reported_attempts(r.get("heldout")) for m, r in rows.items()}
+    if any(reported.values()):
+        lines += table_header()
+        for m, rep in reported.items():
+            if rep:
+                lines += table_rows(m, rows[m], {}, [a["result"] for a in rep.values()], paper.get(m, {}), stats)
+        lines.append("")
+    else:
+        lines += ["No held-out seed has finished yet.", ""]
+    missing = [m for m in paper if not reported.get(m)]
+    if missing:
+        lines += ["Table I rows with no finished held-out seed yet: " + ", ".join(missing) + ".", ""]
+    attempts = [(m, a) for m, r in rows.items() for a in (r.get("heldout") or {}).get("attempts", [])]
+    if attempts:
+        lines += ["### Held-out attempts", "",
+                  "Every attempt, in the order made. *reported*: the seed's first finished attempt, the one in the "
+                  "table above.", "",
+                  "| method | seed | attempt | status | reported | started | wall clock | commit | config hash | "
+                  "logged by | run folder |",
+                  "|---|---|---|---|---|---|---|---|---|---|---|"]
+        for m, a in attempts:
+            rep = reported[m].get(int(a["seed"]))
+            is_rep = rep is not None and int(rep["attempt"]) == int(a["attempt"])
+            commit = "unknown" if not a.get("commit") else f"`{a['commit'][:10]}`" + (" (dirty)" if a.get("dirty") else "")
+            lines.append(f"| {m} | {a['seed']} | {a['attempt']} | {a['status']} | {'yes' if is_rep else 'no'} | "
+                         f"{a.get('started') or 'unknown'} | {_duration(a.get('wall_clock_s'))} | {commit} | "
+                         f"{a.get('config_hash') or 'unknown'} | {a.get('logged_by', 'run')} | `{a['run_dir']}` |")
+        lines += ["", "Frozen configs and provenance:", ""]
+        for m, r in rows.items():
+            h = r.get("heldout") or {}
+            if not h.get("attempts"):
+                continue
+            fz = h.get("frozen") or {}
+            lines.append(f"- **{m}**: checkpoints {fz.get('checkpoints')}, overrides "
+                         f"{', '.join(f'`{o}`' for o in fz.get('overrides', [])) or 'none (recipe defaults)'}.")
+            for a in h["attempts"]:
+                err = f" Error: {a['error']}" if a.get("error") else ""
+                lines.append(f"    - seed {a['seed']}, attempt {a['attempt']}: `{a.get('command')}`; "
+                             f"{rio.provenance_text({**a, 'date': a.get('started')})}.{err}")
+        lines.append("")
+    lines += ["## Tuning seeds (not held out)", ""]
+    tuned = {m: r for m, r in rows.items() if r.get("tuning")}
+    for title, names in (("", [m for m in tuned if m in paper]),
+                         ("### Ablations on the tuning seeds", [m for m in tuned if m not in paper])):
+        if not names:
+            continue
+        if title:
+            lines += [title, ""]
+        lines += table_header()
+        for m in names:
+            t = tuned[m]["tuning"]
+            lines += table_rows(m, tuned[m], t, t["runs"], paper.get(m, {}), stats)
+        lines.append("")
+    if tuned:
+        lines += ["### Provenance of the tuning rows", ""]
+        for m, r in tuned.items():
+            t = r["tuning"]
+            wall = t.get("wall_clock_s_per_seed")
+            lines.append(f"- **{m}** ({t['label']}): `{t['command']}`; {rio.provenance_text(t.get('provenance'))}; "
+                         f"wall clock per seed {_duration(wall)}, start to finish. Settings: {t['settings']}")
+        lines.append("")
+    text = "\n".join(lines)
+    if analysis:
+        text += "\n" + analysis.strip("\n") + "\n"
+    return text
+
+
+def read_analysis() -> str | None:
+    return ANALYSIS_MD.read_text() if ANALYSIS_MD.exists() else None
+
+
+def write_page(table: dict) -> None:
+    RESULTS_MD.write_text(render(table, read_analysis()))
+
+
+# ------------------------------------------------------------------------------------------- running and collecting
+
+
+def row_of(table: dict, method: str, kind: str) -> dict:
+    row = table["rows"].setdefault(method, {"kind": kind, "tuning": None, "heldout": None})
+    if row.get("heldout") is None:
+        row["heldout"] = {"frozen": None, "attempts": []}
+    return row
+
+
+def heldout_run(method: str, kind: str, seed: int, out_root: Path, frozen: dict, reattempt: bool,
+                compose: Callable[[int, Path], object], run: Callable[[object], dict],
+                record: Callable[[dict, Path], dict], results_json: Path = RESULTS_JSON,
+                write: Callable[[dict], None] | None = None) -> dict:
+    """One held-out seed, logged as an attempt: ``running`` before it starts, then ``finished`` or ``failed``.
+
+    Args:
+        compose: ``(seed, run_dir) -> cfg`` (checked against the split before anything runs).
+        run: ``cfg -> results`` (the recipe).
+        record: ``(results, run_dir) -> per-seed record``.
+        write: ``table -> None``, the page writer (called with the updated results file).
+
+    Returns:
+        The attempt record.
+    """
+    prov = rio.provenance()
+    with rio.locked_json(results_json, empty_table()) as table:
+        heldout = row_of(table, method, kind)["heldout"]
+        n = len(rio.attempts_of(heldout, seed)) + 1
+        run_dir = rio.attempt_run_dir(out_root, seed, n).absolute()
+        cfg = compose(seed, run_dir)
+        rio.check_split([seed], cfg.eval.seed)
+        rio.check_fresh(run_dir)
+        rio.begin_attempt(heldout, seed, run_dir, frozen, prov, reattempt=reattempt)
+        if write:
+            write(table)
+    previous = signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))  # a kill is logged as a failed attempt
+    try:
+        res = run(cfg)
+    except BaseException as e:
+        with rio.locked_json(results_json) as table:
+            rec = rio.end_attempt(rio.find_attempt(table["rows"][method]["heldout"], seed, n), "failed",
+                                  error=f"{type(e).__name__}: {e}"[:500])
+            if write:
+                write(table)
+        raise
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+    checkpoints = frozen["checkpoints"]
+    with rio.locked_json(results_json) as table:
+        rec = rio.find_attempt(table["rows"][method]["heldout"], seed, n)
+        status = "finished" if rio.complete(res, checkpoints) else "failed"
+        rio.end_attempt(rec, status, result=record(res, run_dir),
+                        error=None if status == "finished" else "the run ended without every evaluation")
+        if write:
+            write(table)
+    return rec
+
+
+def heldout_collect(method: str, kind: str, seeds: list[int], run_dirs: list[Path] | None, out_root: Path,
+                    frozen: dict, reattempt: bool, record: Callable[[dict, Path], dict],
+                    results_json: Path = RESULTS_JSON, write: Callable[[dict], None] | None = None) -> dict:
+    """``--collect`` on held-out seeds: refreshes each seed's logged attempts from their run folders, and
+    registers a folder no attempt names (``run_dirs``, or ``out_root/seed<k>`` for a seed with no attempt)."""
+    prov = rio.provenance()
+    with rio.locked_json(results_json, empty_table()) as table:
+        heldout = row_of(table, method, kind)["heldout"]
+        if run_dirs:
+            for d in run_dirs:
+                rio.collect_attempt(heldout, d, record, frozen["checkpoints"], frozen, prov, reattempt=reattempt)
+        else:
+            for seed in seeds:
+                logged = rio.attempts_of(heldout, seed)
+                for a in logged:
+                    rio.refresh_attempt(a, record, frozen["checkpoints"])
+                if not logged:
+                    rio.collect_attempt(heldout, rio.attempt_run_dir(out_root, seed, 1), record,
+                                        frozen["checkpoints"], frozen, prov, reattempt=reattempt)
+        if write:
+            write(table)
+        return table
+
+
+def collect_tuning(run_dirs: list[Path], record: Callable[[dict, Path], dict]) -> list[dict]:
+    """``--collect`` on tuning seeds: one record per run folder (its wall clock from the folder: first logger
+    folder to the last write of results.json, so a resumed run counts its pauses), split-checked."""
+    records = []
+    for run_dir in run_dirs:
+        res = rio.read_results(run_dir)
+        start, end = rio.run_span(run_dir, res)
+        rec = record(res, run_dir)
+        if start is not None and end is not None:
+            rec["wall_clock_s"] = end - start
+        rio.check_split([rec["seed"]], rec["eval_seed"])
+        records.append(rec)
+    return sorted(records, key=lambda r: r["seed"])
+
+
+def split_means(table: dict, method: str, split: str) -> tuple[dict[str, float], list[int]]:
+    """Per checkpoint, the mean success over the row's seeds of ``split`` (held-out: the reported attempts)."""
+    row = table["rows"][method]
+    if split == "heldout":
+        runs = [a["result"] for a in rio.reported_attempts(row.get("heldout")).values()]
+    else:
+        runs = row["tuning"]["runs"]
+    cks = sorted({int(c) for r in runs for c in r["success"]})
+    means = {str(c): statistics.mean(r["success"][str(c)] for r in runs if str(c) in r["success"]) for c in cks}
+    return means, [r["seed"] for r in runs]
+
+
+def print_final(table: dict, method: str, split: str, line: Callable[[str, dict], str] = final_line) -> None:
+    means, seeds = split_means(table, method, split)
+    if not seeds:
+        print(f"no finished {split} seed for {method} yet")
+        return
+    print(f"{line(method, means)} split={split} seeds={','.join(map(str, seeds))}")
+
+
+def print_seed(record: dict, checkpoints: list[int], prefix: str = "success") -> None:
+    print(f"seed={record['seed']} " + " ".join(
+        f"{prefix}_{c}={record['success'][str(c)]:.3f}" for c in checkpoints if str(c) in record["success"])
+        + f" wall_s={float('nan') if record.get('wall_clock_s') is None else record['wall_clock_s']:.0f}"
+        + f" config_hash={record.get('config_hash')}", flush=True)
+
+
+def compose_mop_rl(seed: int, checkpoints: list[int], overrides: list[str], run_dir: Path):
+    """The recipe's config for one seed, evaluated from its split's ``eval.seed``.
 
     Checkpoint 0 means an evaluation before the first training rollout
     (``eval.at_start``): with demos, the D-REX pre-trained reward alone.
     """
-    from moprl_recipes.mop_rl.main import run
+    from hydra import compose, initialize_config_dir
+
+    from moprl_recipes.factories import validate_mop_rl
 
     later = [c for c in checkpoints if c > 0]
-
     with initialize_config_dir(config_dir=str(ROOT / "moprl_recipes" / "conf"), version_base="1.3"):
-        cfg = compose(
-            "mop_rl",
-            overrides=[
-                f"seed={seed}",
-                f"train.num_episodes={max(checkpoints)}",
-                f"eval.episodes=[{','.join(map(str, later))}]",
-                f"eval.at_start={str(0 in checkpoints).lower()}",
-                f"run_dir={out_root / f'seed{seed}'}",
-                "logger=csv",
-                "threads=1",  # seeds usually run as parallel processes on the 2 cores
-                *overrides,
-            ],
-        )
-    t0 = time.perf_counter()
-    res = run(cfg)
-    res["wall_clock_this_call_s"] = time.perf_counter() - t0
-    return res
+        cfg = compose("mop_rl", overrides=[
+            f"seed={seed}",
+            f"train.num_episodes={max(checkpoints)}",
+            f"eval.episodes=[{','.join(map(str, later))}]",
+            f"eval.at_start={str(0 in checkpoints).lower()}",
+            f"eval.seed={rio.eval_seed_for(seed)}",
+            f"run_dir={run_dir}",
+            "logger=csv",
+            "threads=1",  # seeds usually run as parallel processes on the 2 cores
+            *overrides,
+        ])
+    validate_mop_rl(cfg)  # a config error stops here, before a held-out attempt is logged
+    return cfg
 
 
-def _elapsed(run_dir: Path, res: dict) -> float:
-    """Wall clock of a run that may have been resumed: from its first logger folder to results.json."""
-    stamps = [time.mktime(time.strptime(p.name.rsplit("__", 1)[-1], "%Y%m%d-%H%M%S"))
-              for p in (run_dir / "logs").glob("*__*") if re.search(r"\d{8}-\d{6}$", p.name)]
-    if not stamps:
-        return float(res["wall_clock_s"])
-    return (run_dir / "results.json").stat().st_mtime - min(stamps)
+def run_mop_rl(cfg) -> dict:
+    from moprl_recipes.mop_rl.main import run
 
-
-def _load() -> dict:
-    return json.loads(RESULTS_JSON.read_text()) if RESULTS_JSON.exists() else {}
-
-
-def _fmt(vals: list[float]) -> str:
-    if not vals:
-        return "–"
-    m = statistics.mean(vals)
-    s = statistics.pstdev(vals) if len(vals) > 1 else 0.0
-    return f"{100 * m:.1f} ± {100 * s:.1f} %"
-
-
-def _queries_by(entry: dict, episodes: int) -> int:
-    """Queries asked by ``episodes`` training rollouts (the budget caps it)."""
-    per = entry.get("queries_per_episode")
-    return entry["queries"] if per is None else min(entry["queries"], per * episodes)
-
-
-def write_markdown(table: dict) -> None:
-    lines = [
-        "# Maze-LowDim: Table I",
-        "",
-        "Success over 16 evaluation rollouts on the true MuJoCo env (RMS distance of the final state to",
-        "the goal < 0.05), mean ± std over seeds. Written by `benchmarks/maze_lowdim_table.py`; rerun it",
-        "to refresh. The paper's figures are given beside ours.",
-        "",
-        "| method | training rollouts | queries asked | ours | paper | real env steps (expl. + train) | seeds |",
-        "|---|---|---|---|---|---|---|",
-    ]
-    for method, entry in table.items():
-        for ck, vals in sorted(entry["success"].items(), key=lambda kv: int(kv[0])):
-            paper = PAPER.get(method, {}).get(int(ck))
-            steps = entry.get("env_steps", {}).get(ck)
-            label = f"{ck} (pre-training only)" if int(ck) == 0 else ck
-            lines.append(
-                f"| {method} | {label} | {_queries_by(entry, int(ck))} | {_fmt(vals)} | "
-                f"{'–' if paper is None else f'{100 * paper:.1f} %'} | "
-                f"{'–' if steps is None else f'{int(steps):,}'} | {len(vals)} |"
-            )
-    lines += ["", "## Runs", ""]
-    for method, entry in table.items():
-        lines.append(f"- **{method}**: seeds {entry['seeds']}; command `{entry['command']}`; "
-                     f"wall clock per seed {entry['wall_clock_s_per_seed']:.0f} s, start to finish "
-                     f"(2-core CPU, {entry['date']}). Settings: {entry['notes']}")
-    lines += ["", *NOTES]
-    RESULTS_MD.write_text("\n".join(lines) + "\n")
+    return run(cfg)
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
-    parser.add_argument("--checkpoints", type=int, nargs="+", default=[18, 24, 30])
-    parser.add_argument("--method", default="MoP-RL (w/o demos)")
+    parser.add_argument("--seeds", type=int, nargs="+", default=list(rio.TUNING_SEEDS))
+    parser.add_argument("--checkpoints", type=int, nargs="+", default=DEFAULT_CHECKPOINTS)
+    parser.add_argument("--method", default=DEFAULT_METHOD)
     parser.add_argument("--override", action="append", default=[], help="a hydra override (repeatable)")
-    parser.add_argument("--out", default=str(ROOT / "runs" / "table1"))
-    parser.add_argument("--no-write", action="store_true", help="print only; leave docs/results alone")
-    parser.add_argument("--notes", default=None, help="free text for the Runs section (default: the overrides)")
+    parser.add_argument("--out", default=str(DEFAULT_OUT), help="run folders go to OUT/<method>/seed<k>")
+    parser.add_argument("--no-write", action="store_true", help="tuning seeds only: print, leave docs/results alone")
+    parser.add_argument("--notes", default=None, help="free text for the settings line (default: the overrides)")
     parser.add_argument("--collect", action="store_true",
                         help="do not run: read each seed's results.json (e.g. after running seeds in parallel)")
+    parser.add_argument("--runs", nargs="+", type=Path, default=None,
+                        help="with --collect: these run folders (their seeds read from results.json)")
+    parser.add_argument("--reattempt", action="store_true",
+                        help="held-out seeds: allow another attempt on a seed that has one (both stay logged)")
+    parser.add_argument("--render", action="store_true", help="only rewrite the page from the results file")
     args = parser.parse_args()
     os.environ.setdefault("WANDB_MODE", "offline")
+    if args.render:
+        table = json.loads(RESULTS_JSON.read_text())
+        write_page(table)
+        if args.method in table["rows"]:  # the held-out seeds where the row has any, else the tuning seeds
+            held = rio.reported_attempts(table["rows"][args.method].get("heldout"))
+            print_final(table, args.method, "heldout" if held else "tuning")
+        return
+    if args.runs and not args.collect:
+        parser.error("--runs goes with --collect")
+    seeds = args.seeds
+    if args.collect and args.runs:
+        seeds = sorted({int(rio.read_results(d)["seed"]) for d in args.runs})
+    split = rio.check_split(seeds)
+    out_root = Path(args.out) / slug(args.method)
+    frozen = {"script": SCRIPT, "checkpoints": args.checkpoints, "overrides": args.override}
 
-    per_seed = []
-    t0 = time.perf_counter()
-    out_root = Path(args.out) / re.sub(r"[^A-Za-z0-9]+", "_", args.method).strip("_")
-    for seed in args.seeds:
+    if split == "heldout":
+        if args.no_write:
+            raise rio.Refused("held-out seeds are always logged in the results file; --no-write is for tuning seeds")
         if args.collect:
-            res = json.loads((out_root / f"seed{seed}" / "results.json").read_text())
-            res["wall_clock_this_call_s"] = _elapsed(out_root / f"seed{seed}", res)
+            table = heldout_collect(args.method, "mop_rl", seeds, args.runs, out_root, frozen, args.reattempt,
+                                    run_record, write=write_page)
         else:
-            res = run_seed(seed, args.checkpoints, args.override, out_root)
-        per_seed.append(res)
-        hist = {h["episode"]: h for h in res["history"]}
-        print(f"seed={seed} " + " ".join(
-            f"success_{c}={hist[c]['eval/success_rate']:.3f}" for c in args.checkpoints if c in hist)
-            + f" wall_s={res['wall_clock_this_call_s']:.0f} queries={res['num_queries']}", flush=True)
-    wall = (sum(r["wall_clock_this_call_s"] for r in per_seed) if args.collect
-            else time.perf_counter() - t0) / len(args.seeds)
-    success = {str(c): [] for c in args.checkpoints}
-    env_steps = {}
-    for res in per_seed:
-        hist = {h["episode"]: h for h in res["history"]}
-        for c in args.checkpoints:
-            if c in hist:
-                success[str(c)].append(hist[c]["eval/success_rate"])
-                env_steps[str(c)] = res["env_steps_exploration"] + hist[c]["budget/env_steps"]
-    entry = {
-        "success": success,
-        "env_steps": env_steps,
-        "queries": per_seed[0]["config"]["train"]["max_queries"],
-        "queries_per_episode": per_seed[0]["config"]["train"]["queries_per_episode"],
-        "seeds": args.seeds,
-        "wall_clock_s_per_seed": wall,
-        "date": time.strftime("%Y-%m-%d"),
-        "command": "python benchmarks/maze_lowdim_table.py"
-                   + ("" if args.method == "MoP-RL (w/o demos)" else f' --method "{args.method}"')
-                   + (" --checkpoints " + " ".join(map(str, args.checkpoints)) if args.checkpoints != [18, 24, 30] else "")
-                   + " --seeds " + " ".join(map(str, args.seeds)) + "".join(f" --override {o}" for o in args.override),
-        "notes": args.notes or ", ".join(args.override) or "recipe defaults",
-    }
-    if not args.no_write:
-        table = _load()
-        table[args.method] = entry
-        RESULTS_JSON.parent.mkdir(parents=True, exist_ok=True)
-        RESULTS_JSON.write_text(json.dumps(table, indent=2) + "\n")
-        write_markdown(table)
-    means = {c: statistics.mean(v) if v else float("nan") for c, v in success.items()}
-    print(final_line(args.method, means))
+            for seed in seeds:
+                rec = heldout_run(args.method, "mop_rl", seed, out_root, frozen, args.reattempt,
+                                  lambda s, d: compose_mop_rl(s, args.checkpoints, args.override, d), run_mop_rl,
+                                  run_record, write=write_page)
+                print(f"held-out seed {seed}: attempt {rec['attempt']} {rec['status']}", flush=True)
+            table = json.loads(RESULTS_JSON.read_text())
+        for a in rio.reported_attempts(table["rows"][args.method]["heldout"]).values():
+            print_seed(a["result"], args.checkpoints)
+        print_final(table, args.method, "heldout")
+        return
+
+    t0 = time.perf_counter()
+    prov = rio.provenance()  # before the runs: the commit they start from
+    if args.collect:
+        records = collect_tuning(args.runs or [out_root / f"seed{s}" for s in seeds], run_record)
+    else:
+        records = []
+        for seed in seeds:
+            cfg = compose_mop_rl(seed, args.checkpoints, args.override, out_root / f"seed{seed}")
+            rio.check_split([seed], cfg.eval.seed)
+            records.append(run_record(run_mop_rl(cfg), out_root / f"seed{seed}"))
+    for rec in records:
+        print_seed(rec, args.checkpoints)
+    walls = [r["wall_clock_s"] for r in records if r.get("wall_clock_s") is not None]
+    wall = (statistics.mean(walls) if walls else None) if args.collect else (time.perf_counter() - t0) / len(seeds)
+    command = rio.command_line()
+    result = tuning_set(records, args.checkpoints, command, args.notes or ", ".join(args.override) or "recipe defaults",
+                        prov, wall)
+    if args.no_write:
+        table = empty_table()
+        table["rows"][args.method] = {"kind": "mop_rl", "tuning": result, "heldout": None}
+    else:
+        with rio.locked_json(RESULTS_JSON, empty_table()) as table:
+            row_of(table, args.method, "mop_rl")["tuning"] = result
+            write_page(table)
+    print_final(table, args.method, "tuning")
 
 
 if __name__ == "__main__":

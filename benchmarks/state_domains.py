@@ -56,9 +56,15 @@ from hydra import compose, initialize_config_dir  # noqa: E402
 from omegaconf import OmegaConf  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
+if str(ROOT) not in sys.path:
+    sys.path.insert(0, str(ROOT))
+from benchmarks import results_io as rio  # noqa: E402
+
 CONF = str(ROOT / "moprl_recipes" / "conf")
 RESULTS_MD = ROOT / "docs" / "results" / "itch_hopper.md"
 VIDEO = ROOT / "docs" / "assets" / "hopper_backflip.gif"
+#: The paper's itch figure (the average true return per episode of MoP-RL on the authors' pybullet task).
+PAPER = {"itch_return": -26.9, "source": "the MoP-RL paper (itch, the authors' pybullet task)"}
 
 
 def compose_cfg(domain: str, seed: int, run_dir: Path, overrides: list[str]):
@@ -323,15 +329,42 @@ def write_cached(run_dir: Path, cfg, result: dict) -> None:
                                                    "result": result})
 
 
+def analysis_path(page: Path) -> Path:
+    """The dated hand-written analysis appended to ``page``: ``<page stem>_analysis.md`` beside it."""
+    return page.with_name(f"{page.stem}_analysis.md")
+
+
 def write_md(res: dict, path: Path) -> None:
+    """Writes :func:`render` of ``res`` (as loaded from the page's JSON) to ``path``, with the analysis beside it."""
+    extra = analysis_path(path)
+    path.write_text(render(res, extra.read_text() if extra.exists() else None))
+
+
+def render(res: dict, analysis: str | None = None) -> str:
+    """The itch and Hopper page, from its results JSON alone (the dated ``analysis`` appended as it is)."""
     it, hp = res["itch"], res["hopper"]
+    prov = res.get("provenance")
+    paper = res.get("paper", {})
+    itch_seeds = [s["seed"] for s in it["seeds"]]
+    hop_seeds = [h["seed"] for h in hp["seeds"]]
+    eval_seed = res.get("eval_seed")
+    splits = {rio.split_of(s) for s in itch_seeds + hop_seeds}
+    split = "held-out" if splits == {"heldout"} else "tuning" if splits == {"tuning"} else "mixed"
     lines = [
         "# Itch scratching and Hopper backflip",
         "",
-        f"Written by `benchmarks/state_domains.py` on {res['date']} ({res['wall_clock_min']:.1f} min on this "
-        "project's shared 2-core CPU machine). Command:",
+        f"Written by `benchmarks/state_domains.py` on {res['date']} ({res['wall_clock_min']:.1f} min) into "
+        "`itch_hopper.json`, committed beside this page; every figure below is in that file. Command:",
         "",
         f"```bash\n{res['command']}\n```",
+        "",
+        f"Provenance: {rio.provenance_text(prov)}.",
+        "",
+        f"**Seeds: {split}.** Itch seeds {', '.join(map(str, itch_seeds))}, Hopper seeds "
+        f"{', '.join(map(str, hop_seeds))}; evaluation starts from "
+        + ("`eval.seed` (not recorded in this file)" if eval_seed is None else f"`eval.seed={eval_seed}`")
+        + (". The itch and Hopper defaults were tuned on these seeds, so nothing here is held out "
+           "(`docs/benchmarks.md`, \"Seeds: tuning and held-out\")." if split == "tuning" else "."),
         "",
         "**Budget: reduced, not the paper's.** " + res["budget_note"],
         "",
@@ -386,9 +419,12 @@ def write_md(res: dict, path: Path) -> None:
             "",
         ]
     lines += [
-        "The normalised score is (ours − random) / (oracle − random) of the seed means. Returns sum the",
+        "The normalised score is (ours − random) / (oracle − random) of the seed means; ± is the population",
+        "standard deviation over seeds. Returns sum the",
         "per-step reward `-|d| - 0.01|a| + 10·[|d| < 0.025 and 0 < f < 10 N]` over the episode; our MuJoCo",
-        "task is not the authors' pybullet one, so the paper's −26.9 is not comparable in absolute terms.",
+        "task is not the authors' pybullet one, so the paper's "
+        + (f"{paper['itch_return']:g}".replace("-", "−") if "itch_return" in paper else "return")
+        + " is not comparable in absolute terms.",
         "",
         "## Hopper: backflip rate",
         "",
@@ -423,7 +459,10 @@ def write_md(res: dict, path: Path) -> None:
             lines.append(f"| {dom} | {name} | {cov['trajectories']} | {c['cells']} | {c['std']} | "
                          f"{c['range_1_99']} | {extra} | {'–' if c['seconds'] is None else c['seconds']} |")
     lines += ["", f"Final line: `{res['final_line']}`", ""]
-    path.write_text("\n".join(lines))
+    text = "\n".join(lines)
+    if analysis:
+        text += "\n" + analysis.strip("\n") + "\n"
+    return text
 
 
 def main() -> None:
@@ -583,10 +622,12 @@ def main() -> None:
              else "the full budgets."))
     res = {"itch": itch, "hopper": hopper, "coverage": cov, "final_line": final, "budget_note": note,
            "date": time.strftime("%Y-%m-%d"), "wall_clock_min": (time.perf_counter() - t_start) / 60,
-           "command": "python benchmarks/state_domains.py " + " ".join(sys.argv[1:])}
+           "command": rio.command_line(), "eval_seed": int(cfg.eval.seed), "provenance": rio.provenance(),
+           "paper": PAPER}
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    write_md(res, args.out)
-    args.out.with_suffix(".json").write_text(json.dumps(res, indent=2, default=str))
+    text = json.dumps(res, indent=2, default=str) + "\n"
+    args.out.with_suffix(".json").write_text(text)
+    write_md(json.loads(text), args.out)  # the page is what its JSON gives
     if itch.get("pebble"):
         print(f"itch_pebble_normalized={itch['pebble']['normalized']:.3f}")
     print(final)

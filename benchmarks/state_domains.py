@@ -116,11 +116,11 @@ def trained_reward(cfg, run_dir: Path):
 
 def trained_dynamics(cfg, run_dir: Path, final: bool = True):
     """A finished run's dynamics in eval mode: with ``final``, as its latest checkpoint holds it (refit
-    online with ``train.dynamics_update_every``), else the exploration fit (``dynamics.pt``)."""
+    online with ``train.dynamics_update_every``), else the exploration fit (the world's ``dynamics.pt``)."""
     from moprl.algorithms.checkpoint import CheckpointDir
     from moprl.models import DynamicsModel
 
-    dynamics = DynamicsModel.load(run_dir / "dynamics.pt")
+    dynamics = DynamicsModel.load(run_dir / "world" / "dynamics.pt")
     if final:
         state, _ = CheckpointDir(run_dir / "checkpoints").load_latest()
         if state is not None and state.get("dynamics") is not None:
@@ -195,13 +195,13 @@ def scripted_reference(cfg) -> dict[str, float]:
 
 
 def run_exploration_data(cfg, run_dir: Path):
-    """The RND-SAC data a finished run explored with (its saved ``exploration_buffer``) and its time (s)."""
+    """The RND-SAC data a finished run explored with (its world's ``exploration_buffer``) and its time (s)."""
     from moprl.algorithms.checkpoint import load_replay_buffer
     from moprl_recipes import factories as F
 
     buffer = F.make_transitions_buffer(F.transitions_capacity(cfg))
-    load_replay_buffer(run_dir / "exploration_buffer", buffer)
-    meta = json.loads((run_dir / "exploration.json").read_text())
+    load_replay_buffer(run_dir / "world" / "exploration_buffer", buffer)
+    meta = json.loads((run_dir / "world" / "world.json").read_text())
     return buffer[: len(buffer)], meta["metrics"].get("time/exploration_s")
 
 

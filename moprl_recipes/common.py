@@ -53,6 +53,22 @@ def start_run(cfg: DictConfig, recipe: str, generators: list[str]) -> tuple[dict
     return gens, run_dir, logger
 
 
+def source_commit() -> str | None:
+    """The git commit of the moprl checkout running (``None`` outside a checkout), with ``+dirty`` if changed."""
+    import subprocess
+
+    here = Path(__file__).resolve().parent
+    try:
+        head = subprocess.run(["git", "rev-parse", "HEAD"], cwd=here, capture_output=True, text=True, timeout=10)
+        if head.returncode != 0:
+            return None
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=here,
+                               capture_output=True, text=True, timeout=10).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return head.stdout.strip() + ("+dirty" if dirty else "")
+
+
 def seed_everything(seed: int) -> None:
     """Seeds torch's, numpy's and Python's global RNGs (a checkpoint saves and restores all three)."""
     torch.manual_seed(seed)

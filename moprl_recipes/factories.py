@@ -21,6 +21,7 @@ from torchrl.envs import Compose, EnvBase, StepCounter, TransformedEnv
 
 from moprl import keys
 from moprl.envs import ItchScratchEnv, MazeEnv
+from moprl.envs.episode_seed import EpisodeSeed
 from moprl.envs.ground_truth import (
     hopper_backflip_reward,
     hopper_rotations,
@@ -28,7 +29,6 @@ from moprl.envs.ground_truth import (
     maze_reward,
     maze_success,
 )
-from moprl.envs.episode_seed import EpisodeSeed
 from moprl.envs.hopper import make_hopper_backflip_env
 
 ACTIVATIONS: dict[str, type[nn.Module]] = {

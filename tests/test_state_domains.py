@@ -132,7 +132,11 @@ def test_itch_recipe_smoke_run(tmp_path, load_benchmark):
     pairs = F.make_dataset(tmp_path, 4).as_tensordict()
     assert len(pairs) == 3 and pairs.get(keys.ACTION).shape == (3, 2, 4, 3)
     true = itch_reward(pairs.get(keys.OBS), pairs.get(keys.ACTION)).sum(-1)
-    assert torch.allclose(pairs.get(keys.TRUE_RETURN).float(), true.float(), atol=1e-4)
+    from moprl.preferences.audit import AuditLog  # the ground truth lives in the audit record, not the pairs
+
+    assert keys.TRUE_RETURN not in pairs.keys()
+    audited = AuditLog(tmp_path / "audit").align(pairs)
+    assert torch.allclose(audited.get(keys.TRUE_RETURN).float(), true.float(), atol=1e-4)
     # the itch config z-scores the reward inputs with the exploration data's statistics (saved with the reward)
     from moprl.algorithms.checkpoint import CheckpointDir
 

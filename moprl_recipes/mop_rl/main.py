@@ -40,7 +40,15 @@ from moprl.pretrain.exploration import collect_random
 from moprl_recipes import factories as F
 from moprl_recipes import plots
 from moprl_recipes import state_domains as SD
-from moprl_recipes.common import cli, finish_logger, seed_everything, set_aside, start_run, write_json
+from moprl_recipes.common import (
+    cli,
+    finish_logger,
+    seed_everything,
+    set_aside,
+    source_commit,
+    start_run,
+    write_json,
+)
 from moprl_recipes.run_identity import WORLD_KEYS, config_hash, subset_hash
 
 
@@ -179,6 +187,7 @@ def run(cfg: DictConfig) -> dict[str, Any]:
     if not cfg.resume:  # a fresh run: an earlier run's labels and checkpoints in this folder are kept aside, unread
         set_aside(run_dir, ("preferences", "audit", "checkpoints"))
     t_start = time.perf_counter()
+    commit = source_commit()
 
     make_env = F.make_env_fn(cfg)
     T = cfg.domain.episode_length
@@ -288,6 +297,7 @@ def run(cfg: DictConfig) -> dict[str, Any]:
             "episodes": algo.episode,
             "seed": cfg.seed,
             "config_hash": config_hash(cfg),
+            "commit": commit,
             "run_dir": str(run_dir),
             "world": str(world),
             "wall_clock_s": time.perf_counter() - t_start,

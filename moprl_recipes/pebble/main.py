@@ -10,7 +10,8 @@ It uses the same ``domain``, ``labeler`` and ``logger`` groups as
 ``moprl_recipes.mop_rl``, so ``domain=... labeler.mode=tie`` means the same task and
 teacher for both methods. The run writes ``results.json`` (with the real env
 steps of each phase) and PNG plots into ``run_dir`` and prints the final
-success rate. There is no resume: a rerun starts over.
+success rate. There is no resume: a rerun of the same config starts over (its earlier labels are
+kept aside); a rerun of another config in an explicit ``run_dir`` is refused.
 """
 
 from __future__ import annotations
@@ -31,7 +32,8 @@ from moprl.preferences.trainer import RewardTrainer
 from moprl_recipes import factories as F
 from moprl_recipes import plots
 from moprl_recipes import state_domains as SD
-from moprl_recipes.common import cli, finish_logger, set_aside, start_run, write_json
+from moprl_recipes.common import cli, finish_logger, set_aside, source_commit, start_run, write_json
+from moprl_recipes.run_identity import config_hash
 
 STRATEGIES = ("disagreement", "entropy", "uniform")
 
@@ -149,6 +151,7 @@ def run(cfg: DictConfig, pebble_cls: type[PEBBLE] = PEBBLE) -> dict[str, Any]:
     validate_pebble(cfg)
     gens, run_dir, logger = start_run(cfg, "pebble", ["reward", "labeler", "buffers"])
     t_start = time.perf_counter()
+    commit = source_commit()
 
     make_env = F.make_env_fn(cfg, count_steps=False)  # no planner; SAC's collector counts the steps
     T = cfg.domain.episode_length
@@ -219,6 +222,9 @@ def run(cfg: DictConfig, pebble_cls: type[PEBBLE] = PEBBLE) -> dict[str, Any]:
             "unsup_episodes": min(algo.episode, cfg.unsup.num_episodes),
             "sac_updates": agent.num_updates,
             "seed": cfg.seed,
+            "config_hash": config_hash(cfg),
+            "commit": commit,
+            "run_dir": str(run_dir),
             "wall_clock_s": time.perf_counter() - t_start,
             "history": history,
             "config": OmegaConf.to_container(cfg, resolve=True),

@@ -33,7 +33,7 @@ from torchrl.envs.transforms import RunningMeanStd as TorchRLRunningMeanStd
 
 from moprl import keys
 from moprl.models import RewardEnsemble
-from moprl.preferences.query import binary_entropy, disagreement_scores, preference_probabilities
+from moprl.preferences.scores import binary_entropy, disagreement_scores, preference_probabilities
 
 __all__ = [
     "LEARNED_REWARD",

@@ -57,6 +57,8 @@ ARM_RADIUS = 0.033
 TIP_RADIUS = 0.01
 #: The tip's workspace, per axis, relative to the arm's centre (the arm lies along x).
 WORKSPACE: tuple[tuple[float, float], ...] = ((-0.25, 0.25), (-0.2, 0.2), (-0.12, 0.35))
+#: Servo-target displacement per unit action (m): the tip moves about 3 cm per step.
+STEP_SIZE = 0.03
 #: Position-servo stiffness (N/m) and the joint damping that makes it critically damped.
 SERVO_KP = 400.0
 TIP_MASS = 0.05
@@ -170,7 +172,7 @@ class ItchTask(base.Task):
 
     def __init__(
         self,
-        step_size: float = 0.03,
+        step_size: float = STEP_SIZE,
         itch_along: float = 0.1,
         itch_around: float = 60.0,
         start_height: tuple[float, float] = (0.1, 0.2),
@@ -206,7 +208,7 @@ class ItchTask(base.Task):
 
 
 def make_itch_dm_env(
-    step_size: float = 0.03,
+    step_size: float = STEP_SIZE,
     itch_along: float = 0.1,
     itch_around: float = 60.0,
     start_height: tuple[float, float] = (0.1, 0.2),
@@ -271,7 +273,7 @@ class ItchScratchEnv(DMControlTimeLimitEnv):
     def __init__(
         self,
         horizon: int = 200,
-        step_size: float = 0.03,
+        step_size: float = STEP_SIZE,
         itch_along: float = 0.1,
         itch_around: float = 60.0,
         start_height: tuple[float, float] = (0.1, 0.2),
@@ -354,7 +356,7 @@ class ItchReachController(torch.nn.Module):
     def __init__(
         self,
         gain: float = 1.0,
-        step_size: float = 0.03,
+        step_size: float = STEP_SIZE,
         press: float = 0.0,
         obs_key: str = keys.OBS,
         action_key: str = keys.ACTION,

@@ -56,6 +56,8 @@ from dm_control.suite import base  # noqa: E402
 
 ARENA_HALF = 0.3
 WALL_HALF_THICKNESS = 0.01
+#: The agent cylinder's radius.
+AGENT_RADIUS = 0.04
 #: The paper's wall layout: (x of the wall, opening low y, opening high y).
 PAPER_WALLS: tuple[tuple[float, float, float], ...] = ((-0.1, -0.13, 0.22), (0.1, 0.03, 0.28))
 #: The paper's start region (x_low, x_high, y_low, y_high).
@@ -66,7 +68,7 @@ STEPPING: dict[str, tuple[int, float]] = {"faithful": (500, 0.002), "coarse": (1
 
 def maze_mjcf(
     walls: Sequence[tuple[float, float, float]] = PAPER_WALLS,
-    agent_radius: float = 0.04,
+    agent_radius: float = AGENT_RADIUS,
     timestep: float = 0.002,
     goal: tuple[float, float] = MAZE_GOAL,
 ) -> str:
@@ -231,7 +233,7 @@ def make_dm_env(
     walls: Sequence[tuple[float, float, float]] = PAPER_WALLS,
     start_region: tuple[float, float, float, float] = PAPER_START,
     goal: tuple[float, float] = MAZE_GOAL,
-    agent_radius: float = 0.04,
+    agent_radius: float = AGENT_RADIUS,
     horizon: int = 30,
     seed: int | None = None,
 ) -> control.Environment:
@@ -311,7 +313,7 @@ class MazeEnv(DMControlTimeLimitEnv):
         walls: Sequence[tuple[float, float, float]] = PAPER_WALLS,
         start_region: tuple[float, float, float, float] = PAPER_START,
         goal: tuple[float, float] = MAZE_GOAL,
-        agent_radius: float = 0.04,
+        agent_radius: float = AGENT_RADIUS,
         horizon: int = 30,
         seed: int | None = None,
         obs_key: str = keys.OBS,

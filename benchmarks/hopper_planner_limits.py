@@ -47,7 +47,7 @@ from torch import nn  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
-sys.path.insert(0, str(ROOT / "benchmarks"))  # state_domains: the run's planner rebuilt
+sys.path.insert(0, str(ROOT / "benchmarks"))  # state_domains: the KEY=VALUE override parser
 
 
 class SimulatorDynamics(nn.Module):
@@ -81,11 +81,10 @@ class SimulatorDynamics(nn.Module):
 
 def refit_dynamics(cfg, run_dir: Path, seed: int):
     """A new dynamics model fit on the run's saved exploration data with ``cfg.dynamics``; (model, metrics)."""
-    import state_domains as SD
-
+    from moprl_recipes import evaluation_tools as ET
     from moprl_recipes import factories as F
 
-    data, _ = SD.run_exploration_data(cfg, run_dir)
+    data, _ = ET.run_exploration_data(cfg, run_dir)
     with torch.random.fork_rng(devices=[]):  # the weight init: seeded, and the caller's RNG untouched
         torch.manual_seed(seed)
         model = F.make_dynamics(cfg)
@@ -95,14 +94,13 @@ def refit_dynamics(cfg, run_dir: Path, seed: int):
 
 def backflip_rate(cfg, run_dir: Path, dynamics, episodes: int) -> tuple[float, float, list[int]]:
     """Plans with ``dynamics`` and the true reward; (backflip rate, mean true return, rotations per episode)."""
-    import state_domains as SD
-
     from moprl import keys
     from moprl.algorithms.evaluation import evaluate_policy
     from moprl.envs.ground_truth import hopper_rotations
+    from moprl_recipes import evaluation_tools as ET
     from moprl_recipes import factories as F
 
-    planner = SD.rebuild_planner(cfg, run_dir, reward_override=SD.oracle_reward(cfg), dynamics_override=dynamics)
+    planner = ET.rebuild_planner(cfg, run_dir, reward_override=ET.oracle_reward(cfg), dynamics_override=dynamics)
     out, td = evaluate_policy(F.make_env_fn(cfg), planner, episodes, cfg.domain.episode_length, cfg.eval.seed)
     rot = hopper_rotations(td[keys.OBS], td[keys.NEXT_OBS])
     return float((rot >= 1).float().mean()), out["eval/return"], [int(r) for r in rot]

@@ -41,22 +41,21 @@ from omegaconf import OmegaConf  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
-sys.path.insert(0, str(ROOT / "benchmarks"))  # state_domains: the run's planner rebuilt
+sys.path.insert(0, str(ROOT / "benchmarks"))  # state_domains: the KEY=VALUE override parser
 
 
 def refit_reward(cfg, run_dir: Path, init: int):
     """A reward ensemble refit on the run's stored labels as the loop fit it: seeded init (``init``), inputs
     z-scored on the saved exploration data (``reward.normalize_inputs``), one fit per training episode on
     the labels up to it, the optimiser kept."""
-    import state_domains as SD
-
     from moprl import keys
+    from moprl_recipes import evaluation_tools as ET
     from moprl_recipes import factories as F
 
     with torch.random.fork_rng(devices=[]):
         torch.manual_seed(init)
         reward = F.make_reward(cfg)
-    F.fit_reward_inputs(cfg, reward, SD.run_exploration_data(cfg, run_dir)[0])
+    F.fit_reward_inputs(cfg, reward, ET.run_exploration_data(cfg, run_dir)[0])
     pairs = F.make_dataset(run_dir, cfg.planner.horizon).as_tensordict(answered_only=True)
     episode = pairs.get(keys.EPISODE_ID)[:, 0]
     trainer = F.make_reward_trainer(cfg, reward, torch.Generator().manual_seed(init))
@@ -88,10 +87,11 @@ def query_starts(cfg, run_dir: Path) -> list[float]:
 
 
 def closeness(cfg, run_dir: Path, reward_override=None) -> dict[str, float]:
-    """:func:`state_domains.itch_closeness` of the run's rebuilt planner (or with ``reward_override``)."""
-    import state_domains as SD
+    """:func:`~moprl_recipes.evaluation_tools.policy_stats` of the run's rebuilt planner (or with
+    ``reward_override``): the return, the scratch fraction and the final tip distance."""
+    from moprl_recipes import evaluation_tools as ET
 
-    return SD.itch_closeness(cfg, SD.rebuild_planner(cfg, run_dir, reward_override=reward_override))
+    return ET.policy_stats(cfg, ET.rebuild_planner(cfg, run_dir, reward_override=reward_override))
 
 
 def run_config(runs: Path, seed: int, overrides: str = ""):
@@ -125,7 +125,7 @@ def _fmt(r: dict | None) -> str:
 
 
 def main() -> None:
-    import state_domains as SD
+    from moprl_recipes import evaluation_tools as ET
 
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--runs", type=Path, required=True, help="a folder of itch_seed<k> run folders")
@@ -148,8 +148,8 @@ def main() -> None:
     peaks = []
     for seed in args.seeds:
         run, cfg = run_config(args.runs, seed)
-        ours, oracle = (None, None) if args.peaks_only else (closeness(cfg, run), closeness(cfg, run, SD.oracle_reward(cfg)))
-        peak = float(reward_peak(SD.trained_reward(cfg, run)[0], args.extent, args.step).norm()) * 100
+        ours, oracle = (None, None) if args.peaks_only else (closeness(cfg, run), closeness(cfg, run, ET.oracle_reward(cfg)))
+        peak = float(reward_peak(ET.trained_reward(cfg, run)[0], args.extent, args.step).norm()) * 100
         peaks.append(round(peak, 1))
         starts = " ".join(f"{100 * d:.0f}" for d in query_starts(cfg, run))
         print(f"| {seed} | {_fmt(ours)} | {_fmt(oracle)} | {peak:.1f} cm | {starts} |", flush=True)

@@ -20,6 +20,10 @@ A state-coverage table compares RND-SAC with random actions at the
 exploration budget used (per-dimension std, 1-99 percentile range and
 occupied cells of a 10-bin grid per dimension, on a grid shared by both).
 
+The script only runs seeds, collects their outcomes as JSON and writes the page:
+the references, the task ceiling, the coverage and the video are computed by
+:mod:`moprl_recipes.evaluation_tools` from each run folder, asking the domain object.
+
 The paper's budgets (2500 / 5000 RND-SAC trajectories, 200-step itch
 episodes, the whole remaining episode as the planning horizon) are the
 defaults of the domain configs; they take many hours on a 2-core CPU. The
@@ -79,14 +83,6 @@ def compose_pebble_cfg(seed: int, run_dir: Path, overrides: list[str]):
                                             "progress=false", "threads=1", *overrides])
 
 
-def oracle_reward(cfg):
-    """The domain's ground-truth reward as a planning reward (:class:`moprl.models.OracleReward`)."""
-    from moprl.envs.ground_truth import GROUND_TRUTH_REWARDS
-    from moprl.models.oracle import OracleReward
-
-    return OracleReward(GROUND_TRUTH_REWARDS[cfg.domain.kind], uses_action=True, action_dim=cfg.domain.action_dim)
-
-
 def apply_overrides(cfg, group: str, spec: str, flag: str) -> None:
     """Sets ``group.KEY`` to each ``KEY=VALUE`` of the comma-separated ``spec`` (values read as YAML)."""
     import yaml
@@ -98,178 +94,14 @@ def apply_overrides(cfg, group: str, spec: str, flag: str) -> None:
         OmegaConf.update(cfg, f"{group}.{key}", yaml.safe_load(value))
 
 
-def trained_reward(cfg, run_dir: Path):
-    """A finished run's final reward ensemble and RND bonus (``None`` if it has none), from its latest
-    checkpoint, in eval mode."""
-    from moprl.algorithms.checkpoint import CheckpointDir
-    from moprl_recipes import factories as F
+def record_video(cfg, run_dir: Path, path: Path) -> dict:
+    """One eval episode of the run's trained planner as a GIF (:func:`~moprl_recipes.evaluation_tools.record_episode`),
+    with its path shown relative to the checkout."""
+    from moprl_recipes.evaluation_tools import record_episode
 
-    state, _ = CheckpointDir(run_dir / "checkpoints").load_latest()
-    reward = F.make_reward(cfg)
-    reward.load_state_dict(state["reward_model"])
-    rnd = F.make_rnd(cfg)
-    if rnd is not None and state["rnd"] is not None:
-        rnd.load_state_dict(state["rnd"])
-        rnd.eval()
-    return reward.eval(), rnd
-
-
-def trained_dynamics(cfg, run_dir: Path, final: bool = True):
-    """A finished run's dynamics in eval mode: with ``final``, as its latest checkpoint holds it (refit
-    online with ``train.dynamics_update_every``), else the exploration fit (the world's ``dynamics.pt``)."""
-    from moprl.algorithms.checkpoint import CheckpointDir
-    from moprl.models import DynamicsModel
-
-    dynamics = DynamicsModel.load(run_dir / "world" / "dynamics.pt")
-    if final:
-        state, _ = CheckpointDir(run_dir / "checkpoints").load_latest()
-        if state is not None and state.get("dynamics") is not None:
-            dynamics.load_state_dict(state["dynamics"])
-    return dynamics.eval()
-
-
-def rebuild_planner(cfg, run_dir: Path, reward_override=None, dynamics_override=None):
-    """The trained planner of a finished run: its final dynamics (or ``dynamics_override``) and its
-    reward (or ``reward_override``)."""
-    from moprl_recipes import factories as F
-
-    dynamics = dynamics_override if dynamics_override is not None else trained_dynamics(cfg, run_dir)
-    probe = F.make_env_fn(cfg)(seed=0)
-    action_spec = probe.action_spec_unbatched
-    probe.close()
-    if reward_override is not None:
-        model_env = F.make_model_env(cfg, dynamics, reward_override, None, action_spec)
-    else:
-        model_env = F.make_model_env(cfg, dynamics, *trained_reward(cfg, run_dir), action_spec)
-    gen = torch.Generator().manual_seed(int(cfg.seed) * 1000 + 2)
-    return F.make_planner(cfg, model_env, gen).eval()
-
-
-def references(cfg, run_dir: Path) -> dict[str, float]:
-    """Random actions and the oracle on the run's eval starts."""
-    from moprl import keys
-    from moprl.algorithms.evaluation import evaluate_policy
-    from moprl_recipes import factories as F
-
-    make_env = F.make_env_fn(cfg)
-    n, T, seed = cfg.eval.num_rollouts, cfg.domain.episode_length, cfg.eval.seed
-    probe = make_env(seed=0)
-    spec = probe.action_spec
-    probe.close()
-    torch.manual_seed(cfg.seed)
-
-    def random_policy(td):  # uniform actions for the whole [n] batch
-        return td.set(keys.ACTION, spec.rand(td.batch_size))
-
-    rand, _ = evaluate_policy(make_env, random_policy, n, T, seed)
-    planner = rebuild_planner(cfg, run_dir, reward_override=oracle_reward(cfg))
-    oracle, _ = evaluate_policy(make_env, planner, n, T, seed)
-    out = {"random": rand["eval/return"], "oracle": oracle["eval/return"]}
-    if OmegaConf.select(cfg, "train.dynamics_update_every", default=0):  # also on the model before the refits
-        planner = rebuild_planner(cfg, run_dir, oracle_reward(cfg), trained_dynamics(cfg, run_dir, final=False))
-        out["oracle_exploration_model"] = evaluate_policy(make_env, planner, n, T, seed)[0]["eval/return"]
-    return out
-
-
-def itch_closeness(cfg, policy) -> dict[str, float]:
-    """``policy`` on the itch run's eval starts: its mean true return, the fraction of steps that earn the
-    scratch bonus (:func:`~moprl.envs.itch_scratching`) and the mean tip distance over the last 10 steps (m)."""
-    from moprl import keys
-    from moprl.algorithms.evaluation import evaluate_policy
-    from moprl.envs import itch_scratching
-    from moprl_recipes import factories as F
-
-    out, td = evaluate_policy(F.make_env_fn(cfg), policy, cfg.eval.num_rollouts, cfg.domain.episode_length,
-                              cfg.eval.seed)
-    nxt = td[keys.NEXT_OBS]
-    return {"return": out["eval/return"], "scratch_fraction": float(itch_scratching(nxt).float().mean()),
-            "distance": float(nxt[..., -10:, :3].norm(dim=-1).mean())}
-
-
-def scripted_reference(cfg) -> dict[str, float]:
-    """The itch task's ceiling: :func:`itch_closeness` of :class:`~moprl.envs.ItchReachController`, which
-    reads the true state."""
-    from moprl.envs import ItchReachController
-
-    return itch_closeness(cfg, ItchReachController(step_size=cfg.domain.env.step_size))
-
-
-def run_exploration_data(cfg, run_dir: Path):
-    """The RND-SAC data a finished run explored with (its world's ``exploration_buffer``) and its time (s)."""
-    from moprl.algorithms.checkpoint import load_replay_buffer
-    from moprl_recipes import factories as F
-
-    buffer = F.make_transitions_buffer(F.transitions_capacity(cfg))
-    load_replay_buffer(run_dir / "world" / "exploration_buffer", buffer)
-    meta = json.loads((run_dir / "world" / "world.json").read_text())
-    return buffer[: len(buffer)], meta["metrics"].get("time/exploration_s")
-
-
-def coverage(cfg, run_dir: Path) -> dict[str, dict]:
-    """RND-SAC (the run's own exploration data) against random actions at the same budget, on one grid."""
-    from moprl import keys
-    from moprl.pretrain.exploration import collect_random, state_coverage
-    from moprl_recipes import factories as F
-
-    make_env = F.make_env_fn(cfg, count_steps=False)  # as the exploration: no StepCounter
-    n, T = cfg.exploration.num_trajectories, cfg.domain.episode_length
-    rnd_data, t_rnd = run_exploration_data(cfg, run_dir)
-    t0 = time.perf_counter()
-    rand_buf, _ = collect_random(make_env(seed=int(cfg.seed) + 1_000_000), n, max_steps=T, seed=int(cfg.seed))
-    t_rand = time.perf_counter() - t0
-    rand_data = rand_buf[:]
-
-    a, b = rand_data.get(keys.NEXT_OBS), rnd_data.get(keys.NEXT_OBS)
-    lo = torch.minimum(a.min(0).values, b.min(0).values)
-    hi = torch.maximum(a.max(0).values, b.max(0).values)
-    out = {}
-    for name, data, t in (("random", rand_data, t_rand), ("rnd_sac", rnd_data, t_rnd)):
-        x = data.get(keys.NEXT_OBS)
-        c = state_coverage(x, lo, hi, bins=10)
-        out[name] = {"cells": c["cells"], "std": [round(float(v), 3) for v in c["std"]],
-                     "range_1_99": [round(float(v), 3) for v in c["range_1_99"]],
-                     "seconds": None if t is None else round(t, 1)}
-        if cfg.domain.kind == "itch":
-            out[name]["contact_fraction"] = round(float((x[:, 3] > 0).float().mean()), 4)
-        if cfg.domain.kind == "hopper":
-            from moprl.envs.ground_truth import hopper_rotations
-
-            rot = hopper_rotations(data.get(keys.OBS).reshape(n, T, -1), x.reshape(n, T, -1))
-            out[name]["max_rotations"] = int(rot.max())
-    return out
-
-
-def render_hopper(cfg, run_dir: Path, path: Path) -> dict:
-    """Plays one eval episode of the trained planner and writes it as a GIF."""
-    import imageio.v2 as imageio
-
-    from moprl import keys
-    from moprl.envs.ground_truth import hopper_rotations
-    from moprl_recipes import factories as F
-
-    make = F.make_env_fn(cfg)  # the recipe's env: with a StepCounter where the planner reads the episode step
-    planner = rebuild_planner(cfg, run_dir)
-    best = None
-    for i in range(3):  # the first of 3 eval episodes with a backflip (else the one that turned most)
-        env = make(seed=int(cfg.eval.seed) + i, render=True, render_size=200)
-        frames = []
-        start = env.reset()
-        frames.append(env.render_frame())
-        with torch.no_grad():
-            td = env.rollout(cfg.domain.episode_length, planner, auto_reset=False, tensordict=start,
-                             break_when_any_done=False,
-                             callback=lambda e, _td, frames=frames: frames.append(e.render_frame()))
-        frames.append(env.render_frame())  # TorchRL calls the callback after every step but the last
-        rot = int(hopper_rotations(td[keys.OBS][None], td[keys.NEXT_OBS][None])[0])
-        env.close()
-        if best is None or rot > best[0]:
-            best = (rot, frames, i)
-        if rot >= 1:
-            break
-    path.parent.mkdir(parents=True, exist_ok=True)
-    imageio.mimsave(path, best[1], duration=0.05, loop=0)
+    shot = record_episode(cfg, run_dir, path)
     shown = path.resolve().relative_to(ROOT) if path.resolve().is_relative_to(ROOT) else path
-    return {"video": str(shown), "rotations": best[0], "eval_seed_offset": best[2]}
+    return {"video": str(shown), **shot}
 
 
 #: Config keys added after runs were saved, with the value that reproduces what those runs did.
@@ -509,6 +341,7 @@ def main() -> None:
     torch.set_num_threads(1)
     t_start = time.perf_counter()
 
+    from moprl_recipes import evaluation_tools as ET
     from moprl_recipes.mop_rl.main import run
 
     common: list[str] = [f"eval.num_rollouts={args.eval_rollouts}", "resume=false"]
@@ -535,7 +368,7 @@ def main() -> None:
     # ---- itch, per seed: ours, random, oracle ----------------------------------------------
     def itch_run(cfg, run_dir: Path, seed: int) -> dict:
         ours = run(cfg)["eval/return"]
-        out = {"seed": seed, "ours": ours, **references(cfg, run_dir)}
+        out = {"seed": seed, "ours": ours, **ET.references(cfg, run_dir)}
         return out | {"normalized": (ours - out["random"]) / (out["oracle"] - out["random"])}
 
     itch_runs = run_seeds(
@@ -585,7 +418,7 @@ def main() -> None:
             "ours_std": statistics.pstdev(s["ours"] for s in seeds),
             "normalized": (ours_m - rand_m) / (orc_m - rand_m), "episodes": cfg.train.num_episodes,
             "queries": cfg.train.max_queries, "eval_rollouts": cfg.eval.num_rollouts,
-            "horizon": cfg.domain.episode_length, "reference": scripted_reference(cfg)}
+            "horizon": cfg.domain.episode_length, "reference": ET.scripted_reference(cfg)}
 
     if pebble:
         by_seed = {x["seed"]: x for x in seeds}
@@ -606,14 +439,14 @@ def main() -> None:
     hopper = {"seeds": hseeds, "backflip_rate": statistics.mean(h["backflip_rate"] for h in hseeds),
               "return": statistics.mean(h["return"] for h in hseeds), "episodes": hcfg.train.num_episodes,
               "queries": hseeds[0]["queries"], "eval_rollouts": hcfg.eval.num_rollouts,
-              "video": {**render_hopper(video_cfg, video_dir, args.video),
-                        "seed": video_seed}}
+              "video": {**record_video(video_cfg, video_dir, args.video), "seed": video_seed}}
     print(f"hopper: backflip_rate={hopper['backflip_rate']:.3f} video={hopper['video']}", flush=True)
 
     # ---- coverage ----------------------------------------------------------------------------
-    cov = {"itch": {"trajectories": cfg.exploration.num_trajectories, "seed": args.seeds[0], **coverage(cfg, itch0)},
+    cov = {"itch": {"trajectories": cfg.exploration.num_trajectories, "seed": args.seeds[0],
+                    **ET.coverage(cfg, itch0)},
            "hopper": {"trajectories": hcfg.exploration.num_trajectories, "seed": args.hopper_seeds[0],
-                      **coverage(hcfg, first)}}
+                      **ET.coverage(hcfg, first)}}
     final = f"itch_normalized={itch['normalized']:.3f} hopper_backflip_rate={hopper['backflip_rate']:.3f}"
 
     note = ("The paper's budgets are the domain configs' defaults (`python benchmarks/state_domains.py "

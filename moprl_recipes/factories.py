@@ -6,10 +6,8 @@ reads the hydra config. Each factory is small and does one thing.
 
 from __future__ import annotations
 
-import functools
 import math
 import os
-from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -17,19 +15,24 @@ import torch
 from omegaconf import DictConfig, OmegaConf
 from torch import nn
 from torchrl.data import LazyMemmapStorage, LazyTensorStorage, TensorDictReplayBuffer
-from torchrl.envs import Compose, EnvBase, StepCounter, TransformedEnv
 
 from moprl import keys
-from moprl.envs import ItchScratchEnv, MazeEnv
-from moprl.envs.episode_seed import EpisodeSeed
-from moprl.envs.ground_truth import (
-    hopper_backflip_reward,
-    hopper_rotations,
-    itch_reward,
-    maze_reward,
-    maze_success,
+from moprl_recipes.checks import (  # ConfigError is re-exported: the recipes raise F.ConfigError
+    ConfigError,  # noqa: F401
+    check_bool,
+    check_choice,
+    check_int,
+    check_num,
+    require,
 )
-from moprl.envs.hopper import make_hopper_backflip_env
+from moprl_recipes.domain_config import (  # noqa: F401 (re-exported: the recipes' factories in one place)
+    check_domain,
+    make_demonstrator,
+    make_domain,
+    make_env_fn,
+    make_seeded_env,
+    plans_to_episode_end,
+)
 
 ACTIVATIONS: dict[str, type[nn.Module]] = {
     "silu": nn.SiLU,
@@ -41,227 +44,120 @@ ACTIVATIONS: dict[str, type[nn.Module]] = {
     "elu": nn.ELU,
 }
 
-def hopper_backflip_success(rollout) -> torch.Tensor:
-    """Per-rollout success on Hopper: at least one full backward rotation of the torso."""
-    return hopper_rotations(rollout.get(keys.OBS), rollout.get(keys.NEXT_OBS)) >= 1
-
-
-#: domain name -> (env class, ground-truth reward fn, success fn of final positions). A domain
-#: may instead give ``rollout_success`` (a fn of the whole eval rollout), or neither (the itch
-#: task has no success rule: it reports the true return only).
-DOMAINS: dict[str, dict[str, Any]] = {
-    "maze_lowdim": {"env": MazeEnv, "reward_fn": maze_reward, "success": maze_success},
-    "itch": {"env": ItchScratchEnv, "reward_fn": itch_reward, "success": None},
-    "hopper": {"env": make_hopper_backflip_env, "reward_fn": hopper_backflip_reward, "success": None,
-               "rollout_success": hopper_backflip_success},
-}
-
-
-class ConfigError(ValueError):
-    """A config value is wrong; raised before any work starts."""
-
 
 # --------------------------------------------------------------- validation
-def _require(cond: bool, msg: str) -> None:
-    if not cond:
-        raise ConfigError(msg)
-
-
-def _int(cfg: DictConfig, path: str, minimum: int = 0) -> None:
-    v = OmegaConf.select(cfg, path)
-    _require(isinstance(v, int) and not isinstance(v, bool), f"{path} must be an int, got {v!r}")
-    _require(v >= minimum, f"{path} must be >= {minimum}, got {v}")
-
-
-def _bool(cfg: DictConfig, path: str, default: bool | None = None) -> None:
-    v = OmegaConf.select(cfg, path, default=default)
-    _require(isinstance(v, bool), f"{path} must be a bool, got {v!r}")
-
-
-def _num(cfg: DictConfig, path: str, minimum: float | None = 0.0, strict: bool = False) -> None:
-    v = OmegaConf.select(cfg, path)
-    _require(isinstance(v, (int, float)) and not isinstance(v, bool), f"{path} must be a number, got {v!r}")
-    if minimum is not None:
-        ok = v > minimum if strict else v >= minimum
-        _require(ok and not math.isnan(v), f"{path} must be {'>' if strict else '>='} {minimum}, got {v}")
-
-
-def _choice(cfg: DictConfig, path: str, choices) -> None:
-    v = OmegaConf.select(cfg, path)
-    _require(v in choices, f"{path} must be one of {sorted(map(str, choices))}, got {v!r}")
-
-
 def validate_common(cfg: DictConfig) -> None:
     """Checks the groups every recipe shares (domain, labeler, logger, seed)."""
-    _choice(cfg, "domain.name", DOMAINS)
-    _int(cfg, "seed")
-    _int(cfg, "domain.episode_length", 1)
-    if OmegaConf.select(cfg, "domain.kind", default="maze") == "maze":
-        _num(cfg, "domain.env.f_max", 0.0, strict=True)
-    _choice(cfg, "labeler.mode", {"skip", "tie"})
-    _num(cfg, "labeler.threshold")
-    _num(cfg, "labeler.beta", 0.0, strict=True)
-    _num(cfg, "labeler.eps_mistake")
-    _require(OmegaConf.select(cfg, "labeler.eps_mistake") <= 0.5, "labeler.eps_mistake must be <= 0.5")
-    _num(cfg, "labeler.gamma", 0.0, strict=True)
-    _choice(cfg, "logger.backend", {"wandb", "csv", "", None})
-    _choice(cfg, "logger.mode", {"offline", "online", "disabled"})
-    _int(cfg, "threads", 1)
+    check_int(cfg, "seed")
+    check_int(cfg, "domain.episode_length", 1)
+    check_domain(cfg, make_domain(cfg))
+    check_choice(cfg, "labeler.mode", {"skip", "tie"})
+    check_num(cfg, "labeler.threshold")
+    check_num(cfg, "labeler.beta", 0.0, strict=True)
+    check_num(cfg, "labeler.eps_mistake")
+    require(OmegaConf.select(cfg, "labeler.eps_mistake") <= 0.5, "labeler.eps_mistake must be <= 0.5")
+    check_num(cfg, "labeler.gamma", 0.0, strict=True)
+    check_choice(cfg, "logger.backend", {"wandb", "csv", "", None})
+    check_choice(cfg, "logger.mode", {"offline", "online", "disabled"})
+    check_int(cfg, "threads", 1)
 
 
 def validate_mop_rl(cfg: DictConfig) -> None:
     """Checks the MoP-RL config up front, with one clear error per problem."""
     validate_common(cfg)
-    _choice(cfg, "exploration.method", {"random", "rnd_sac"})
+    check_choice(cfg, "exploration.method", {"random", "rnd_sac"})
     if cfg.exploration.method == "rnd_sac":
         for p in ("batch_size", "random_trajectories", "num_cells", "depth", "rnd_num_cells", "rnd_out_dim",
                   "rnd_steps_per_trajectory"):
-            _int(cfg, f"exploration.{p}", 1)
+            check_int(cfg, f"exploration.{p}", 1)
         for p in ("lr", "tau", "bonus_scale", "rnd_lr"):
-            _num(cfg, f"exploration.{p}", 0.0, strict=True)
-        _num(cfg, "exploration.updates_per_step")
-        _num(cfg, "exploration.gamma")
-        _require(cfg.exploration.gamma <= 1, "exploration.gamma must be <= 1")
-    _int(cfg, "demos.num", 0)
-    _require(cfg.demos.num == 0 or OmegaConf.select(cfg, "domain.kind", default="maze") == "maze",
-             f"demos.num must be 0 on domain {cfg.domain.name!r}: the scripted demonstrator is the maze's")
+            check_num(cfg, f"exploration.{p}", 0.0, strict=True)
+        check_num(cfg, "exploration.updates_per_step")
+        check_num(cfg, "exploration.gamma")
+        require(cfg.exploration.gamma <= 1, "exploration.gamma must be <= 1")
+    check_int(cfg, "demos.num", 0)
     if cfg.demos.num:
-        _num(cfg, "demos.noise_std")
-        _num(cfg, "demos.gain", 0.0, strict=True)
-        _int(cfg, "demos.rollouts_per_level", 1)
-        _bool(cfg, "demos.in_refit", default=False)
+        check_num(cfg, "demos.noise_std")
+        check_num(cfg, "demos.gain", 0.0, strict=True)
+        require(make_demonstrator(cfg) is not None,
+                 f"demos.num must be 0 on domain {cfg.domain.name!r}: it has no scripted demonstrator")
+        check_int(cfg, "demos.rollouts_per_level", 1)
+        check_bool(cfg, "demos.in_refit", default=False)
         levels = list(cfg.demos.noise_levels)
-        _require(len(levels) >= 2 and all(0.0 <= float(e) <= 1.0 for e in levels),
+        require(len(levels) >= 2 and all(0.0 <= float(e) <= 1.0 for e in levels),
                  f"demos.noise_levels must be >= 2 values in [0, 1], got {levels}")
-    _int(cfg, "exploration.num_trajectories", 1)
+    check_int(cfg, "exploration.num_trajectories", 1)
     for p in ("dynamics.num_cells", "dynamics.depth", "dynamics.ensemble_size", "dynamics.epochs",
               "dynamics.batch_size", "dynamics.patience"):
-        _int(cfg, p, 1)
-    _choice(cfg, "dynamics.activation", ACTIVATIONS)
-    _choice(cfg, "dynamics.propagation", {"mean", "random"})
-    _num(cfg, "dynamics.lr", 0.0, strict=True)
-    _num(cfg, "dynamics.weight_decay")
-    _num(cfg, "dynamics.val_fraction", 0.0, strict=True)
-    _require(cfg.dynamics.val_fraction < 1, "dynamics.val_fraction must be < 1")
+        check_int(cfg, p, 1)
+    check_choice(cfg, "dynamics.activation", ACTIVATIONS)
+    check_choice(cfg, "dynamics.propagation", {"mean", "random"})
+    check_num(cfg, "dynamics.lr", 0.0, strict=True)
+    check_num(cfg, "dynamics.weight_decay")
+    check_num(cfg, "dynamics.val_fraction", 0.0, strict=True)
+    require(cfg.dynamics.val_fraction < 1, "dynamics.val_fraction must be < 1")
     for p in ("reward.num_members", "reward.num_cells", "reward.depth", "reward.batch_size", "reward.epochs"):
-        _int(cfg, p, 1)
-    _choice(cfg, "reward.activation", ACTIVATIONS)
-    _bool(cfg, "reward.normalize_inputs", default=False)
-    _num(cfg, "reward.lr", 0.0, strict=True)
-    _num(cfg, "reward.l2_penalty")
-    _num(cfg, "reward.rnd.weight")
+        check_int(cfg, p, 1)
+    check_choice(cfg, "reward.activation", ACTIVATIONS)
+    check_bool(cfg, "reward.normalize_inputs", default=False)
+    check_num(cfg, "reward.lr", 0.0, strict=True)
+    check_num(cfg, "reward.l2_penalty")
+    check_num(cfg, "reward.rnd.weight")
     for p in ("planner.horizon", "planner.iterations", "planner.population", "planner.elites"):
-        _int(cfg, p, 1)
-    _require(2 <= cfg.planner.elites <= cfg.planner.population,
+        check_int(cfg, p, 1)
+    require(2 <= cfg.planner.elites <= cfg.planner.population,
              f"planner.elites must be in [2, planner.population], got {cfg.planner.elites}")
-    _num(cfg, "planner.min_std")
-    _num(cfg, "planner.momentum")
-    _require(cfg.planner.momentum < 1, "planner.momentum must be < 1")
-    _choice(cfg, "planner.dtype", {"float32", "bfloat16"})
-    _bool(cfg, "planner.to_episode_end", default=False)
-    _choice(cfg, "query.strategy", {"info_gain", "disagreement", "random"})
-    _int(cfg, "query.pool_size", 1)
+    check_num(cfg, "planner.min_std")
+    check_num(cfg, "planner.momentum")
+    require(cfg.planner.momentum < 1, "planner.momentum must be < 1")
+    check_choice(cfg, "planner.dtype", {"float32", "bfloat16"})
+    check_bool(cfg, "planner.to_episode_end", default=False)
+    check_choice(cfg, "query.strategy", {"info_gain", "disagreement", "random"})
+    check_int(cfg, "query.pool_size", 1)
     validate_collector(cfg)
-    _int(cfg, "train.num_episodes", 0)
-    _int(cfg, "train.queries_per_episode", 0)
-    _int(cfg, "train.max_queries", 0)
-    _int(cfg, "train.m_keep", 1)
-    _int(cfg, "train.keep_steps", 1)
-    _require(cfg.train.keep_steps <= cfg.domain.episode_length,
+    check_int(cfg, "train.num_episodes", 0)
+    check_int(cfg, "train.queries_per_episode", 0)
+    check_int(cfg, "train.max_queries", 0)
+    check_int(cfg, "train.m_keep", 1)
+    check_int(cfg, "train.keep_steps", 1)
+    require(cfg.train.keep_steps <= cfg.domain.episode_length,
              f"train.keep_steps ({cfg.train.keep_steps}) must not exceed domain.episode_length "
              f"({cfg.domain.episode_length})")
-    _int(cfg, "train.reward_update_every", 1)
-    _bool(cfg, "train.retrain_on_same_labels")
-    _int(cfg, "train.rnd_update_every", 1)
-    _int(cfg, "train.rnd_update_steps", 0)
-    _int(cfg, "train.dynamics_update_every", 0)
-    _int(cfg, "eval.every", 1)
+    check_int(cfg, "train.reward_update_every", 1)
+    check_bool(cfg, "train.retrain_on_same_labels")
+    check_int(cfg, "train.rnd_update_every", 1)
+    check_int(cfg, "train.rnd_update_steps", 0)
+    check_int(cfg, "train.dynamics_update_every", 0)
+    check_int(cfg, "eval.every", 1)
     eps = OmegaConf.select(cfg, "eval.episodes")
-    _require(eps is not None and all(isinstance(e, int) and e >= 0 for e in eps),
+    require(eps is not None and all(isinstance(e, int) and e >= 0 for e in eps),
              f"eval.episodes must be a list of ints >= 0, got {eps!r}")
-    _int(cfg, "eval.num_rollouts", 1)
-    _int(cfg, "eval.seed", 0)
+    check_int(cfg, "eval.num_rollouts", 1)
+    check_int(cfg, "eval.seed", 0)
 
 
 def validate_collector(cfg: DictConfig) -> None:
     """Checks the ``collector`` group (backend, workers, Ray and torch.distributed options)."""
-    _choice(cfg, "collector.backend", {"single", "multiprocess", "distributed", "ray"})
-    _int(cfg, "collector.num_workers", 1)
-    _bool(cfg, "collector.sync")
+    check_choice(cfg, "collector.backend", {"single", "multiprocess", "distributed", "ray"})
+    check_int(cfg, "collector.num_workers", 1)
+    check_bool(cfg, "collector.sync")
     backend = cfg.collector.backend
     if backend == "single":
-        _require(cfg.collector.num_workers == 1,
+        require(cfg.collector.num_workers == 1,
                  f"collector.num_workers must be 1 with collector.backend=single, got {cfg.collector.num_workers}")
     if backend == "distributed":
-        _choice(cfg, "collector.launcher", {"mp", "submitit", "submitit_delayed"})
+        check_choice(cfg, "collector.launcher", {"mp", "submitit", "submitit_delayed"})
         port = OmegaConf.select(cfg, "collector.tcp_port")
-        _require(port is None or (isinstance(port, int) and 0 < port < 65535),
+        require(port is None or (isinstance(port, int) and 0 < port < 65535),
                  f"collector.tcp_port must be null or a port number, got {port!r}")
     if backend == "ray":
         address = OmegaConf.select(cfg, "collector.ray.address")
-        _require(address is None or isinstance(address, str),
+        require(address is None or isinstance(address, str),
                  f"collector.ray.address must be null or a string, got {address!r}")
-        _int(cfg, "collector.ray.num_cpus", 1)
-        _num(cfg, "collector.ray.worker_cpus", 0.0, strict=True)
-        _num(cfg, "collector.ray.worker_gpus")
-        _num(cfg, "collector.ray.worker_memory_gb", 0.0, strict=True)
-
-
-# ---------------------------------------------------------------------- envs
-def make_seeded_env(make: Callable[..., EnvBase], seed: int | None = None, count_steps: bool = False,
-                    **kwargs) -> EnvBase:
-    """``make(seed=seed, **kwargs)``, with per-episode seeds and optionally TorchRL's ``StepCounter``.
-
-    With a ``seed``, :class:`~moprl.envs.episode_seed.EpisodeSeed` makes episode ``n``'s start a
-    function of ``seed + n`` alone, so that an env made with ``seed + k`` at a resume starts where
-    the uninterrupted run's env started its ``k``-th episode. ``count_steps`` adds
-    ``StepCounter`` (writes ``keys.STEP_COUNT``).
-    """
-    parts = ([EpisodeSeed(seed)] if seed is not None else []) + (
-        [StepCounter(step_count_key=keys.STEP_COUNT)] if count_steps else [])
-    env = make(seed=seed, **kwargs)
-    if parts and isinstance(env, TransformedEnv):  # e.g. Hopper: extend its transforms rather than nest envs
-        for part in parts:
-            env.append_transform(part)
-        return env
-    return TransformedEnv(env, Compose(*parts)) if parts else env
-
-
-def plans_to_episode_end(cfg: DictConfig) -> bool:
-    """Whether the planner's horizon stops at the episode end (``planner.to_episode_end``)."""
-    return bool(OmegaConf.select(cfg, "planner.to_episode_end", default=False))
-
-
-def make_env_fn(cfg: DictConfig, count_steps: bool | None = None) -> Callable[..., EnvBase]:
-    """A picklable env factory ``make_env(seed=None)`` for the configured domain.
-
-    Args:
-        cfg: the recipe config.
-        count_steps: add TorchRL's ``StepCounter`` (``keys.STEP_COUNT``). ``None`` (default)
-            means ``planner.to_episode_end``: the planner then knows how much of the episode is
-            left. Exploration and PEBBLE pass ``False``: their TorchRL collectors count the
-            steps themselves (``max_frames_per_traj``) and refuse an env that already does.
-    """
-    dom = DOMAINS[cfg.domain.name]
-    kwargs = OmegaConf.to_container(cfg.domain.env, resolve=True)
-    if count_steps is None:
-        count_steps = plans_to_episode_end(cfg)
-    return functools.partial(make_seeded_env, dom["env"], count_steps=bool(count_steps), **kwargs)
-
-
-def make_success_fn(cfg: DictConfig) -> Callable:
-    """Per-rollout success of an eval rollout ``[B, T]`` (reads the true final state), or ``None``."""
-    if DOMAINS[cfg.domain.name].get("rollout_success") is not None:
-        return DOMAINS[cfg.domain.name]["rollout_success"]
-    if DOMAINS[cfg.domain.name]["success"] is None:
-        return None
-    success = DOMAINS[cfg.domain.name]["success"]
-    key = keys.NEXT_STATE if cfg.domain.env.get("from_pixels", False) else keys.NEXT_OBS
-
-    def success_fn(td):
-        return success(td.get(key)[..., -1, :])
-
-    return success_fn
+        check_int(cfg, "collector.ray.num_cpus", 1)
+        check_num(cfg, "collector.ray.worker_cpus", 0.0, strict=True)
+        check_num(cfg, "collector.ray.worker_gpus")
+        check_num(cfg, "collector.ray.worker_memory_gb", 0.0, strict=True)
 
 
 # ------------------------------------------------------------------- buffers
@@ -456,8 +352,11 @@ def make_labeler(cfg: DictConfig, generator: torch.Generator):
     from moprl.preferences.labelers import SyntheticLabeler
 
     lab = cfg.labeler
+    reward_fn = make_domain(cfg).reward_fn
+    require(reward_fn is not None, f"labeler: domain {cfg.domain.name!r} has no ground-truth reward, so a "
+             "synthetic labeler cannot judge its pairs (a person must)")
     return SyntheticLabeler(
-        DOMAINS[cfg.domain.name]["reward_fn"],
+        reward_fn,
         mode=lab.mode,
         threshold=lab.threshold,
         beta=float(lab.beta),

@@ -121,7 +121,9 @@ def _learned_state(run_dir):
 
 def test_ground_truth_does_not_leak_into_training(tmp_path, monkeypatch):
     _run(_cfg(tmp_path / "real", "eval.num_rollouts=1"))
-    monkeypatch.setitem(F.DOMAINS["maze_lowdim"], "env", _ZeroRewardMaze)
+    from moprl.domains import DOMAINS
+
+    monkeypatch.setattr(DOMAINS["maze_lowdim"], "env_cls", _ZeroRewardMaze)
     _run(_cfg(tmp_path / "zero", "eval.num_rollouts=1"))
     a, b = _learned_state(tmp_path / "real"), _learned_state(tmp_path / "zero")
     for part in ("reward_model", "dynamics", "rnd"):
@@ -175,14 +177,15 @@ def test_sigkill_mid_training_resumes_without_losing_labels(tmp_path):
     assert stored.get(keys.EPISODE_ID).unique().numel() == stored.get(keys.START_ID).unique().numel() == 6
 
 
-def test_online_dynamics_refit_fits_the_training_transitions_better(tmp_path, load_benchmark):
+def test_online_dynamics_refit_fits_the_training_transitions_better(tmp_path):
     # train.dynamics_update_every=1 refits the model on exploration + training transitions after every
     # episode: the final model (in the checkpoint) predicts the real training steps better than the
     # exploration fit (dynamics.pt) does, and off (the default) the checkpoint keeps the exploration fit
     from moprl.algorithms.checkpoint import CheckpointDir
     from moprl.models import DynamicsModel
 
-    trained_dynamics = load_benchmark("state_domains").trained_dynamics
+    from moprl_recipes.evaluation_tools import trained_dynamics
+
     cfg = _cfg(tmp_path / "on", "train.dynamics_update_every=1", "eval.num_rollouts=1")
     res = _run(cfg)
     explored = trained_dynamics(cfg, tmp_path / "on", final=False)
@@ -266,3 +269,16 @@ def test_demos_switch_on_drex_pretraining_without_eating_the_query_budget(tmp_pa
     else:
         assert max(fitted) <= counts["synthetic"]
 
+
+
+def test_evaluation_reports_progress_once_per_step():
+    import functools
+
+    from torchrl.envs.utils import RandomPolicy
+
+    from moprl.algorithms.evaluation import evaluate_policy
+
+    make_env = functools.partial(MazeEnv, stepping="coarse", horizon=4)
+    seen: list[int] = []
+    evaluate_policy(make_env, RandomPolicy(make_env().action_spec), 3, 4, progress=seen.append)
+    assert seen == [1, 2, 3, 4]

@@ -147,9 +147,11 @@ def test_itch_recipe_smoke_run(tmp_path, load_benchmark):
     # benchmarks/itch_diagnostics.py on this run: the reward's peak lies on its grid, one start per episode
     from omegaconf import OmegaConf
 
-    diag, sd = load_benchmark("itch_diagnostics"), load_benchmark("state_domains")
+    from moprl_recipes import evaluation_tools as ET
+
+    diag = load_benchmark("itch_diagnostics")
     cfg = OmegaConf.load(tmp_path / "config.yaml")
-    final, _ = sd.trained_reward(cfg, tmp_path)
+    final, _ = ET.trained_reward(cfg, tmp_path)
     peak = diag.reward_peak(final, extent=0.02, step=0.01)
     assert peak.shape == (3,) and peak.abs().max() <= 0.02 + 1e-6
     # --refit-inits: a refit on the stored labels is seeded, and z-scores its inputs as the run did
@@ -161,9 +163,10 @@ def test_itch_recipe_smoke_run(tmp_path, load_benchmark):
     assert len(starts) == 2 and all(0.0 < d < 0.6 for d in starts)
 
 
-def test_benchmark_itch_ceiling_is_the_scripted_controller_on_the_eval_starts(tmp_path, load_benchmark):
+def test_benchmark_itch_ceiling_is_the_scripted_controller_on_the_eval_starts(tmp_path):
     # benchmarks/state_domains.py: the page's task ceiling beside random actions, on the same starts
-    sd = load_benchmark("state_domains")
+    from moprl_recipes import evaluation_tools as sd
+
     cfg = _cfg("itch", tmp_path, "domain.env.horizon=20", "eval.num_rollouts=2")
     ref = sd.scripted_reference(cfg)
     assert ref["scratch_fraction"] > 0.5 and ref["distance"] < 0.025  # it reaches the itch, then scratches
@@ -191,8 +194,9 @@ def test_hopper_recipe_in_process_and_config_checks(tmp_path, load_benchmark):
     assert res["config"]["exploration"]["method"] == "random"
     assert res["config"]["planner"]["to_episode_end"]  # domain=hopper: the env counts steps, plans stop at the end
     # the benchmark's coverage table explores again with random actions beside the run's data
-    cov = load_benchmark("state_domains").coverage(_cfg("hopper", tmp_path, "exploration.num_trajectories=2",
-                                            random_exploration=True), tmp_path)
+    from moprl_recipes.evaluation_tools import coverage
+
+    cov = coverage(_cfg("hopper", tmp_path, "exploration.num_trajectories=2", random_exploration=True), tmp_path)
     for explorer in ("random", "rnd_sac"):  # both sides of the table, over the 11 state dimensions
         assert cov[explorer]["cells"] >= 1 and len(cov[explorer]["std"]) == 11
     # benchmarks/hopper_planner_limits.py --refit: a new model fit on the run's saved exploration data

@@ -27,7 +27,6 @@ from pathlib import Path
 from typing import Any
 
 import hydra
-import torch
 from omegaconf import DictConfig, OmegaConf
 from tqdm.auto import tqdm
 
@@ -144,19 +143,12 @@ def explore_and_fit_dynamics(cfg: DictConfig, make_env, transitions, gen, logger
     return dynamics, env_steps, folder
 
 
-def pretrain_with_demos(cfg: DictConfig, make_env, algo: MoPRL, model_env, gen) -> dict[str, float]:
+def pretrain_with_demos(cfg: DictConfig, domain, make_env, algo: MoPRL, model_env, gen) -> dict[str, float]:
     """Model-based D-REX: scripted demos (real env), then BC, noisy model rollouts and ranking."""
-    from moprl.pretrain import (
-        ScriptedMazeDemonstrator,
-        collect_demos,
-        ground_truth_pair_accuracy,
-        pretrain_reward_drex,
-    )
+    from moprl.pretrain import collect_demos, ground_truth_pair_accuracy, pretrain_reward_drex
 
     d = cfg.demos
-    demonstrator = ScriptedMazeDemonstrator(noise_std=d.noise_std, gain=d.gain, f_max=cfg.domain.env.f_max,
-                                            generator=torch.Generator().manual_seed(cfg.seed + 7))
-    demos = collect_demos(make_env, demonstrator, d.num, seed=cfg.seed + 2_000_000)
+    demos = collect_demos(make_env, F.make_demonstrator(cfg), d.num, seed=cfg.seed + 2_000_000)
     H = cfg.planner.horizon
     demos = demos[:, :H]  # pairs share the planner's horizon with the online queries
     t0 = time.perf_counter()
@@ -166,8 +158,7 @@ def pretrain_with_demos(cfg: DictConfig, make_env, algo: MoPRL, model_env, gen) 
         max_pairs=d.max_pairs, generator=gen,
     )
     pairs = algo.dataset.as_tensordict(sources=["drex"])
-    metrics["drex/gt_pair_accuracy"] = ground_truth_pair_accuracy(
-        algo.reward_model, pairs, F.DOMAINS[cfg.domain.name]["reward_fn"])
+    metrics["drex/gt_pair_accuracy"] = ground_truth_pair_accuracy(algo.reward_model, pairs, domain.reward_fn)
     metrics["drex/demo_env_steps"] = float(demos.numel())
     metrics["time/drex_s"] = time.perf_counter() - t0
     return metrics
@@ -189,6 +180,7 @@ def run(cfg: DictConfig) -> dict[str, Any]:
     t_start = time.perf_counter()
     commit = source_commit()
 
+    domain = F.make_domain(cfg)
     make_env = F.make_env_fn(cfg)
     T = cfg.domain.episode_length
     transitions = F.make_transitions_buffer(F.transitions_capacity(cfg))
@@ -239,7 +231,7 @@ def run(cfg: DictConfig) -> dict[str, Any]:
         rnd_update_steps=cfg.train.rnd_update_steps,
         checkpoint_dir=run_dir / "checkpoints",
         generator=gens["t_keep"],
-        success_fn=F.make_success_fn(cfg),
+        success_fn=domain.success_fn,
         env_seed=cfg.seed,
         **F.make_collector_settings(cfg),
         audit=AuditLog(run_dir / "audit"),  # the labeler's ground truth, for diagnostics only
@@ -264,23 +256,22 @@ def run(cfg: DictConfig) -> dict[str, Any]:
             rnd.update(transitions[: len(transitions)].get(keys.NEXT_OBS), num_steps=cfg.train.rnd_update_steps)
             rnd.eval()
         if cfg.demos.num > 0 and algo.dataset.counts().get("drex", 0) == 0:
-            drex_metrics = pretrain_with_demos(cfg, make_env, algo, model_env, gens["reward"])
+            drex_metrics = pretrain_with_demos(cfg, domain, make_env, algo, model_env, gens["reward"])
             F.log_metrics(logger, drex_metrics, 0)
             algo.save_checkpoint()
 
     def evaluate() -> dict[str, float]:
         t0 = time.perf_counter()
-        ev = algo.evaluate(cfg.eval.num_rollouts, seed=cfg.eval.seed)
+        with _bar(cfg.progress, total=T, desc=f"evaluate ({cfg.eval.num_rollouts} rollouts)", unit="step",
+                  leave=False) as bar:
+            ev = algo.evaluate(cfg.eval.num_rollouts, seed=cfg.eval.seed, progress=lambda k: bar.update(k - bar.n))
         ev["time/eval_s"] = time.perf_counter() - t0
         ev.update(algo.counters())
         ev["episode"] = algo.episode
         history.append(ev)
         F.log_metrics(logger, ev, algo.episode)
-        if SD.is_maze(cfg):
-            plots.plot_eval_trajectories(algo.last_eval_rollout, run_dir / "eval_trajectories.png")
-            plots.plot_learning_curve(history, run_dir / "learning_curve.png")
-        else:
-            plots.plot_learning_curve(history, run_dir / "learning_curve.png", key=SD.learning_curve_key(cfg))
+        plots.plot_learning_curve(history, run_dir / "learning_curve.png", key=domain.eval_metric)
+        domain.plot(run_dir, eval_rollout=algo.last_eval_rollout)
         return ev
 
     def write_results() -> dict[str, Any]:
@@ -325,8 +316,8 @@ def run(cfg: DictConfig) -> dict[str, Any]:
     if not history or history[-1]["episode"] != algo.episode:
         evaluate()
     pairs = algo.dataset.as_tensordict()
-    if len(pairs) and SD.is_maze(cfg):
-        plots.plot_query_pairs(pairs[-min(6, len(pairs)):], run_dir / "query_pairs.png")
+    if len(pairs):
+        domain.plot(run_dir, pairs=pairs[-min(6, len(pairs)):])
     res = write_results()
     algo.close()
     finish_logger(logger, cfg)
@@ -335,8 +326,8 @@ def run(cfg: DictConfig) -> dict[str, Any]:
 
 @hydra.main(version_base="1.3", config_path="../conf", config_name="mop_rl")
 def main(cfg: DictConfig) -> float | None:
-    # the itch task has no success rule: its final line leads with the return
-    return cli(run, cfg, metric=SD.learning_curve_key(cfg))
+    # a domain without a success rule (itch) leads the final line with the return
+    return cli(run, cfg, metric=F.make_domain(cfg).eval_metric)
 
 
 if __name__ == "__main__":

@@ -31,7 +31,6 @@ from moprl.preferences.dataset import PreferenceDataset
 from moprl.preferences.trainer import RewardTrainer
 from moprl_recipes import factories as F
 from moprl_recipes import plots
-from moprl_recipes import state_domains as SD
 from moprl_recipes.common import cli, finish_logger, set_aside, source_commit, start_run, write_json
 from moprl_recipes.run_identity import config_hash
 
@@ -108,8 +107,10 @@ def validate_pebble(cfg: DictConfig) -> None:
         raise F.ConfigError(f"eval.episodes must be a list of ints >= 0, got {eps!r}")
     _int(cfg, "eval.num_rollouts", 1)
     _int(cfg, "eval.seed", 0)
-    if cfg.domain.env.get("from_pixels", False):
-        raise F.ConfigError("domain.env.from_pixels must be false: this PEBBLE recipe is low-dimensional")
+    shape = tuple(F.make_domain(cfg).observation_spec().shape)
+    if len(shape) != 1:
+        raise F.ConfigError(f"domain.env: this PEBBLE recipe is low-dimensional, but domain {cfg.domain.name!r} "
+                            f"observes {list(shape)} (e.g. domain.env.from_pixels=true)")
 
 
 # --------------------------------------------------------------- factories
@@ -153,6 +154,7 @@ def run(cfg: DictConfig, pebble_cls: type[PEBBLE] = PEBBLE) -> dict[str, Any]:
     t_start = time.perf_counter()
     commit = source_commit()
 
+    domain = F.make_domain(cfg)
     make_env = F.make_env_fn(cfg, count_steps=False)  # no planner; SAC's collector counts the steps
     T = cfg.domain.episode_length
     probe = make_env(seed=cfg.seed)
@@ -188,7 +190,7 @@ def run(cfg: DictConfig, pebble_cls: type[PEBBLE] = PEBBLE) -> dict[str, Any]:
         min_reward_epochs=cfg.reward.min_epochs,
         reward_accuracy_stop=cfg.reward.accuracy_stop,
         reset_updates=cfg.train.reset_updates,
-        success_fn=F.make_success_fn(cfg),
+        success_fn=domain.success_fn,
         env_seed=cfg.seed,
         generator=gens["buffers"],
         audit=AuditLog(run_dir / "audit"),  # the labeler's ground truth, for diagnostics only
@@ -248,12 +250,10 @@ def run(cfg: DictConfig, pebble_cls: type[PEBBLE] = PEBBLE) -> dict[str, Any]:
     if not history or history[-1]["episode"] != algo.train_episodes:
         evaluate()
     if cfg.plots:
-        plots.plot_learning_curve(history, run_dir / "learning_curve.png", key=SD.learning_curve_key(cfg))
+        plots.plot_learning_curve(history, run_dir / "learning_curve.png", key=domain.eval_metric)
         pairs = algo.dataset.as_tensordict() if algo.dataset is not None else None
-        if SD.is_maze(cfg):  # the trajectory plots draw the maze
-            plots.plot_eval_trajectories(algo.last_eval_rollout, run_dir / "eval_trajectories.png")
-            if pairs is not None and len(pairs):
-                plots.plot_query_pairs(pairs[-min(6, len(pairs)):], run_dir / "query_pairs.png")
+        domain.plot(run_dir, eval_rollout=algo.last_eval_rollout,
+                    pairs=pairs[-min(6, len(pairs)):] if pairs is not None and len(pairs) else None)
     res = write_results()
     algo.close()
     finish_logger(logger, cfg)
@@ -263,7 +263,8 @@ def run(cfg: DictConfig, pebble_cls: type[PEBBLE] = PEBBLE) -> dict[str, Any]:
 @hydra.main(version_base="1.3", config_path="../conf", config_name="pebble")
 def main(cfg: DictConfig) -> float | None:
     # a domain without a success rule (itch) leads the final line with the return
-    return cli(run, cfg, " (unsup {env_steps_unsup} + train {env_steps_training})", metric=SD.learning_curve_key(cfg))
+    return cli(run, cfg, " (unsup {env_steps_unsup} + train {env_steps_training})",
+               metric=F.make_domain(cfg).eval_metric)
 
 
 if __name__ == "__main__":

@@ -8,7 +8,7 @@ defaults:
 
 domain:
   name: hopper
-  kind: hopper
+  kind: hopper            # read by no code: kept so that runs and worlds made before #27 keep their config hash
   obs_dim: 11               # qpos[1:] (5) + clip(qvel, +-10) (6)
   action_dim: 3
   episode_length: ${.env.horizon}

@@ -8,7 +8,7 @@ defaults:
 
 domain:
   name: itch
-  kind: itch
+  kind: itch              # read by no code: kept so that runs and worlds made before #27 keep their config hash
   obs_dim: 4                # tip - itch (3) + contact force at the itch (1)
   action_dim: 3
   episode_length: ${.env.horizon}

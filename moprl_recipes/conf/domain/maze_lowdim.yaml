@@ -1,6 +1,8 @@
-# Maze-LowDim (../shared/specs/domains.md). The env options go to moprl.envs.MazeEnv.
+# Maze-LowDim (../shared/specs/domains.md): `name` selects the domain object (moprl.domains.MazeLowDim), and
+# `env` holds its plain parameters, the options of moprl.envs.MazeEnv. obs_dim, action_dim and episode_length
+# size the models and buffers; the recipe checks them against the domain (docs/domains.md).
 name: maze_lowdim
-kind: maze
+kind: maze                # read by no code: kept so that runs and worlds made before #27 keep their config hash
 obs_dim: 2
 action_dim: 2
 episode_length: ${.env.horizon}

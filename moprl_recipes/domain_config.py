@@ -1,0 +1,116 @@
+"""The recipes' ``domain`` group: the domain object, the real env's factory and the domain's checks.
+
+``domain.name`` selects a registered :class:`moprl.domains.Domain` (``domain.module`` names a
+module to import first, where a user's own domain registers itself) and ``domain.env`` holds
+its plain parameters. ``domain.obs_dim``, ``domain.action_dim`` and ``domain.episode_length``
+size the models and buffers; :func:`check_domain` checks them against the domain.
+:mod:`moprl_recipes.factories` re-exports everything here.
+"""
+
+from __future__ import annotations
+
+import functools
+import importlib
+from collections.abc import Callable
+
+import torch
+from omegaconf import DictConfig, OmegaConf
+from torchrl.envs import Compose, EnvBase, StepCounter, TransformedEnv
+
+from moprl import keys
+from moprl.domains import DOMAINS, Domain
+from moprl.envs.episode_seed import EpisodeSeed
+from moprl_recipes.checks import ConfigError, require
+
+__all__ = ["check_domain", "make_demonstrator", "make_domain", "make_env_fn", "make_seeded_env",
+           "plans_to_episode_end"]
+
+
+def make_domain(cfg: DictConfig) -> Domain:
+    """The domain object of ``cfg.domain``: ``DOMAINS[domain.name](**domain.env)``.
+
+    ``domain.module`` (optional) names a module to import first: a user's own domain
+    registers itself there (:func:`moprl.domains.register_domain`), so that it needs no
+    change to moprl.
+
+    Raises:
+        ConfigError: the module does not import, the name is not registered, or the domain
+            refuses its parameters.
+    """
+    module = OmegaConf.select(cfg, "domain.module", default=None)
+    if module:
+        try:
+            importlib.import_module(module)
+        except ImportError as err:
+            raise ConfigError(f"domain.module: cannot import {module!r}: {err}") from err
+    name = OmegaConf.select(cfg, "domain.name")
+    require(name in DOMAINS, f"domain.name must be one of {sorted(DOMAINS)}, got {name!r}")
+    params = OmegaConf.to_container(cfg.domain.env, resolve=True) if OmegaConf.select(cfg, "domain.env") else {}
+    try:
+        return DOMAINS.make(name, **params)
+    except (TypeError, ValueError) as err:
+        raise ConfigError(f"domain.env: {err}") from err
+
+
+def check_domain(cfg: DictConfig, domain: Domain) -> None:
+    """Checks ``domain.env`` (one env is made) and that ``domain.obs_dim``, ``domain.action_dim`` and
+    ``domain.episode_length`` agree with the domain."""
+    try:
+        obs, act, length = domain.observation_spec(), domain.action_spec(), domain.episode_length
+    except (TypeError, ValueError) as err:
+        raise ConfigError(f"domain.env: {err}") from err
+    name = cfg.domain.name
+    require(len(obs.shape) != 1 or cfg.domain.obs_dim == obs.shape[0],
+            f"domain.obs_dim must be {obs.shape[0]} (domain {name!r} observes [{obs.shape[0]}]), "
+            f"got {cfg.domain.obs_dim!r}")
+    require(cfg.domain.action_dim == act.shape[-1],
+            f"domain.action_dim must be {act.shape[-1]} (domain {name!r}), got {cfg.domain.action_dim!r}")
+    require(cfg.domain.episode_length == length,
+            f"domain.episode_length must be {length} (domain {name!r}), got {cfg.domain.episode_length!r}")
+
+
+# ---------------------------------------------------------------------- envs
+def make_seeded_env(make: Callable[..., EnvBase], seed: int | None = None, count_steps: bool = False,
+                    **kwargs) -> EnvBase:
+    """``make(seed=seed, **kwargs)``, with per-episode seeds and optionally TorchRL's ``StepCounter``.
+
+    With a ``seed``, :class:`~moprl.envs.episode_seed.EpisodeSeed` makes episode ``n``'s start a
+    function of ``seed + n`` alone, so that an env made with ``seed + k`` at a resume starts where
+    the uninterrupted run's env started its ``k``-th episode. ``count_steps`` adds
+    ``StepCounter`` (writes ``keys.STEP_COUNT``).
+    """
+    parts = ([EpisodeSeed(seed)] if seed is not None else []) + (
+        [StepCounter(step_count_key=keys.STEP_COUNT)] if count_steps else [])
+    env = make(seed=seed, **kwargs)
+    if parts and isinstance(env, TransformedEnv):  # e.g. Hopper: extend its transforms rather than nest envs
+        for part in parts:
+            env.append_transform(part)
+        return env
+    return TransformedEnv(env, Compose(*parts)) if parts else env
+
+
+def plans_to_episode_end(cfg: DictConfig) -> bool:
+    """Whether the planner's horizon stops at the episode end (``planner.to_episode_end``)."""
+    return bool(OmegaConf.select(cfg, "planner.to_episode_end", default=False))
+
+
+def make_env_fn(cfg: DictConfig, count_steps: bool | None = None) -> Callable[..., EnvBase]:
+    """A picklable env factory ``make_env(seed=None)`` for the configured domain.
+
+    Args:
+        cfg: the recipe config.
+        count_steps: add TorchRL's ``StepCounter`` (``keys.STEP_COUNT``). ``None`` (default)
+            means ``planner.to_episode_end``: the planner then knows how much of the episode is
+            left. Exploration and PEBBLE pass ``False``: their TorchRL collectors count the
+            steps themselves (``max_frames_per_traj``) and refuse an env that already does.
+    """
+    if count_steps is None:
+        count_steps = plans_to_episode_end(cfg)
+    return functools.partial(make_seeded_env, make_domain(cfg).make_env, count_steps=bool(count_steps))
+
+
+def make_demonstrator(cfg: DictConfig):
+    """The domain's scripted demonstrator with the ``demos`` group's settings, or ``None`` if it has none."""
+    d = cfg.demos
+    return make_domain(cfg).demonstrator(noise_std=float(d.noise_std), gain=float(d.gain),
+                                         generator=torch.Generator().manual_seed(cfg.seed + 7))

@@ -57,6 +57,7 @@ def evaluate_policy(
     seed: int = 10_000,
     success_fn: Callable[[TensorDictBase], torch.Tensor] | None = None,
     reward_key=keys.NEXT_REWARD,
+    progress: Callable[[int], None] | None = None,
 ) -> tuple[dict[str, float], TensorDictBase]:
     """Runs ``num_rollouts`` real episodes in one ``SerialEnv`` batch and scores them.
 
@@ -72,6 +73,8 @@ def evaluate_policy(
         seed: the first env's seed.
         success_fn: maps the rollout ``[B, T]`` to per-rollout success ``[B]``.
         reward_key: the true reward key.
+        progress: called with the number of steps done (all rollouts step together) after each
+            step, e.g. to move a progress bar (``None``: nothing).
 
     Returns:
         ``({"eval/return", "eval/return_std"[, "eval/success_rate"]}, rollout)``.
@@ -81,7 +84,14 @@ def evaluate_policy(
     with kept_num_threads():  # torchrl 0.14's SerialEnv.close() resets the thread count
         env = SerialEnv(num_rollouts, [lambda i=i: make_env(seed=seed + i) for i in range(num_rollouts)])
         try:
-            td = env.rollout(episode_length, policy, break_when_any_done=False)
+            steps = [0]
+
+            def step_done(_env, _td) -> None:
+                steps[0] += 1
+                progress(steps[0])
+
+            td = env.rollout(episode_length, policy, break_when_any_done=False,
+                             callback=step_done if progress is not None else None)
         finally:
             env.close()
     returns = td.get(reward_key).sum((-2, -1))

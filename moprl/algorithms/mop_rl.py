@@ -408,8 +408,12 @@ class MoPRL:
 
     # ------------------------------------------------------------ evaluation
     @torch.no_grad()
-    def evaluate(self, num_rollouts: int = 16, seed: int = 10_000) -> dict[str, float]:
+    def evaluate(self, num_rollouts: int = 16, seed: int = 10_000,
+                 progress: Callable[[int], None] | None = None) -> dict[str, float]:
         """Plans ``num_rollouts`` real episodes as one batch and scores them.
+
+        ``progress`` is called with the number of steps done after each step
+        (the ``num_rollouts`` episodes step together, ``episode_length`` steps in all).
 
         The eval envs are seeded ``seed, seed + 1, ...`` so every evaluation
         sees the same starts. Success uses ``success_fn``; the true return is
@@ -433,7 +437,7 @@ class MoPRL:
         try:
             with torch.random.fork_rng(devices=[]):
                 out, td = evaluate_policy(self.make_env, self.planner, num_rollouts, self.episode_length, seed,
-                                          self.success_fn)
+                                          self.success_fn, progress=progress)
         finally:
             if train_gen is not None:
                 self.planner.generator = train_gen

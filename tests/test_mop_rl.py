@@ -280,5 +280,5 @@ def test_evaluation_reports_progress_once_per_step():
 
     make_env = functools.partial(MazeEnv, stepping="coarse", horizon=4)
     seen: list[int] = []
-    evaluate_policy(make_env, RandomPolicy(make_env().action_spec), 3, 4, progress=seen.append)
+    evaluate_policy(make_env, RandomPolicy(make_env().action_spec.expand(3, 2)), 3, 4, progress=seen.append)
     assert seen == [1, 2, 3, 4]

@@ -92,6 +92,8 @@ def evaluate_policy(
 
             td = env.rollout(episode_length, policy, break_when_any_done=False,
                              callback=step_done if progress is not None else None)
+            if progress is not None and steps[0] < td.shape[-1]:  # torchrl calls back between steps only
+                progress(td.shape[-1])
         finally:
             env.close()
     returns = td.get(reward_key).sum((-2, -1))

@@ -50,7 +50,10 @@ def validate_common(cfg: DictConfig) -> None:
     """Checks the groups every recipe shares (domain, labeler, logger, seed)."""
     check_int(cfg, "seed")
     check_int(cfg, "domain.episode_length", 1)
-    check_domain(cfg, make_domain(cfg))
+    domain = make_domain(cfg)
+    check_domain(cfg, domain)
+    require(domain.reward_fn is not None, f"labeler: domain {cfg.domain.name!r} has no ground-truth reward, so the "
+            "synthetic labeler cannot judge its pairs (a person must)")
     check_choice(cfg, "labeler.mode", {"skip", "tie"})
     check_num(cfg, "labeler.threshold")
     check_num(cfg, "labeler.beta", 0.0, strict=True)
@@ -352,11 +355,8 @@ def make_labeler(cfg: DictConfig, generator: torch.Generator):
     from moprl.preferences.labelers import SyntheticLabeler
 
     lab = cfg.labeler
-    reward_fn = make_domain(cfg).reward_fn
-    require(reward_fn is not None, f"labeler: domain {cfg.domain.name!r} has no ground-truth reward, so a "
-             "synthetic labeler cannot judge its pairs (a person must)")
     return SyntheticLabeler(
-        reward_fn,
+        make_domain(cfg).reward_fn,
         mode=lab.mode,
         threshold=lab.threshold,
         beta=float(lab.beta),

@@ -15,8 +15,8 @@ A domain takes plain parameters (the options of its env, as a recipe's
 Examples:
     >>> import torch
     >>> from moprl.domains import DOMAINS, make_domain
-    >>> sorted(DOMAINS)
-    ['hopper', 'itch', 'maze_lowdim']
+    >>> {"maze_lowdim", "itch", "hopper"} <= set(DOMAINS)
+    True
     >>> maze = make_domain("maze_lowdim", stepping="coarse", horizon=5)
     >>> maze.episode_length, tuple(maze.observation_spec().shape), maze.eval_metric
     (5, (2,), 'eval/success_rate')

@@ -16,7 +16,9 @@ nav:
   - Home: index.md
   - Getting started: getting-started.md
   - Concepts: concepts.md
+  - Adding a domain: domains.md
   - Components:
+      - Domains: components/domains.md
       - Environments: components/envs.md
       - Learned models: components/models.md
       - Planning: components/planning.md

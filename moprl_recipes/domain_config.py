@@ -22,7 +22,7 @@ from moprl.domains import DOMAINS, Domain
 from moprl.envs.episode_seed import EpisodeSeed
 from moprl_recipes.checks import ConfigError, require
 
-__all__ = ["check_domain", "make_demonstrator", "make_domain", "make_env_fn", "make_seeded_env",
+__all__ = ["check_domain", "eval_metric", "make_demonstrator", "make_domain", "make_env_fn", "make_seeded_env",
            "plans_to_episode_end"]
 
 
@@ -60,13 +60,19 @@ def check_domain(cfg: DictConfig, domain: Domain) -> None:
     except (TypeError, ValueError) as err:
         raise ConfigError(f"domain.env: {err}") from err
     name = cfg.domain.name
-    require(len(obs.shape) != 1 or cfg.domain.obs_dim == obs.shape[0],
-            f"domain.obs_dim must be {obs.shape[0]} (domain {name!r} observes [{obs.shape[0]}]), "
-            f"got {cfg.domain.obs_dim!r}")
-    require(cfg.domain.action_dim == act.shape[-1],
-            f"domain.action_dim must be {act.shape[-1]} (domain {name!r}), got {cfg.domain.action_dim!r}")
-    require(cfg.domain.episode_length == length,
-            f"domain.episode_length must be {length} (domain {name!r}), got {cfg.domain.episode_length!r}")
+    for key, want in (("obs_dim", obs.shape[0] if len(obs.shape) == 1 else None), ("action_dim", act.shape[-1]),
+                      ("episode_length", length)):
+        got = OmegaConf.select(cfg, f"domain.{key}", default=None)
+        require(want is None or got == want, f"domain.{key} must be {want} (domain {name!r}), got {got!r}")
+
+
+def eval_metric(cfg: DictConfig) -> str:
+    """The metric that leads a run's final line: the domain's, or the success rate when the config names
+    no valid domain (the run then stops with that config error)."""
+    try:
+        return make_domain(cfg).eval_metric
+    except ConfigError:
+        return "eval/success_rate"
 
 
 # ---------------------------------------------------------------------- envs

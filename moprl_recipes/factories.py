@@ -27,6 +27,7 @@ from moprl_recipes.checks import (  # ConfigError is re-exported: the recipes ra
 )
 from moprl_recipes.domain_config import (  # noqa: F401 (re-exported: the recipes' factories in one place)
     check_domain,
+    eval_metric,
     make_demonstrator,
     make_domain,
     make_env_fn,

@@ -183,7 +183,6 @@ def test_online_dynamics_refit_fits_the_training_transitions_better(tmp_path):
     # exploration fit (dynamics.pt) does, and off (the default) the checkpoint keeps the exploration fit
     from moprl.algorithms.checkpoint import CheckpointDir
     from moprl.models import DynamicsModel
-
     from moprl_recipes.evaluation_tools import trained_dynamics
 
     cfg = _cfg(tmp_path / "on", "train.dynamics_update_every=1", "eval.num_rollouts=1")

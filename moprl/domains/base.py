@@ -181,8 +181,11 @@ class Domain:
             ``{"domain", "view", ...}``; the default view ``"states"`` lists the states and actions.
         """
         obs = check_trajectory(obs, actions)
-        out: dict[str, Any] = {"domain": self.name, "view": "states", "steps": int(obs.shape[0]),
-                               "states": obs.tolist()}
+        return self._page("states", obs, actions, states=obs.tolist())
+
+    def _page(self, view: str, obs: torch.Tensor, actions: torch.Tensor | None, **fields: Any) -> dict[str, Any]:
+        """``{"domain", "view", "steps", **fields}`` and the actions (if any): a :meth:`render_trajectory` result."""
+        out = {"domain": self.name, "view": view, "steps": int(obs.shape[0]), **fields}
         if actions is not None:
             out["actions"] = actions.detach().float().tolist()
         return out

@@ -80,13 +80,10 @@ class HopperBackflip(Domain):
         obs = check_trajectory(obs, actions)
         if obs.ndim != 2 or obs.shape[-1] != 11:
             raise ValueError(f"the Hopper page reads observations [T, 11], got {tuple(obs.shape)}")
-        out = {"domain": self.name, "view": "mujoco", "steps": int(obs.shape[0]),
-               "note": "frames come from MuJoCo: set Hopper-v5's qpos[1:] and qvel to each predicted state "
-                       "and render (HopperBackflipEnv(render=True))",
-               "height": obs[:, 0].tolist(), "torso_angle": obs[:, HOPPER_ANGLE_INDEX].tolist()}
-        if actions is not None:
-            out["actions"] = actions.detach().float().tolist()
-        return out
+        return self._page("mujoco", obs, actions,
+                          note="frames come from MuJoCo: set Hopper-v5's qpos[1:] and qvel to each predicted "
+                               "state and render (HopperBackflipEnv(render=True))",
+                          height=obs[:, 0].tolist(), torso_angle=obs[:, HOPPER_ANGLE_INDEX].tolist())
 
     @torch.no_grad()
     def record_episode(self, make_env: Callable[..., EnvBase], policy, episode_length: int, seed: int,

@@ -80,10 +80,6 @@ class ItchScratch(Domain):
         obs = check_trajectory(obs, actions)
         if obs.ndim != 2 or obs.shape[-1] != 4:
             raise ValueError(f"the itch page draws states [T, 4], got {tuple(obs.shape)}")
-        out = {"domain": self.name, "view": "itch", "steps": int(obs.shape[0]),
-               "itch_radius": ITCH_RADIUS, "force_limit": ITCH_FORCE_LIMIT,
-               "tip_offset": obs[:, :3].tolist(), "distance": obs[:, :3].norm(dim=-1).tolist(),
-               "force": obs[:, 3].tolist(), "scratching": itch_scratching(obs).tolist()}
-        if actions is not None:
-            out["actions"] = actions.detach().float().tolist()
-        return out
+        return self._page("itch", obs, actions, itch_radius=ITCH_RADIUS, force_limit=ITCH_FORCE_LIMIT,
+                          tip_offset=obs[:, :3].tolist(), distance=obs[:, :3].norm(dim=-1).tolist(),
+                          force=obs[:, 3].tolist(), scratching=itch_scratching(obs).tolist())

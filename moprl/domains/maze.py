@@ -159,15 +159,12 @@ class MazeLowDim(Domain):
         if obs.ndim != 2 or obs.shape[-1] != 2:
             raise ValueError(f"the maze draws positions [T, 2], got {tuple(obs.shape)}")
         lay = self.layout
-        out = {"domain": self.name, "view": "maze", "steps": int(obs.shape[0]),
-               "arena": [-lay.arena_half, lay.arena_half, -lay.arena_half, lay.arena_half],
-               "walls": [{"x": x, "opening": [lo, hi], "half_thickness": lay.wall_half_thickness}
-                         for x, lo, hi in lay.walls],
-               "goal": list(lay.goal), "start_region": list(lay.start_region), "agent_radius": lay.agent_radius,
-               "path": obs.tolist()}
-        if actions is not None:
-            out["actions"] = actions.detach().float().tolist()
-        return out
+        return self._page("maze", obs, actions,
+                          arena=[-lay.arena_half, lay.arena_half, -lay.arena_half, lay.arena_half],
+                          walls=[{"x": x, "opening": [lo, hi], "half_thickness": lay.wall_half_thickness}
+                                 for x, lo, hi in lay.walls],
+                          goal=list(lay.goal), start_region=list(lay.start_region), agent_radius=lay.agent_radius,
+                          path=obs.tolist())
 
     def plot(self, run_dir: str | os.PathLike, *, eval_rollout: TensorDictBase | None = None,
              pairs: TensorDictBase | None = None) -> list[Path]:

@@ -258,5 +258,6 @@ def hopper_rotations(start_obs: torch.Tensor, next_obs: torch.Tensor) -> torch.T
     return backward_rotations(trace)
 
 
-#: The registry the labeler and the evaluation use: domain name -> reward fn(states, actions).
+#: Each family's reward fn(states, actions), kept for existing imports. Nothing in moprl reads it: the
+#: labeler, evaluation and benchmarks take a domain object's ``reward_fn`` (:mod:`moprl.domains`).
 GROUND_TRUTH_REWARDS = {"maze": maze_reward, "itch": itch_reward, "hopper": hopper_backflip_reward}

@@ -327,7 +327,7 @@ def run(cfg: DictConfig) -> dict[str, Any]:
 @hydra.main(version_base="1.3", config_path="../conf", config_name="mop_rl")
 def main(cfg: DictConfig) -> float | None:
     # a domain without a success rule (itch) leads the final line with the return
-    return cli(run, cfg, metric=F.make_domain(cfg).eval_metric)
+    return cli(run, cfg, metric=F.eval_metric(cfg))
 
 
 if __name__ == "__main__":

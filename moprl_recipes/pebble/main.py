@@ -264,7 +264,7 @@ def run(cfg: DictConfig, pebble_cls: type[PEBBLE] = PEBBLE) -> dict[str, Any]:
 def main(cfg: DictConfig) -> float | None:
     # a domain without a success rule (itch) leads the final line with the return
     return cli(run, cfg, " (unsup {env_steps_unsup} + train {env_steps_training})",
-               metric=F.make_domain(cfg).eval_metric)
+               metric=F.eval_metric(cfg))
 
 
 if __name__ == "__main__":

@@ -84,12 +84,12 @@ def validate_mop_rl(cfg: DictConfig) -> None:
         check_num(cfg, "demos.noise_std")
         check_num(cfg, "demos.gain", 0.0, strict=True)
         require(make_demonstrator(cfg) is not None,
-                 f"demos.num must be 0 on domain {cfg.domain.name!r}: it has no scripted demonstrator")
+                f"demos.num must be 0 on domain {cfg.domain.name!r}: it has no scripted demonstrator")
         check_int(cfg, "demos.rollouts_per_level", 1)
         check_bool(cfg, "demos.in_refit", default=False)
         levels = list(cfg.demos.noise_levels)
         require(len(levels) >= 2 and all(0.0 <= float(e) <= 1.0 for e in levels),
-                 f"demos.noise_levels must be >= 2 values in [0, 1], got {levels}")
+                f"demos.noise_levels must be >= 2 values in [0, 1], got {levels}")
     check_int(cfg, "exploration.num_trajectories", 1)
     for p in ("dynamics.num_cells", "dynamics.depth", "dynamics.ensemble_size", "dynamics.epochs",
               "dynamics.batch_size", "dynamics.patience"):
@@ -110,7 +110,7 @@ def validate_mop_rl(cfg: DictConfig) -> None:
     for p in ("planner.horizon", "planner.iterations", "planner.population", "planner.elites"):
         check_int(cfg, p, 1)
     require(2 <= cfg.planner.elites <= cfg.planner.population,
-             f"planner.elites must be in [2, planner.population], got {cfg.planner.elites}")
+            f"planner.elites must be in [2, planner.population], got {cfg.planner.elites}")
     check_num(cfg, "planner.min_std")
     check_num(cfg, "planner.momentum")
     require(cfg.planner.momentum < 1, "planner.momentum must be < 1")
@@ -125,8 +125,8 @@ def validate_mop_rl(cfg: DictConfig) -> None:
     check_int(cfg, "train.m_keep", 1)
     check_int(cfg, "train.keep_steps", 1)
     require(cfg.train.keep_steps <= cfg.domain.episode_length,
-             f"train.keep_steps ({cfg.train.keep_steps}) must not exceed domain.episode_length "
-             f"({cfg.domain.episode_length})")
+            f"train.keep_steps ({cfg.train.keep_steps}) must not exceed domain.episode_length "
+            f"({cfg.domain.episode_length})")
     check_int(cfg, "train.reward_update_every", 1)
     check_bool(cfg, "train.retrain_on_same_labels")
     check_int(cfg, "train.rnd_update_every", 1)
@@ -135,7 +135,7 @@ def validate_mop_rl(cfg: DictConfig) -> None:
     check_int(cfg, "eval.every", 1)
     eps = OmegaConf.select(cfg, "eval.episodes")
     require(eps is not None and all(isinstance(e, int) and e >= 0 for e in eps),
-             f"eval.episodes must be a list of ints >= 0, got {eps!r}")
+            f"eval.episodes must be a list of ints >= 0, got {eps!r}")
     check_int(cfg, "eval.num_rollouts", 1)
     check_int(cfg, "eval.seed", 0)
 
@@ -148,16 +148,16 @@ def validate_collector(cfg: DictConfig) -> None:
     backend = cfg.collector.backend
     if backend == "single":
         require(cfg.collector.num_workers == 1,
-                 f"collector.num_workers must be 1 with collector.backend=single, got {cfg.collector.num_workers}")
+                f"collector.num_workers must be 1 with collector.backend=single, got {cfg.collector.num_workers}")
     if backend == "distributed":
         check_choice(cfg, "collector.launcher", {"mp", "submitit", "submitit_delayed"})
         port = OmegaConf.select(cfg, "collector.tcp_port")
         require(port is None or (isinstance(port, int) and 0 < port < 65535),
-                 f"collector.tcp_port must be null or a port number, got {port!r}")
+                f"collector.tcp_port must be null or a port number, got {port!r}")
     if backend == "ray":
         address = OmegaConf.select(cfg, "collector.ray.address")
         require(address is None or isinstance(address, str),
-                 f"collector.ray.address must be null or a string, got {address!r}")
+                f"collector.ray.address must be null or a string, got {address!r}")
         check_int(cfg, "collector.ray.num_cpus", 1)
         check_num(cfg, "collector.ray.worker_cpus", 0.0, strict=True)
         check_num(cfg, "collector.ray.worker_gpus")

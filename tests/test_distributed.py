@@ -290,3 +290,28 @@ def test_mop_rl_recipe_on_two_async_worker_processes(tmp_path):
     last = res["history"][-1]
     assert last["budget/real_episodes"] == 4.0
     assert torch.get_num_threads() == 1
+
+
+def test_sparse_candidates_travel_only_at_recorded_steps_and_dense_at_every_step():
+    from tensordict import TensorDict
+
+    from moprl.collectors.distributed import CandidateSink, EmittingCandidateRecorder
+
+    td = TensorDict({keys.OBS: torch.zeros(1, 2), keys.TRAJ_IDS: torch.zeros(1, dtype=torch.int64),
+                     keys.WORKER_ID: torch.zeros(1, dtype=torch.int64)}, [1])
+    sparse = EmittingCandidateRecorder(_planner(), M_KEEP, T, torch.Generator().manual_seed(0), dry_run=False)
+    batch = torch.stack([sparse(td.clone()) for _ in range(T)], 1)  # one episode, no dry run: every call is a step
+    mask = batch[keys.CANDIDATE_MASK][0].tolist()
+    objs = batch.get(keys.CANDIDATES).tolist()[0]
+    assert sum(mask) == 1 and [o is not None for o in objs] == mask
+    assert objs[mask.index(True)].batch_size == (ITERS * M_KEEP,)
+    cands, _ = _buffers()
+    CandidateSink(cands, None)(batch)
+    assert len(cands) == ITERS * M_KEEP and cands[:][keys.STEP_ID].unique().tolist() == [mask.index(True)]
+
+    dense = EmittingCandidateRecorder(_planner(), M_KEEP, T, torch.Generator().manual_seed(0), layout="dense")
+    dense(td.clone())  # the dry run
+    batch = torch.stack([dense(td.clone()) for _ in range(T)], 1)
+    assert batch[keys.CANDIDATES].batch_size == (1, T, ITERS * M_KEEP)
+    with pytest.raises(ValueError, match="dry run"):
+        EmittingCandidateRecorder(_planner(), M_KEEP, T, layout="dense", dry_run=False)

@@ -20,10 +20,20 @@ backends:
 whose policy is an :class:`EmittingCandidateRecorder`: the planner, plus the
 ``t_keep`` bookkeeping of :class:`~moprl.collectors.CandidateRecorder`. Instead
 of writing to a buffer from inside the worker, it puts the candidates recorded
-at a real step into that step of the batch (``keys.CANDIDATES``, ``[M]`` items
-per step, with ``keys.CANDIDATE_MASK`` true at ``t_keep``). The batch travels to
-the main process through the engine's own transport (shared memory, gloo or Ray
-object store), and there a :class:`CandidateSink`, installed as the collector's
+at a real step into that step of the batch (``keys.CANDIDATES``, with
+``keys.CANDIDATE_MASK`` true at ``t_keep``). On the multi-process and Ray
+backends ``CANDIDATES`` is a non-tensor entry (a
+:class:`~tensordict.NonTensorStack`) holding the ``[M]`` recorded items at
+``t_keep`` and ``None`` at every other step, so a batch carries only the
+candidates that exist (one episode: ~28 kB instead of ~800 kB at the recipe's
+defaults). The batch travels to the main process through the engine's own
+transport (pickled through a queue with its tensors in shared memory, or the
+Ray object store; the workers' collectors run with ``use_buffers=False``, as
+the payload's size varies). The ``distributed`` backend receives every batch
+into a fixed buffer shaped once from a dummy batch (TorchRL's
+``DistributedCollector``, gloo), so there the recorder emits the dense layout:
+``[M]`` items at every step, zeros where nothing was recorded. In the main
+process a :class:`CandidateSink`, installed as the collector's
 ``postproc``, moves the recorded candidates into the one candidate buffer and
 the real steps into the one transitions buffer. The main process is the only
 writer, so a worker that dies mid-collection cannot leave a half-written item:
@@ -54,7 +64,7 @@ from collections.abc import Callable
 from typing import Any, Literal
 
 import torch
-from tensordict import NestedKey, TensorDict, TensorDictBase
+from tensordict import NestedKey, NonTensorData, NonTensorStack, TensorDict, TensorDictBase, is_non_tensor
 from tensordict.nn import TensorDictModuleBase
 from torchrl.collectors import Collector, MultiAsyncCollector, MultiSyncCollector
 from torchrl.data import ReplayBuffer, Unbounded
@@ -73,6 +83,7 @@ __all__ = [
 ]
 
 Backend = Literal["single", "multiprocess", "distributed", "ray"]
+CandidateLayout = Literal["sparse", "dense"]
 #: The backends :func:`make_planning_collector` knows.
 BACKENDS: tuple[str, ...] = ("single", "multiprocess", "distributed", "ray")
 _SEED_STRIDE = 1_000_003
@@ -136,14 +147,27 @@ class _WorkerEnvFactory:
 class EmittingCandidateRecorder(CandidateRecorder):
     """A :class:`~moprl.collectors.CandidateRecorder` that puts its candidates into the batch.
 
-    At every call it writes ``candidates_key`` (a sub-tensordict of batch
-    ``[*B, M]`` holding one planning call's kept items, zeros where nothing was
-    recorded) and ``mask_key`` (``[*B]``, true at ``t_keep``). A TorchRL
-    collector carries both to the main process with the rest of the batch,
-    where a :class:`CandidateSink` stores them. ``M`` is fixed by the planner
-    (``m_keep`` per CEM iteration). The first call, which is the collector's
-    dry run, plans once with recording on to learn ``M`` and the item layout.
-    It counts as no episode step and emits nothing.
+    At every call it writes ``mask_key`` (``[*B]``, true at ``t_keep``) and
+    ``candidates_key``, in one of two layouts:
+
+    * ``"sparse"`` (the default): a non-tensor entry of batch ``[*B]`` whose
+      element for an env is the planning call's kept items (a tensordict of
+      batch ``[M]``) where that env recorded, and ``None`` elsewhere. A step
+      without candidates carries no candidate tensors. The collector stacks
+      the entries into a :class:`~tensordict.NonTensorStack`; its collector
+      must run with ``use_buffers=False``.
+    * ``"dense"``: a sub-tensordict of batch ``[*B, M]``, zeros where nothing
+      was recorded: a fixed structure at every step, for transports that
+      receive into a preallocated buffer (gloo).
+
+    A TorchRL collector carries both keys to the main process with the rest of
+    the batch, where a :class:`CandidateSink` stores them. ``M`` is fixed by
+    the planner (``m_keep`` per CEM iteration). With ``dry_run`` (the default)
+    the first call is taken for the collector's dry run (a TorchRL collector
+    with ``use_buffers=True`` makes one): it plans once with recording on to
+    learn ``M`` and the item layout, counts as no episode step and emits
+    nothing. A collector with ``use_buffers=False`` makes no dry run: give it a
+    sparse recorder with ``dry_run=False``, whose first call is a real step.
 
     It also writes ``time_key``: the wall time of the planning call, in
     seconds, for the per-step planning time of remote workers.
@@ -166,6 +190,9 @@ class EmittingCandidateRecorder(CandidateRecorder):
         candidates_key: where the candidates go.
         mask_key: where the recording mask goes.
         time_key: where the planning wall time goes.
+        layout: ``"sparse"`` or ``"dense"`` (see above).
+        dry_run: whether the first call is the collector's dry run (the dense
+            layout needs it, to learn the item layout).
 
     Examples:
         >>> import torch
@@ -177,11 +204,13 @@ class EmittingCandidateRecorder(CandidateRecorder):
         >>> td = TensorDict({keys.OBS: torch.zeros(3, 2), keys.TRAJ_IDS: torch.arange(3)}, [3])
         >>> _ = rec(td.clone())  # the first call is the dry run
         >>> out = rec(td)
-        >>> out[keys.CANDIDATES].batch_size, out[keys.CANDIDATE_MASK].tolist()
-        (torch.Size([3, 4]), [True, True, True])
+        >>> [c.batch_size for c in out[keys.CANDIDATES]], out[keys.CANDIDATE_MASK].tolist()
+        ([torch.Size([4]), torch.Size([4]), torch.Size([4])], [True, True, True])
+        >>> list(rec(td)[keys.CANDIDATES])  # the next step of the same episodes records nothing
+        [None, None, None]
         >>> rec.policy_version += 1  # a buffer: weight syncs carry it to the workers
         >>> td[keys.TRAJ_IDS] = torch.arange(3, 6)  # new episodes, recorded at their first step again
-        >>> int(rec.version), rec(td)[keys.CANDIDATES][keys.POLICY_VERSION][0, 0].item()
+        >>> int(rec.version), rec(td)[keys.CANDIDATES][0][keys.POLICY_VERSION][0].item()
         (1, 1)
     """
 
@@ -199,18 +228,26 @@ class EmittingCandidateRecorder(CandidateRecorder):
         candidates_key: NestedKey = keys.CANDIDATES,
         mask_key: NestedKey = keys.CANDIDATE_MASK,
         time_key: NestedKey = keys.PLAN_TIME,
+        layout: CandidateLayout = "sparse",
+        dry_run: bool = True,
     ) -> None:
         if not isinstance(seed, int) or isinstance(seed, bool):
             raise TypeError(f"seed must be an int, got {seed!r}")
+        if layout not in ("sparse", "dense"):
+            raise ValueError(f"layout must be 'sparse' or 'dense', got {layout!r}")
+        if layout == "dense" and not dry_run:
+            raise ValueError("the dense layout learns its item layout from the collector's dry run: dry_run=True")
         super().__init__(planner, m_keep, episode_length, generator, traj_key, keep_steps=keep_steps)
         self.seed = seed
         self.worker_key = worker_key
         self.candidates_key = candidates_key
         self.mask_key = mask_key
         self.time_key = time_key
+        self.layout: CandidateLayout = layout
         self.out_keys = [*self.out_keys, candidates_key, mask_key, time_key]
         self.worker_id: int | None = None
         self._template: TensorDictBase | None = None
+        self._awaiting_dry_run = bool(dry_run)
 
     @property
     def policy_version(self) -> int:
@@ -249,6 +286,7 @@ class EmittingCandidateRecorder(CandidateRecorder):
         for key in (keys.EPISODE_ID, keys.STEP_ID, keys.START_ID, keys.POLICY_VERSION):
             item.set(key, torch.zeros(m, dtype=torch.int64))
         self._template = item
+        self._awaiting_dry_run = False
         if hasattr(self.planner, "reset_warm_start"):
             self.planner.reset_warm_start()
         return out
@@ -258,22 +296,43 @@ class EmittingCandidateRecorder(CandidateRecorder):
         batch = tensordict.batch_size
         n = batch.numel()
         t0 = time.perf_counter()
-        if self._template is None:  # the dry run: not part of any episode, nothing recorded
+        if self._awaiting_dry_run:  # the dry run: not part of any episode, nothing recorded
             out = self._probe(tensordict)
             record = torch.zeros(n, dtype=torch.bool)
         else:
             out = super().forward(tensordict)
             record = self._recording().reshape(n)
         elapsed = time.perf_counter() - t0
-        m = self._template.shape[0]
-        full = self._template.expand(n, m).clone()
         pending = self.pop_pending()
         if pending is not None:
-            full[record] = pending.reshape(int(record.sum()), m)
-        out.set(self.candidates_key, full.reshape(*batch, m))
+            pending = pending.reshape(int(record.sum()), -1)  # [b, M]
+        if self.layout == "sparse":
+            out.set(self.candidates_key, _per_env_entry(_spread(pending, record), batch))
+        else:
+            m = self._template.shape[0]
+            full = self._template.expand(n, m).clone()
+            if pending is not None:
+                full[record] = pending
+            out.set(self.candidates_key, full.reshape(*batch, m))
         out.set(self.mask_key, record.reshape(batch).clone())
         out.set(self.time_key, torch.full(batch, elapsed, dtype=torch.float32))
         return out
+
+
+def _spread(pending: TensorDictBase | None, record: torch.Tensor) -> list[TensorDictBase | None]:
+    """One entry per env: its ``[M]`` recorded items, or ``None`` where it recorded nothing."""
+    rows = iter(pending.unbind(0)) if pending is not None else iter(())
+    return [next(rows) if r else None for r in record.tolist()]
+
+
+def _per_env_entry(objs: list[Any], batch: torch.Size) -> TensorDictBase:
+    """A non-tensor entry of batch ``batch`` whose elements are ``objs`` (row-major)."""
+    if len(batch) == 0:
+        return NonTensorData(objs[0])
+    nested: list[Any] = objs
+    for d in reversed(batch[1:]):
+        nested = [nested[i : i + d] for i in range(0, len(nested), d)]
+    return NonTensorStack.from_list(nested)
 
 
 class CandidateSink:
@@ -284,7 +343,8 @@ class CandidateSink:
     each recorded planning call a global ``START_ID``, then extends
     ``candidates`` with the recorded items (``WORKER_ID``, ``EPISODE_ID``,
     ``START_ID`` set) and ``transitions`` with the real steps. It returns the
-    batch without the candidate keys and with ``EPISODE_ID`` per step.
+    batch without the candidate keys and with ``EPISODE_ID`` per step. It
+    reads either layout of :class:`EmittingCandidateRecorder`.
 
     Each batch is written whole by this process, so buffers only ever hold
     complete items, and their length advances only after the write.
@@ -365,6 +425,17 @@ class CandidateSink:
         self._episodes.update(seen)
         return torch.tensor(ids, dtype=torch.int64)[inverse]
 
+    @staticmethod
+    def _recorded(entry: Any, mask: torch.Tensor) -> TensorDictBase:
+        """The items of the recorded steps, ``[b, M]``, from the sparse or the dense layout."""
+        if not is_non_tensor(entry):
+            return entry[mask].clone()
+        objs = entry.tolist()
+        picked = [objs[i] for i in mask.nonzero().squeeze(-1).tolist()]
+        if any(o is None for o in picked):
+            raise ValueError("a step marked as recorded carries no candidates")
+        return torch.stack(picked, 0).clone()
+
     def __call__(self, batch: TensorDictBase) -> TensorDictBase:
         if self.candidates_key not in batch.keys(True) or self.mask_key not in batch.keys(True):
             raise KeyError(
@@ -388,7 +459,7 @@ class CandidateSink:
             drop = [keys.COLLECTOR, keys.EPISODE_ID, keys.PLAN_TIME, self.worker_key, (keys.NEXT, self.worker_key)]
             self.transitions.extend(clean.reshape(-1).exclude(*drop).clone())
         if mask.any():
-            items = flat.get(self.candidates_key)[mask].clone()  # [b, M]
+            items = self._recorded(flat.get(self.candidates_key), mask)  # [b, M]
             b, m = items.batch_size
             start = torch.arange(self.next_start_id, self.next_start_id + b)
             items.set(keys.START_ID, start.unsqueeze(-1).expand(b, m).clone())
@@ -579,7 +650,11 @@ def make_planning_collector(
                                         "next_episode_id": counters.get("next_episode_id", 0)})
         return col
 
-    live = EmittingCandidateRecorder(planner, m_keep, episode_length, keep_steps=keep_steps, seed=seed)
+    # gloo receives into a buffer shaped once from a dummy batch: only a fixed (dense) layout fits it
+    # (the sparse layout's collectors run with use_buffers=False, which makes no dry run)
+    layout = "dense" if backend == "distributed" else "sparse"
+    live = EmittingCandidateRecorder(planner, m_keep, episode_length, keep_steps=keep_steps, seed=seed,
+                                     layout=layout, dry_run=layout == "dense")
     live.policy_version = int(counters.get("policy_version", 0))
     # the collector's own copy, in eval mode (RND statistics frozen): only push_planner_weights changes it
     policy = copy.deepcopy(live).eval()
@@ -593,6 +668,8 @@ def make_planning_collector(
     env_fns = [_WorkerEnvFactory(make_env, i, env_seed + i * _SEED_STRIDE) for i in range(num_workers)]
     total_fpb = fpb * num_workers if sync else fpb
     worker_kwargs = {"trust_policy": True, "auto_register_policy_transforms": False}
+    if layout == "sparse":  # the candidates' size varies from batch to batch: no preallocated buffers
+        worker_kwargs["use_buffers"] = False
     if backend == "multiprocess":
         cls = _MultiSync if sync else _MultiAsync
         col = cls(

@@ -201,7 +201,7 @@ def test_ray_backend_collects_a_batch(local_ray):
 def test_emitting_recorder_marks_every_keep_step_and_the_sink_gives_each_its_start():
     from tensordict import TensorDict
 
-    from moprl.collectors.distributed import CandidateSink, EmittingCandidateRecorder
+    from moprl.collectors.candidates import CandidateSink, EmittingCandidateRecorder
 
     rec = EmittingCandidateRecorder(_planner(), M_KEEP, T, torch.Generator().manual_seed(0), keep_steps=2)
     td = TensorDict({keys.OBS: torch.zeros(1, 2), keys.TRAJ_IDS: torch.zeros(1, dtype=torch.int64),
@@ -295,7 +295,7 @@ def test_mop_rl_recipe_on_two_async_worker_processes(tmp_path):
 def test_sparse_candidates_travel_only_at_recorded_steps_and_dense_at_every_step():
     from tensordict import TensorDict
 
-    from moprl.collectors.distributed import CandidateSink, EmittingCandidateRecorder
+    from moprl.collectors.candidates import CandidateSink, EmittingCandidateRecorder
 
     td = TensorDict({keys.OBS: torch.zeros(1, 2), keys.TRAJ_IDS: torch.zeros(1, dtype=torch.int64),
                      keys.WORKER_ID: torch.zeros(1, dtype=torch.int64)}, [1])

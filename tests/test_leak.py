@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import sys
 from pathlib import Path
 
 import pytest
@@ -19,16 +20,10 @@ from moprl.preferences.labelers import PERCEIVED_RETURN, SyntheticLabeler
 ROOT = Path(__file__).resolve().parents[1]
 CONF = str(ROOT / "moprl_recipes" / "conf")
 
-TINY = [  # the tiny MoP-RL budget of tests/test_mop_rl.py
-    "exploration.num_trajectories=12",
-    "dynamics.num_cells=32", "dynamics.depth=2", "dynamics.epochs=3", "dynamics.batch_size=64",
-    "reward.num_cells=32", "reward.depth=2", "reward.epochs=3",
-    "planner.horizon=5", "planner.iterations=3", "planner.population=32", "planner.elites=4",
-    "train.num_episodes=3", "train.queries_per_episode=2", "train.max_queries=5", "train.m_keep=3",
-    "train.rnd_update_steps=5", "query.pool_size=10",
-    "eval.every=3", "eval.num_rollouts=1",
-    "domain.env.horizon=6", "logger=csv", "progress=false", "threads=1",
-]
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from test_mop_rl import TINY as _TINY  # noqa: E402
+
+TINY = [o for o in _TINY if not o.startswith("eval.num_rollouts=")] + ["eval.num_rollouts=1"]
 
 
 def _record(n: int, fill: float = 1.0) -> TensorDict:

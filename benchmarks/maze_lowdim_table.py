@@ -99,22 +99,8 @@ def slug(method: str) -> str:
 
 def run_record(res: dict, run_dir: Path) -> dict:
     """One MoP-RL run's figures at each evaluation, from its ``results.json``."""
-    hist = {int(h["episode"]): h for h in res["history"] if "eval/success_rate" in h}
-    cfg = res.get("config") or {}
-    return {
-        "seed": int(res["seed"]),
-        "eval_seed": cfg.get("eval", {}).get("seed"),
-        "run_dir": str(Path(run_dir).absolute()),
-        "config_hash": res.get("config_hash"),
-        "commit": res.get("commit"),
-        "wall_clock_s": res.get("wall_clock_s"),
-        "episodes": res.get("episodes"),
-        "eval_rollouts": cfg.get("eval", {}).get("num_rollouts"),
-        "queries_budget": cfg.get("train", {}).get("max_queries"),
-        "success": {str(e): float(h["eval/success_rate"]) for e, h in sorted(hist.items())},
-        "env_steps": {str(e): int(res["env_steps_exploration"] + h["budget/env_steps"]) for e, h in sorted(hist.items())},
-        "queries": {str(e): int(h["budget/queries_asked"]) for e, h in sorted(hist.items()) if "budget/queries_asked" in h},
-    }
+    return rio.run_record(res, run_dir, ("train", "max_queries"), "budget/queries_asked",
+                          env_steps_before=res["env_steps_exploration"])
 
 
 def tuning_set(records: list[dict], checkpoints: list[int], command: str, settings: str, prov: dict,

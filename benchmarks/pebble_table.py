@@ -99,23 +99,7 @@ def run_pebble(cfg) -> dict:
 
 def run_record(res: dict, run_dir: Path) -> dict:
     """One PEBBLE run's figures at each evaluation (env steps: unsupervised + training)."""
-    hist = {int(h["episode"]): h for h in res["history"] if "eval/success_rate" in h}
-    cfg = res.get("config") or {}
-    return {
-        "seed": int(res["seed"]),
-        "eval_seed": cfg.get("eval", {}).get("seed"),
-        "run_dir": str(Path(run_dir).absolute()),
-        "config_hash": res.get("config_hash"),
-        "commit": res.get("commit"),
-        "wall_clock_s": res.get("wall_clock_s"),
-        "episodes": res.get("episodes"),
-        "eval_rollouts": cfg.get("eval", {}).get("num_rollouts"),
-        "queries_budget": cfg.get("feedback", {}).get("max_queries"),
-        "success": {str(e): float(h["eval/success_rate"]) for e, h in sorted(hist.items())},
-        "env_steps": {str(e): int(h["budget/env_steps"]) for e, h in sorted(hist.items())},
-        "queries": {str(e): int(h["budget/queries"]) for e, h in sorted(hist.items()) if "budget/queries" in h},
-        "labels": res.get("num_labels"),
-    }
+    return rio.run_record(res, run_dir, ("feedback", "max_queries"), "budget/queries")
 
 
 def one_seed(seed: int, opts: dict) -> dict:

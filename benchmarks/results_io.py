@@ -74,6 +74,35 @@ class Refused(SystemExit):
 # ------------------------------------------------------------------------------------------- split
 
 
+def run_record(res: dict, run_dir: Path, budget_path: tuple[str, str], queries_key: str,
+               env_steps_before: int = 0) -> dict:
+    """One run's figures at each evaluation, from its ``results.json`` (both Table I scripts).
+
+    Args:
+        res: the run's ``results.json``.
+        run_dir: its folder.
+        budget_path: where the config keeps the query budget (``("train", "max_queries")``).
+        queries_key: the history's cumulative query counter.
+        env_steps_before: real env steps before the history's counter starts (MoP-RL's exploration).
+    """
+    hist = {int(h["episode"]): h for h in res["history"] if "eval/success_rate" in h}
+    cfg = res.get("config") or {}
+    return {
+        "seed": int(res["seed"]),
+        "eval_seed": cfg.get("eval", {}).get("seed"),
+        "run_dir": str(Path(run_dir).absolute()),
+        "config_hash": res.get("config_hash"),
+        "commit": res.get("commit"),
+        "wall_clock_s": res.get("wall_clock_s"),
+        "episodes": res.get("episodes"),
+        "eval_rollouts": cfg.get("eval", {}).get("num_rollouts"),
+        "queries_budget": cfg.get(budget_path[0], {}).get(budget_path[1]),
+        "success": {str(e): float(h["eval/success_rate"]) for e, h in sorted(hist.items())},
+        "env_steps": {str(e): int(env_steps_before + h["budget/env_steps"]) for e, h in sorted(hist.items())},
+        "queries": {str(e): int(h[queries_key]) for e, h in sorted(hist.items()) if queries_key in h},
+    }
+
+
 def split_of(seed: int) -> Split:
     """``"heldout"`` for a seed in :data:`HELDOUT_SEEDS`, else ``"tuning"``."""
     return "heldout" if int(seed) in HELDOUT_SEEDS else "tuning"

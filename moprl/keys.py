@@ -73,6 +73,12 @@ PREF_MASK = "label_mask"
 PREF_SOURCE = "source"
 PREF_TIME = "timestamp"
 PREF_LABELER = "labeler_id"
+#: Each pair's query id ``(episode, index)``, int64 ``[N, 2]``: the loop's episode that asked it and its rank
+#: among that episode's queries. Deterministic, so a resumed run asks the same queries under the same ids;
+#: a dataset holds each id once (:meth:`~moprl.preferences.dataset.PreferenceDataset.query_ids`).
+QUERY_ID = "query_id"
+#: Unix time a person was shown the pair, float64 ``[N]`` (a labeling page's answers; ``PREF_TIME`` is the answer's).
+PREF_SHOWN_TIME = "shown_timestamp"
 #: A pair's position in its preference dataset, in append order (int64 ``[N]``, written on read): the
 #: join key between the dataset and the audit record (:mod:`moprl.preferences.audit`).
 PREF_INDEX = "pair_index"

@@ -10,7 +10,14 @@ them from a config) and runs the online loop one episode at a time:
    candidates and ranks the pairs by information gain;
 3. the labeler answers the top ``N`` (within the query budget), and each label
    is persisted by the :class:`~moprl.preferences.dataset.PreferenceDataset`
-   before anything else happens;
+   before anything else happens. Each query carries its id ``QUERY_ID =
+   (episode, index)``; the dataset holds an id once, so an episode replayed
+   after a crash asks the same queries under the same ids and stores only the
+   answers it does not hold yet. With ``wait_for_labels=False`` the loop
+   hands the queries over (:meth:`~moprl.preferences.labelers.Labeler.submit`)
+   and goes on planning with the current reward; the answers that have
+   arrived (:meth:`~moprl.preferences.labelers.Labeler.poll`) join at the
+   next reward update;
 4. every ``reward_update_every`` episodes the reward ensemble is retrained on
    all labels, every ``rnd_update_every`` episodes the RND bonus is updated
    on the states visited, and (off by default, as in the paper) every
@@ -143,6 +150,12 @@ class MoPRL:
         audit: an :class:`~moprl.preferences.audit.AuditLog` that receives the
             labeler's ground-truth record of each batch of pairs (``None``: it is
             dropped). Diagnostics only: nothing in training reads it.
+        wait_for_labels: ``True`` (default): an episode waits for its queries'
+            answers (:meth:`~moprl.preferences.labelers.Labeler.label`).
+            ``False``: it submits them and collects whatever answers have
+            arrived, from this or earlier episodes; queries still unanswered
+            count against the budget as asked (:attr:`num_queries`). With a
+            labeler that answers at once (synthetic) both modes give the same run.
 
     Examples:
         See ``moprl_recipes/mop_rl`` for the full set-up; ``tests/test_mop_rl.py``
@@ -184,6 +197,7 @@ class MoPRL:
         sync: bool = True,
         collector_options: dict[str, Any] | None = None,
         audit: Any | None = None,
+        wait_for_labels: bool = True,
     ) -> None:
         if backend not in BACKENDS:
             raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
@@ -193,6 +207,8 @@ class MoPRL:
             raise ValueError(f"backend 'single' runs one worker, got num_workers={num_workers}")
         if not isinstance(sync, bool):
             raise ValueError(f"sync must be a bool, got {sync!r}")
+        if not isinstance(wait_for_labels, bool):
+            raise ValueError(f"wait_for_labels must be a bool, got {wait_for_labels!r}")
         for name, value in (
             ("episode_length", episode_length),
             ("m_keep", m_keep),
@@ -248,6 +264,10 @@ class MoPRL:
         self.sync = sync
         self.collector_options = dict(collector_options or {})
         self.audit = audit
+        self.wait_for_labels = wait_for_labels
+        #: queries handed to the labeler by the episodes finished (checkpointed): the budget's count, so an
+        #: episode replayed after a crash asks as many queries as it did, whatever it had stored before the crash
+        self._queries_asked = 0
         self.real_episodes = 0
         self.episode = 0
         self.env_steps = 0
@@ -262,8 +282,9 @@ class MoPRL:
     # ------------------------------------------------------------- budgets
     @property
     def num_queries(self) -> int:
-        """Labels asked of the labeler so far (persisted in the dataset)."""
-        return self.dataset.counts().get(self.labeler.source, 0)
+        """Labels asked of the labeler so far: those persisted in the dataset (answered or skipped) plus
+        those still waiting for an answer (``wait_for_labels=False``)."""
+        return self.dataset.counts().get(self.labeler.source, 0) + self.labeler.num_outstanding
 
     @property
     def num_labels(self) -> int:
@@ -340,21 +361,32 @@ class MoPRL:
 
         # queries: pairs of this episode's candidates, ranked by information gain
         t1 = time.perf_counter()
-        budget = min(self.queries_per_episode, self.max_queries - self.num_queries)
+        budget = min(self.queries_per_episode, self.max_queries - self._queries_asked)
+        labelled, t_label = None, None
         if budget > 0:
             cands = self._episode_candidates(episode_ids)
             self.query_selector.num_queries = budget
             pairs = self.query_selector.select(cands)
-            labelled = self.labeler.label(pairs)
-            record = self.labeler.pop_audit()  # the ground truth: to the audit record only, never to the dataset
-            if self.audit is not None and record is not None:
-                self.audit.append(record, first_index=len(self.dataset))  # keyed to the pairs' dataset positions
-            self.dataset.append(labelled, source=self.labeler.source, labeler_id=self.labeler.labeler_id)
-            answered = labelled.get(keys.PREF_MASK)
-            metrics["train/queries_asked"] = float(answered.numel())
-            metrics["train/labels_received"] = float(answered.sum())
-            if keys.INFO_GAIN in labelled.keys():
-                metrics["train/info_gain_mean"] = float(labelled.get(keys.INFO_GAIN).mean())
+            n = pairs.batch_size[0]
+            pairs.set(keys.QUERY_ID, torch.stack([torch.full((n,), self.episode, dtype=torch.int64),
+                                                  torch.arange(n, dtype=torch.int64)], -1))
+            metrics["train/queries_asked"] = float(n)
+            if keys.INFO_GAIN in pairs.keys():
+                metrics["train/info_gain_mean"] = float(pairs.get(keys.INFO_GAIN).mean())
+            t_label = time.perf_counter()
+            if n and self.wait_for_labels:
+                labelled = self.labeler.label(pairs)
+            elif n:
+                self.labeler.submit(pairs)
+            self._queries_asked += n
+        if not self.wait_for_labels:
+            t_label = time.perf_counter() if t_label is None else t_label
+            labelled = self.labeler.poll()
+        if t_label is not None:
+            metrics["time/label_s"] = time.perf_counter() - t_label  # waiting mode: the wait for the answers
+        if labelled is not None:
+            self._store_labels(labelled)
+            metrics["train/labels_received"] = float(labelled.get(keys.PREF_MASK).sum())
         metrics["time/query_s"] = time.perf_counter() - t1
 
         # reward and RND updates
@@ -387,6 +419,26 @@ class MoPRL:
             self.save_checkpoint()
             metrics["time/checkpoint_s"] = time.perf_counter() - t3
         return metrics
+
+    def _store_labels(self, labelled: TensorDictBase) -> None:
+        """Persists the labelled pairs whose query ids the dataset does not hold yet (with their audit rows).
+
+        A labeling page writes each answer itself as it arrives; a pair of an episode replayed after a
+        crash may be stored already. Either way the dataset receives each query once.
+        """
+        record = self.labeler.pop_audit()  # the ground truth: to the audit record only, never to the dataset
+        if keys.QUERY_ID in labelled.keys():
+            held = self.dataset.query_ids()
+            new = torch.tensor([(e, i) not in held for e, i in labelled.get(keys.QUERY_ID).tolist()],
+                               dtype=torch.bool)
+            if not new.any():
+                return
+            if not new.all():
+                labelled = labelled[new]
+                record = record[new] if record is not None else None
+        if self.audit is not None and record is not None:
+            self.audit.append(record, first_index=len(self.dataset))  # keyed to the pairs' dataset positions
+        self.dataset.append(labelled, source=self.labeler.source, labeler_id=self.labeler.labeler_id)
 
     def _model_steps_per_call(self) -> int:
         p = self.planner
@@ -465,6 +517,7 @@ class MoPRL:
             "rnd_optimizer": None if self.rnd is None else self.rnd.optimizer.state_dict(),
             "rng": self._rng_state(),
             "num_labels_at_checkpoint": len(self.dataset),
+            "queries_asked": self._queries_asked,
             "pairs_at_last_fit": self._pairs_at_last_fit,
         }
 
@@ -538,6 +591,8 @@ class MoPRL:
         self.env_steps = int(state["env_steps"])
         self.model_steps = int(state["model_steps"])
         self._pairs_at_last_fit = int(state.get("pairs_at_last_fit", -1))
+        # checkpoints written before the loop counted its queries: what the dataset holds
+        self._queries_asked = int(state.get("queries_asked", self.dataset.counts().get(self.labeler.source, 0)))
         self._counters = {k: int(v) for k, v in state["counters"].items()}
         # checkpoints written before episode ids were counted: the single backend used ids 0..episodes-1
         self._counters.setdefault("next_episode_id", self.real_episodes)

@@ -5,9 +5,10 @@ with the authors' settings). The ground truth is
 :func:`~moprl.envs.ground_truth.hopper_backflip_reward`; an episode succeeds
 with at least one full backward rotation of the torso
 (:func:`~moprl.envs.ground_truth.hopper_rotations`), so the success rate is
-the backflip rate. The labeling page's frames come from MuJoCo (replaying the
-predicted states); :meth:`HopperBackflip.render_trajectory` gives the height
-and torso angle over time beside that note.
+the backflip rate. The labeling page's frames come from MuJoCo
+(:meth:`HopperBackflip.render_frames` sets each predicted state into the model
+and renders it, the paper's Fig. 4); :meth:`HopperBackflip.render_trajectory`
+gives the height and torso angle over time beside them.
 
 Examples:
     >>> import torch
@@ -25,6 +26,7 @@ from __future__ import annotations
 from collections.abc import Callable
 from typing import Any
 
+import numpy as np
 import torch
 from tensordict import TensorDictBase
 from torchrl.envs import EnvBase
@@ -84,6 +86,34 @@ class HopperBackflip(Domain):
                           note="frames come from MuJoCo: set Hopper-v5's qpos[1:] and qvel to each predicted "
                                "state and render (HopperBackflipEnv(render=True))",
                           height=obs[:, 0].tolist(), torso_angle=obs[:, HOPPER_ANGLE_INDEX].tolist())
+
+    def render_frames(self, states: torch.Tensor, size: int = 160) -> np.ndarray:
+        """MuJoCo frames of predicted states, for the labeling page's animation (the paper's Fig. 4).
+
+        Each state ``[11]`` is set into Hopper-v5's model (``qpos[1:]`` and ``qvel``; ``qpos[0]``, the
+        forward position, is not in the state and is set to 0, the camera follows the torso) and rendered.
+        The render env is made once per size and kept; call from one thread (its GL context's).
+
+        Args:
+            states: observations ``[T, 11]``.
+            size: the frame's side in pixels.
+
+        Returns:
+            ``[T, size, size, 3]`` uint8 frames.
+        """
+        states = check_trajectory(states, None)
+        if states.ndim != 2 or states.shape[-1] != 11:
+            raise ValueError(f"Hopper frames need observations [T, 11], got {tuple(states.shape)}")
+        envs = self.__dict__.setdefault("_frame_envs", {})
+        if size not in envs:
+            envs[size] = HopperBackflipEnv(render=True, render_size=int(size), **self.params)
+            envs[size].reset()
+        env = envs[size]
+        frames = []
+        for s in states.double().numpy():
+            env.unwrapped.set_state(np.concatenate([[0.0], s[:5]]), s[5:])
+            frames.append(env.render_frame())
+        return np.stack(frames).astype(np.uint8)
 
     @torch.no_grad()
     def record_episode(self, make_env: Callable[..., EnvBase], policy, episode_length: int, seed: int,

@@ -31,6 +31,14 @@ other tensor entries of the appended pairs. Each label also records:
 * ``PREF_INDEX`` ``[N]`` int64 in :meth:`PreferenceDataset.as_tensordict`: each
   pair's position in the dataset, in append order (the join key of the audit
   record, :class:`~moprl.preferences.audit.AuditLog`).
+* ``QUERY_ID`` ``[N, 2]`` int64, when the pairs carry it (the online loop's
+  queries): ``(episode, index)``. A dataset holds each query id once:
+  :meth:`PreferenceDataset.append` refuses an id it holds, and
+  :meth:`PreferenceDataset.query_ids` lists them, so a label given twice (a
+  resumed episode, a second browser tab) is written once.
+
+One process may append from several threads (a labeling page's server thread
+beside the training loop): appends and reads hold the dataset's lock.
 
 The dataset holds only what a person could give. :meth:`PreferenceDataset.append`
 refuses pairs that carry a ground-truth key (:data:`GROUND_TRUTH_KEYS`: the true
@@ -61,6 +69,7 @@ from __future__ import annotations
 import dataclasses
 import os
 import re
+import threading
 import time
 import uuid
 from collections.abc import Sequence
@@ -135,6 +144,7 @@ class PreferenceDataset:
         labeler_key: where :meth:`as_tensordict` writes the labeler index.
         index_key: where :meth:`as_tensordict` writes each pair's position.
         ground_truth_keys: keys :meth:`append` refuses (and loading drops).
+        query_key: the query-id key (``[N, 2]`` int64; optional in a pair, unique in the dataset).
 
     Examples:
         >>> import tempfile, torch
@@ -166,6 +176,7 @@ class PreferenceDataset:
         labeler_key: NestedKey = keys.PREF_LABELER,
         index_key: NestedKey = keys.PREF_INDEX,
         ground_truth_keys: Sequence[NestedKey] = GROUND_TRUTH_KEYS,
+        query_key: NestedKey = keys.QUERY_ID,
     ) -> None:
         if horizon is not None and (not isinstance(horizon, int) or horizon < 1):
             raise ValueError(f"horizon must be a positive int or None, got {horizon!r}")
@@ -183,7 +194,10 @@ class PreferenceDataset:
         self.labeler_key = labeler_key
         self.index_key = index_key
         self.ground_truth_keys = tuple(unravel_key(k) for k in ground_truth_keys)
+        self.query_key = query_key
         self._chunks: list[_Chunk] = []
+        self._query_ids: dict[tuple[int, int], int] = {}
+        self._lock = threading.RLock()
         self.remove_stale_temp_files()
         self.reload()
 
@@ -242,11 +256,32 @@ class PreferenceDataset:
             data = data.exclude(*self._ground_truth_in(data))  # chunks written before the rule
             index = int(_CHUNK_RE.match(path.name).group(1))
             chunks.append(_Chunk(index, str(blob["source"]), str(blob["labeler_id"]), data))
-        self._chunks = chunks
+        query_ids: dict[tuple[int, int], int] = {}
+        offset = 0
+        for c in chunks:
+            for row, qid in enumerate(self._ids_of(c.data)):
+                query_ids.setdefault(qid, offset + row)
+            offset += c.data.batch_size[0]
+        with self._lock:
+            self._chunks, self._query_ids = chunks, query_ids
         if self.horizon is not None and chunks:
             stored = chunks[0].data.get(self.obs_key).shape[2]
             if stored != self.horizon:
                 raise ValueError(f"horizon={self.horizon} but the stored pairs have H={stored}")
+
+    def _ids_of(self, data: TensorDictBase) -> list[tuple[int, int]]:
+        if self.query_key not in data.keys(include_nested=True):
+            return []
+        return [(int(e), int(i)) for e, i in data.get(self.query_key).tolist()]
+
+    def query_ids(self) -> dict[tuple[int, int], int]:
+        """The query ids the dataset holds, each with its pair's position (``PREF_INDEX``).
+
+        Returns:
+            ``{(episode, index): position}`` (a copy) for the stored pairs that carry ``QUERY_ID``.
+        """
+        with self._lock:
+            return dict(self._query_ids)
 
     # ------------------------------------------------------------------ writing
     def _ground_truth_in(self, pairs: TensorDictBase) -> list[NestedKey]:
@@ -303,6 +338,16 @@ class PreferenceDataset:
                             f"pairs key {key!r} has per-pair shape {tuple(got.shape[1:])} and dtype "
                             f"{got.dtype}, but the dataset holds {tuple(want.shape[1:])} {want.dtype}"
                         )
+        if self.query_key in names:
+            qid = pairs.get(self.query_key)
+            if qid.shape != (n, 2) or qid.is_floating_point() or qid.dtype == torch.bool:
+                raise ValueError(f"pairs key {self.query_key!r} must be an int tensor [N, 2]=[{n}, 2] of "
+                                 f"(episode, index), got {qid.dtype} {tuple(qid.shape)}")
+            ids = self._ids_of(pairs)
+            held = sorted({q for q in ids if q in self._query_ids})
+            if held or len(set(ids)) != n:
+                raise ValueError(f"query ids must be new and distinct: the dataset holds {held}" if held
+                                 else "query ids must be distinct within an append")
         if self.time_key in names and pairs.get(self.time_key).shape != (n,):
             raise ValueError(
                 f"pairs key {self.time_key!r} must be shaped [N]=[{n}], got {tuple(pairs.get(self.time_key).shape)}"
@@ -326,9 +371,13 @@ class PreferenceDataset:
 
         Raises:
             ValueError: on a malformed batch, an unknown source, pairs that carry
-                a ground-truth key, or pairs whose observation (or action) shape
-                differs from the stored pairs'.
+                a ground-truth key, pairs whose observation (or action) shape
+                differs from the stored pairs', or a query id the dataset holds.
         """
+        with self._lock:
+            return self._append(pairs, source, labeler_id)
+
+    def _append(self, pairs: TensorDictBase, source: str, labeler_id: str) -> int:
         n = self._validate(pairs, source, labeler_id)
         data = TensorDict(batch_size=[n])
         for key, val in pairs.items(include_nested=True, leaves_only=True):
@@ -356,7 +405,10 @@ class PreferenceDataset:
             "data": data.to_dict(),
         }
         index = self._write(blob)
+        offset = len(self)
         self._chunks.append(_Chunk(index, source, labeler_id, data))
+        for row, qid in enumerate(self._ids_of(data)):
+            self._query_ids[qid] = offset + row
         return index
 
     def _write(self, blob: dict) -> int:
@@ -391,7 +443,8 @@ class PreferenceDataset:
 
     # ------------------------------------------------------------------ reading
     def __len__(self) -> int:
-        return sum(c.data.batch_size[0] for c in self._chunks)
+        with self._lock:
+            return sum(c.data.batch_size[0] for c in self._chunks)
 
     @property
     def num_chunks(self) -> int:
@@ -402,7 +455,9 @@ class PreferenceDataset:
     def labeler_ids(self) -> list[str]:
         """Labeler ids in order of first appearance; ``PREF_LABELER`` indexes this list."""
         seen: list[str] = []
-        for c in self._chunks:
+        with self._lock:
+            chunks = list(self._chunks)
+        for c in chunks:
             if c.labeler_id not in seen:
                 seen.append(c.labeler_id)
         return seen
@@ -417,7 +472,9 @@ class PreferenceDataset:
             ``{source: count}`` for every source in :data:`SOURCES`.
         """
         out = {s: 0 for s in SOURCES}
-        for c in self._chunks:
+        with self._lock:
+            chunks = list(self._chunks)
+        for c in chunks:
             if answered_only:
                 out[c.source] += int(c.data.get(self.mask_key).sum())
             else:
@@ -442,6 +499,10 @@ class PreferenceDataset:
             ``PREF_SOURCE``, ``PREF_TIME``, ``PREF_LABELER`` and ``PREF_INDEX``
             (each pair's position among all the stored pairs).
         """
+        with self._lock:
+            return self._as_tensordict(sources, answered_only)
+
+    def _as_tensordict(self, sources: Sequence[str] | None, answered_only: bool) -> TensorDictBase:
         if sources is not None:
             if isinstance(sources, str):
                 raise ValueError("sources must be a sequence of source names, not a str")

@@ -15,8 +15,14 @@ perceived returns) goes to a separate *audit record*, which
 :meth:`Labeler.pop_audit` hands over for :class:`~moprl.preferences.audit.AuditLog`
 and which no training code reads.
 
-:class:`Labeler` is the interface; a human labeling page implements the same
-``label(pairs)`` method. :class:`SyntheticLabeler` answers with the domain's
+:class:`Labeler` is the interface; a human labeling page
+(:class:`~moprl.labeling.WebLabeler`) implements the same ``label(pairs)``
+method, which waits for the answers. Its other form does not wait:
+:meth:`Labeler.submit` hands pairs over and :meth:`Labeler.poll` collects the
+answers that have arrived (the loop's ``wait_for_labels=False``). A labeler
+that answers at once, like :class:`SyntheticLabeler`, gets both from the base
+class: ``submit`` labels the pairs, ``poll`` hands them over, so either mode
+runs without a person and gives the same labels. :class:`SyntheticLabeler` answers with the domain's
 ground-truth reward applied to the *imagined* states and actions (the states
 the model predicted, which is what a person would be shown), with the B-Pref
 teacher models of irrationality:
@@ -133,6 +139,7 @@ class Labeler(abc.ABC):
         self.num_answered = 0
         self.num_skipped = 0
         self.num_ties = 0
+        self._ready: list[TensorDictBase] = []
 
     @abc.abstractmethod
     def label(self, pairs: TensorDictBase) -> TensorDictBase:
@@ -148,6 +155,36 @@ class Labeler(abc.ABC):
 
     def __call__(self, pairs: TensorDictBase) -> TensorDictBase:
         return self.label(pairs)
+
+    # ------------------------------------------------------- not waiting: submit, then poll
+    def submit(self, pairs: TensorDictBase) -> None:
+        """Hands pairs over without waiting for their answers; :meth:`poll` collects them.
+
+        The default labels them at once with :meth:`label` and keeps them for
+        :meth:`poll` (a labeler that answers at once needs nothing more). A
+        labeler with a person behind it queues them instead.
+
+        Args:
+            pairs: a pairs TensorDict, batch ``[N]``.
+        """
+        self._ready.append(self.label(pairs))
+
+    def poll(self) -> TensorDictBase | None:
+        """The labelled pairs whose answers arrived since the last call, in the order they were submitted.
+
+        Returns:
+            A pairs TensorDict ``[K]`` with ``PREF_LABEL`` and ``PREF_MASK`` (a skipped
+            pair is an asked pair without a label, mask False), or ``None`` when none arrived.
+        """
+        ready, self._ready = self._ready, []
+        if not ready:
+            return None
+        return ready[0] if len(ready) == 1 else torch.cat(ready, 0)
+
+    @property
+    def num_outstanding(self) -> int:
+        """Pairs submitted whose answers have not arrived yet (0 for a labeler that answers at once)."""
+        return 0
 
     def pop_audit(self) -> TensorDictBase | None:
         """Hands over (and forgets) the audit record of the pairs labelled since the last call.

@@ -54,7 +54,7 @@ def start_run(cfg: DictConfig, recipe: str, generators: list[str]) -> tuple[dict
 
 
 def source_commit() -> str | None:
-    """The git commit of the moprl checkout running (``None`` outside a checkout), with ``+dirty`` if changed."""
+    """The git commit of the moprl checkout running (``None`` outside a checkout), ``+dirty`` if its code changed."""
     import subprocess
 
     here = Path(__file__).resolve().parent
@@ -62,8 +62,10 @@ def source_commit() -> str | None:
         head = subprocess.run(["git", "rev-parse", "HEAD"], cwd=here, capture_output=True, text=True, timeout=10)
         if head.returncode != 0:
             return None
-        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=here,
-                               capture_output=True, text=True, timeout=10).stdout.strip()
+        # the code only: results files that a benchmark writes into the checkout do not make a run dirty
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no", "--", "moprl",
+                                "moprl_recipes", "benchmarks", "pyproject.toml", "constraints.txt"],
+                               cwd=here.parent, capture_output=True, text=True, timeout=10).stdout.strip()
     except (OSError, subprocess.SubprocessError):
         return None
     return head.stdout.strip() + ("+dirty" if dirty else "")

@@ -47,28 +47,55 @@ ACTIVATIONS: dict[str, type[nn.Module]] = {
 
 
 # --------------------------------------------------------------- validation
-def validate_common(cfg: DictConfig) -> None:
-    """Checks the groups every recipe shares (domain, labeler, logger, seed)."""
+def validate_common(cfg: DictConfig, labelers: tuple[str, ...] = ("synthetic",)) -> None:
+    """Checks the groups every recipe shares (domain, labeler, logger, seed); ``labelers``: the kinds the recipe runs."""
     check_int(cfg, "seed")
     check_int(cfg, "domain.episode_length", 1)
     domain = make_domain(cfg)
     check_domain(cfg, domain)
-    require(domain.reward_fn is not None, f"labeler: domain {cfg.domain.name!r} has no ground-truth reward, so the "
-            "synthetic labeler cannot judge its pairs (a person must)")
-    check_choice(cfg, "labeler.mode", {"skip", "tie"})
-    check_num(cfg, "labeler.threshold")
-    check_num(cfg, "labeler.beta", 0.0, strict=True)
-    check_num(cfg, "labeler.eps_mistake")
-    require(OmegaConf.select(cfg, "labeler.eps_mistake") <= 0.5, "labeler.eps_mistake must be <= 0.5")
-    check_num(cfg, "labeler.gamma", 0.0, strict=True)
+    check_choice(cfg, "labeler.kind", labelers)
+    if cfg.labeler.kind == "web":
+        validate_web_labeler(cfg)
+    else:
+        require(domain.reward_fn is not None, f"labeler: domain {cfg.domain.name!r} has no ground-truth reward, so "
+                "the synthetic labeler cannot judge its pairs (a person must: labeler=web)")
+        check_choice(cfg, "labeler.mode", {"skip", "tie"})
+        check_num(cfg, "labeler.threshold")
+        check_num(cfg, "labeler.beta", 0.0, strict=True)
+        check_num(cfg, "labeler.eps_mistake")
+        require(OmegaConf.select(cfg, "labeler.eps_mistake") <= 0.5, "labeler.eps_mistake must be <= 0.5")
+        check_num(cfg, "labeler.gamma", 0.0, strict=True)
+    check_bool(cfg, "labeler.wait", default=True)
     check_choice(cfg, "logger.backend", {"wandb", "csv", "", None})
     check_choice(cfg, "logger.mode", {"offline", "online", "disabled"})
     check_int(cfg, "threads", 1)
 
 
+def validate_web_labeler(cfg: DictConfig) -> None:
+    """Checks ``labeler=web`` (a person at a labeling page): the server's address, the token, the timeout."""
+    from moprl.labeling.server import is_loopback
+
+    t = OmegaConf.select(cfg, "labeler.timeout_s")
+    require(t is None or (isinstance(t, (int, float)) and not isinstance(t, bool) and 0 < t < math.inf),
+            f"labeler.timeout_s must be null or a positive number of seconds, got {t!r}")
+    host = OmegaConf.select(cfg, "labeler.host")
+    require(isinstance(host, str) and host != "", f"labeler.host must be an address, got {host!r}")
+    check_int(cfg, "labeler.port", 0)
+    require(cfg.labeler.port < 65536, f"labeler.port must be < 65536, got {cfg.labeler.port}")
+    check_bool(cfg, "labeler.token")
+    require(cfg.labeler.token or is_loopback(host), f"labeler.token=false serves {host!r} to anyone who reaches "
+            "it: keep the token, or bind 127.0.0.1 and forward the port (ssh -L)")
+    check_int(cfg, "labeler.frame_size", 16)
+    try:
+        import fastapi  # noqa: F401
+        import uvicorn  # noqa: F401
+    except ImportError as err:
+        raise ConfigError(f"labeler=web needs the [web] extra (pip install -e '.[web]'): {err}") from None
+
+
 def validate_mop_rl(cfg: DictConfig) -> None:
     """Checks the MoP-RL config up front, with one clear error per problem."""
-    validate_common(cfg)
+    validate_common(cfg, labelers=("synthetic", "web"))
     check_choice(cfg, "exploration.method", {"random", "rnd_sac"})
     if cfg.exploration.method == "rnd_sac":
         for p in ("batch_size", "random_trajectories", "num_cells", "depth", "rnd_num_cells", "rnd_out_dim",
@@ -352,10 +379,18 @@ def make_query_selector(cfg: DictConfig, reward, generator: torch.Generator):
     )
 
 
-def make_labeler(cfg: DictConfig, generator: torch.Generator):
+def make_labeler(cfg: DictConfig, generator: torch.Generator, run_dir: str | os.PathLike | None = None,
+                 dataset=None):
+    """The labeler: synthetic (the domain's ground truth), or ``labeler=web``: a person's, through the
+    run's query queue (``<run_dir>/labeling``, answers written to ``dataset``)."""
     from moprl.preferences.labelers import SyntheticLabeler
 
     lab = cfg.labeler
+    if lab.kind == "web":
+        from moprl.labeling import QueryQueue, WebLabeler, run_tag
+
+        queue = QueryQueue(Path(run_dir) / "labeling", dataset, run=run_tag(Path(run_dir).name))
+        return WebLabeler(queue, timeout_s=lab.timeout_s)
     return SyntheticLabeler(
         make_domain(cfg).reward_fn,
         mode=lab.mode,
@@ -365,6 +400,17 @@ def make_labeler(cfg: DictConfig, generator: torch.Generator):
         gamma=lab.gamma,
         generator=generator,
     )
+
+
+def make_labeling_server(cfg: DictConfig, labeler, domain, run_dir: str | os.PathLike):
+    """The labeling page's server for a :class:`~moprl.labeling.WebLabeler` (not started); the token is kept
+    in ``<run_dir>/labeling/token``, so a page opened before a restart keeps working."""
+    from moprl.labeling import LabelingServer, QueryRenderer, load_or_create_token
+
+    lab = cfg.labeler
+    token = load_or_create_token(Path(run_dir) / "labeling" / "token") if lab.token else None
+    return LabelingServer(labeler.queue, QueryRenderer(domain, frame_size=lab.frame_size), host=lab.host,
+                          port=int(lab.port), token=token, title=f"moprl labeling: {cfg.domain.name}")
 
 
 def make_dataset(run_dir: str | os.PathLike, horizon: int):

@@ -5,6 +5,7 @@ Usage::
     python -m moprl_recipes.mop_rl                          # Maze-LowDim, synthetic labeler
     python -m moprl_recipes.mop_rl seed=1 train.num_episodes=30 logger=csv
     python -m moprl_recipes.mop_rl -m seed=0,1,2            # a local hydra multirun
+    python -m moprl_recipes.mop_rl labeler=web              # you label, at the URL it prints (docs/teach.md)
 
 Rerunning with the same ``run_dir`` resumes from its last checkpoint. With
 ``resume=false`` the run starts afresh: the folder's earlier ``preferences/``,
@@ -176,7 +177,7 @@ def run(cfg: DictConfig) -> dict[str, Any]:
     gens, run_dir, logger = start_run(
         cfg, "mop_rl", ["dynamics", "reward", "planner", "query", "labeler", "t_keep", "dynamics_refit"])
     if not cfg.resume:  # a fresh run: an earlier run's labels and checkpoints in this folder are kept aside, unread
-        set_aside(run_dir, ("preferences", "audit", "checkpoints"))
+        set_aside(run_dir, ("preferences", "audit", "checkpoints", "labeling/pending"))
     t_start = time.perf_counter()
     commit = source_commit()
 
@@ -202,7 +203,8 @@ def run(cfg: DictConfig) -> dict[str, Any]:
     model_env = F.make_model_env(cfg, dynamics, reward, rnd, probe_env.action_spec_unbatched)
     probe_env.close()
     planner = F.make_planner(cfg, model_env, gens["planner"])
-    labeler = F.make_labeler(cfg, gens["labeler"])
+    dataset = F.make_dataset(run_dir, cfg.planner.horizon)
+    labeler = F.make_labeler(cfg, gens["labeler"], run_dir=run_dir, dataset=dataset)
     in_refit = cfg.demos.num == 0 or OmegaConf.select(cfg, "demos.in_refit", default=False)
     algo = MoPRL(
         make_env,
@@ -211,7 +213,7 @@ def run(cfg: DictConfig) -> dict[str, Any]:
         F.make_reward_trainer(cfg, reward, gens["reward"]),
         F.make_query_selector(cfg, reward, gens["query"]),
         labeler,
-        F.make_dataset(run_dir, cfg.planner.horizon),
+        dataset,
         candidates,
         transitions,
         T,
@@ -235,7 +237,14 @@ def run(cfg: DictConfig) -> dict[str, Any]:
         env_seed=cfg.seed,
         **F.make_collector_settings(cfg),
         audit=AuditLog(run_dir / "audit"),  # the labeler's ground truth, for diagnostics only
+        wait_for_labels=OmegaConf.select(cfg, "labeler.wait", default=True),
     )
+    server = F.make_labeling_server(cfg, labeler, domain, run_dir) if cfg.labeler.kind == "web" else None
+    if server is not None:  # a person labels: the page is up before the loop (pending queries show at once)
+        try:
+            print(f"label at {server.start()}", file=sys.stderr, flush=True)
+        except OSError as err:
+            raise F.ConfigError(f"labeler=web: {err}; pass labeler.port=<a free port> (0: any)") from err
     results_path = run_dir / "results.json"
     history: list[dict] = []
     try:
@@ -313,6 +322,8 @@ def run(cfg: DictConfig) -> dict[str, Any]:
                 ev = evaluate()
                 bar.set_postfix(queries=algo.num_queries, success=ev.get("eval/success_rate"))
             write_results()
+    if server is not None:
+        server.stop()
     if not history or history[-1]["episode"] != algo.episode:
         evaluate()
     pairs = algo.dataset.as_tensordict()

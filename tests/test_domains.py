@@ -283,11 +283,11 @@ def test_maze_layout_is_the_envs_and_the_ground_truths():
 def test_render_trajectory_describes_an_imagined_trajectory_as_json():
     path = torch.tensor([[-0.2, 0.0], [-0.1, 0.05], [0.0, 0.1]])
     maze = make_domain("maze_lowdim").render_trajectory(path, torch.zeros(3, 2))
-    assert maze["view"] == "maze" and maze["steps"] == 3 and maze["goal"] == [0.25, -0.25]
+    assert (maze["view"], maze["steps"], maze["goal"]) == ("maze", 3, [0.25, -0.25])
     assert [w["x"] for w in maze["walls"]] == [-0.1, 0.1] and maze["walls"][0]["opening"] == [-0.13, 0.22]
     assert maze["path"] == path.tolist() and maze["actions"] == [[0.0, 0.0]] * 3
     itch = make_domain("itch").render_trajectory(torch.tensor([[0.0, 0.0, 0.1, 0.0], [0.0, 0.0, 0.01, 3.0]]))
-    assert itch["view"] == "itch" and itch["force"] == [0.0, 3.0] and itch["scratching"] == [False, True]
+    assert (itch["view"], itch["force"], itch["scratching"]) == ("itch", [0.0, 3.0], [False, True])
     assert itch["distance"] == pytest.approx([0.1, 0.01])
     hopper = make_domain("hopper").render_trajectory(torch.ones(4, 11))
     assert hopper["view"] == "mujoco" and "MuJoCo" in hopper["note"] and hopper["height"] == [1.0] * 4

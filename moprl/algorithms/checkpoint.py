@@ -41,6 +41,8 @@ from typing import Any
 import torch
 from torchrl.data import ReplayBuffer
 
+from moprl.files import fsync_dir
+
 __all__ = ["CheckpointDir", "NoValidCheckpointError", "load_replay_buffer"]
 
 #: what a damaged checkpoint raises when read (torch's zip reader, a cut pickle, a short memmap, bad JSON)
@@ -153,19 +155,6 @@ def _verify_manifest(folder: Path) -> None:
             raise OSError(f"{name} changed since it was written")
 
 
-def _fsync_dir(path: Path) -> None:
-    try:
-        fd = os.open(path, os.O_RDONLY)
-    except OSError:
-        return
-    try:
-        os.fsync(fd)
-    except OSError:
-        pass
-    finally:
-        os.close(fd)
-
-
 class CheckpointDir:
     """Writes and finds atomic checkpoint folders under ``root``.
 
@@ -212,7 +201,7 @@ class CheckpointDir:
                 rb.dumps(tmp / name)
             _write_manifest(tmp)
             os.replace(tmp, final)
-            _fsync_dir(self.root)
+            fsync_dir(self.root)
         except BaseException:
             shutil.rmtree(tmp, ignore_errors=True)
             raise
@@ -227,7 +216,7 @@ class CheckpointDir:
             f.flush()
             os.fsync(f.fileno())
         os.replace(tmp, self.root / "LATEST")
-        _fsync_dir(self.root)
+        fsync_dir(self.root)
 
     def _prune(self) -> None:
         named = self.latest()

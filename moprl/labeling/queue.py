@@ -49,7 +49,8 @@ import torch
 from tensordict import NestedKey, TensorDict, TensorDictBase
 
 from moprl import keys
-from moprl.preferences.dataset import PreferenceDataset, _fsync_dir
+from moprl.files import fsync_dir as _fsync_dir
+from moprl.preferences.dataset import PreferenceDataset
 
 __all__ = [
     "CHOICES",

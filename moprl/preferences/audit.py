@@ -54,7 +54,7 @@ import torch
 from tensordict import NestedKey, TensorDict, TensorDictBase
 
 from moprl import keys
-from moprl.preferences.dataset import _fsync_dir, _pid_alive
+from moprl.files import fsync_dir, pid_alive
 
 __all__ = ["AUDIT_FORMAT", "AuditLog"]
 
@@ -96,7 +96,7 @@ class AuditLog:
         self.index_key = index_key
         for entry in os.scandir(self.directory):  # temporary files of writers that died mid-append
             m = _TEMP_RE.match(entry.name)
-            if m and not _pid_alive(int(m.group(1))):
+            if m and not pid_alive(int(m.group(1))):
                 try:
                     os.unlink(entry.path)
                 except OSError:  # pragma: no cover - raced with another cleaner
@@ -178,7 +178,7 @@ class AuditLog:
         finally:
             if tmp.exists():
                 tmp.unlink()
-        _fsync_dir(self.directory)
+        fsync_dir(self.directory)
         return first_index
 
     def __len__(self) -> int:

@@ -80,6 +80,7 @@ from tensordict import NestedKey, TensorDict, TensorDictBase
 from tensordict.utils import unravel_key
 
 from moprl import keys
+from moprl.files import fsync_dir, pid_alive
 
 __all__ = ["SOURCES", "SOURCE_CODES", "FORMAT", "GROUND_TRUTH_KEYS", "PreferenceDataset"]
 
@@ -103,29 +104,6 @@ class _Chunk:
     source: str
     labeler_id: str
     data: TensorDictBase
-
-
-def _pid_alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except (PermissionError, OSError):
-        return True
-    return True
-
-
-def _fsync_dir(path: Path) -> None:
-    try:
-        fd = os.open(path, os.O_RDONLY)
-    except OSError:  # pragma: no cover - platforms without directory fds
-        return
-    try:
-        os.fsync(fd)
-    except OSError:  # pragma: no cover
-        pass
-    finally:
-        os.close(fd)
 
 
 class PreferenceDataset:
@@ -228,7 +206,7 @@ class PreferenceDataset:
         removed = []
         for entry in os.scandir(self.directory):
             m = _TEMP_RE.match(entry.name)
-            if m and not _pid_alive(int(m.group(1))):
+            if m and not pid_alive(int(m.group(1))):
                 try:
                     os.unlink(entry.path)
                     removed.append(entry.name)
@@ -438,7 +416,7 @@ class PreferenceDataset:
         finally:
             if tmp.exists():
                 tmp.unlink()
-        _fsync_dir(self.directory)
+        fsync_dir(self.directory)
         return index
 
     # ------------------------------------------------------------------ reading

@@ -13,6 +13,7 @@ import socket
 import subprocess
 import sys
 import textwrap
+import threading
 import time
 from pathlib import Path
 
@@ -47,9 +48,10 @@ def _missing(why: str):
 
 
 @pytest.fixture(scope="module")
-def browser():
+def chromium() -> str:
+    """The system Chromium's path, with Playwright and the [web] extra importable (else skip; under CI: fail)."""
     try:
-        from playwright.sync_api import sync_playwright
+        import playwright.sync_api  # noqa: F401
     except ImportError:
         _missing("playwright is not installed")
     try:
@@ -60,8 +62,15 @@ def browser():
     path = chromium_path()
     if path is None:
         _missing("no chromium on the PATH")
+    return path
+
+
+@pytest.fixture(scope="module")
+def browser(chromium):
+    from playwright.sync_api import sync_playwright
+
     with sync_playwright() as p:
-        b = p.chromium.launch(executable_path=path, headless=True)
+        b = p.chromium.launch(executable_path=chromium, headless=True)
         yield b
         b.close()
 
@@ -205,3 +214,21 @@ def test_killing_the_server_mid_labeling_loses_and_doubles_nothing_and_the_open_
     assert pairs[keys.PREF_LABEL].tolist() == [1.0, 0.0, 0.5, 0.5, 1.0]
     assert pairs[keys.PREF_MASK].tolist() == [True, True, True, False, True]
     assert not list((tmp_path / "labeling" / "pending").glob("*.pt"))
+
+
+@pytest.mark.slow
+def test_a_scripted_person_in_the_browser_gives_the_synthetic_run(tmp_path, chromium, load_benchmark):
+    from test_mop_rl import TINY
+
+    bench = load_benchmark("browser_labeling")
+    tiny = [o for o in TINY if o.split("=")[0] not in ("logger", "progress", "threads")]
+    argv, out = ["--runs-root", str(tmp_path), "--threads", "1", "--chromium", chromium, *tiny], {}
+    # a thread of its own: Playwright's sync API allows one instance per thread (the page fixture's may be open)
+    worker = threading.Thread(target=lambda: out.update(res=bench.main(argv)))
+    worker.start()
+    worker.join()
+    res = out["res"]
+    assert res["identical_to_synthetic"], res["differences"]
+    assert res["browser_labels"] == 5 and not res["ground_truth_leaks"], res["ground_truth_leaks"]
+    assert res["episodes_with_queries"] == 3 and res["stall_s_per_episode"] < 1.0
+    assert 0 < res["label_latency_ms_p50"] < 1000

@@ -8,7 +8,9 @@ without it gets 401):
   ``static/`` files, no CDN, no build step);
 * ``GET /static/{name}``: ``app.js`` or ``style.css`` (a fixed list, read once:
   no request names a file);
-* ``GET /api/status``: counts, what the loop does, the pending queries;
+* ``GET /api/status``: counts, what the loop does, the pending queries; with
+  ``?since=<version>&wait_s=<s>`` it answers when something changed (a long poll,
+  so that new queries show at once), or after ``wait_s`` (at most 10);
 * ``GET /api/queries``: the pending queries, oldest first;
 * ``GET /api/queries/{query_id}``: one query's rendering (the domain's view of
   both trajectories, the start state as step 0), and its answer once answered;
@@ -45,11 +47,12 @@ Examples:
 from __future__ import annotations
 
 import secrets
+import threading
 from importlib import resources
 from typing import Annotated, Any, Literal
 from urllib.parse import parse_qs
 
-from fastapi import FastAPI, HTTPException, Path, Request, Response
+from fastapi import FastAPI, HTTPException, Path, Query, Request, Response
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import HTMLResponse, JSONResponse
 from pydantic import BaseModel, ConfigDict, Field, model_validator
@@ -83,6 +86,7 @@ class Status(BaseModel):
     answered: int = Field(description="answers stored (skips included)")
     episode: int | None = Field(description="the episode of the oldest pending query")
     queries: list[QuerySummary]
+    version: int = Field(description="changes so far: pass it as `since` to wait for the next one")
 
 
 class AnswerIn(BaseModel):
@@ -160,7 +164,8 @@ class TokenGate:
         await self.app(scope, receive, send)
 
 
-def make_app(queue: QueryQueue, renderer: QueryRenderer, token: str | None, title: str = "moprl labeling") -> Any:
+def make_app(queue: QueryQueue, renderer: QueryRenderer, token: str | None, title: str = "moprl labeling",
+             stopping: threading.Event | None = None) -> Any:
     """The labeling app of one run.
 
     Args:
@@ -169,6 +174,7 @@ def make_app(queue: QueryQueue, renderer: QueryRenderer, token: str | None, titl
         token: the secret every request must carry (``None``: none, for a loopback server only;
             :class:`~moprl.labeling.server.LabelingServer` enforces that).
         title: the page's title.
+        stopping: set when the server stops: long polls return at once from then on.
 
     Returns:
         An ASGI app (FastAPI inside the token gate).
@@ -201,11 +207,15 @@ def make_app(queue: QueryQueue, renderer: QueryRenderer, token: str | None, titl
         return Response(static[name], media_type=STATIC_FILES[name], headers=NO_STORE)
 
     @app.get("/api/status", response_model=Status)
-    def status() -> Status:
+    def status(since: Annotated[int | None, Query(ge=0)] = None,
+               wait_s: Annotated[float, Query(ge=0, le=10, allow_inf_nan=False)] = 0.0) -> Status:
+        version = queue.version
+        if since is not None and since == version and wait_s > 0 and not (stopping and stopping.is_set()):
+            version = queue.wait_for_change(since, wait_s)
         ids = queue.pending_ids()
         return Status(run=queue.run, domain=domain, loop=queue.loop_state, pending=len(ids),
                       answered=queue.num_answered, episode=summary(ids[0]).episode if ids else None,
-                      queries=[summary(q) for q in ids])
+                      queries=[summary(q) for q in ids], version=version)
 
     @app.get("/api/queries", response_model=list[QuerySummary])
     def pending() -> list[QuerySummary]:

@@ -173,9 +173,49 @@ class QueryQueue:
         self._answers: dict[str, Answer] = {}
         self._events: list[str] = []  # ids answered by this process, in answer order
         self._rows: dict[str, TensorDictBase] = {}  # the labelled pairs answered by this process
-        #: what the loop does now, for the page: ``"planning"`` or ``"waiting"`` (for this episode's answers)
-        self.loop_state: Literal["planning", "waiting"] = "planning"
+        self._loop_state: Literal["planning", "waiting"] = "planning"
+        self._version = 0  # counts the changes a page shows (queries queued or answered, the loop's state)
         self._load()
+
+    @property
+    def loop_state(self) -> Literal["planning", "waiting"]:
+        """What the loop does now, for the page: ``"planning"``, or ``"waiting"`` for this episode's answers."""
+        return self._loop_state
+
+    @loop_state.setter
+    def loop_state(self, value: Literal["planning", "waiting"]) -> None:
+        with self._cond:
+            self._loop_state = value
+            self._changed()
+
+    @property
+    def version(self) -> int:
+        """A counter of the changes a page shows (see :meth:`wait_for_change`)."""
+        with self._cond:
+            return self._version
+
+    def _changed(self) -> None:
+        self._version += 1
+        self._cond.notify_all()
+
+    def wait_for_change(self, version: int, timeout_s: float) -> int:
+        """Blocks until :attr:`version` differs from ``version`` (or ``timeout_s`` passes); the version then.
+
+        A page long-polls with it, so that new queries show at once.
+        """
+        deadline = time.monotonic() + timeout_s
+        with self._cond:
+            while self._version == version:
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    break
+                self._cond.wait(left)
+            return self._version
+
+    def wake(self) -> None:
+        """Ends every :meth:`wait_for_change` now (a server that stops)."""
+        with self._cond:
+            self._changed()
 
     # ------------------------------------------------------------------ loading
     def _load(self) -> None:
@@ -242,7 +282,7 @@ class QueryQueue:
                 self._write_pending(qid, pair, now)
                 self._pending[qid] = pair
                 self._submitted_at[qid] = now
-            self._cond.notify_all()
+            self._changed()
         return qids
 
     def wait(self, qids: list[str], timeout_s: float | None = None, slice_s: float = 0.25) -> bool:
@@ -355,5 +395,5 @@ class QueryQueue:
         del self._pending[qid]
         self._submitted_at.pop(qid, None)
         (self.pending_dir / f"{qid}.pt").unlink(missing_ok=True)
-        self._cond.notify_all()
+        self._changed()
         return ans

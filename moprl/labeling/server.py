@@ -142,7 +142,9 @@ class LabelingServer:
             sock.close()
             raise OSError(f"the labeling server did not start on {self.host}:{self._port}: {err}") from err
         self._bound = int(sock.getsockname()[1])
-        config = uvicorn.Config(make_app(self.queue, self.renderer, self.token, self.title), host=self.host,
+        self._stopping = threading.Event()
+        config = uvicorn.Config(make_app(self.queue, self.renderer, self.token, self.title, self._stopping),
+                                host=self.host,
                                 port=self._bound, log_level="error", access_log=False, lifespan="off",
                                 timeout_graceful_shutdown=2)
         self._server = uvicorn.Server(config)
@@ -162,7 +164,9 @@ class LabelingServer:
     def stop(self) -> None:
         """Stops serving (and the render thread)."""
         if self._thread is not None:
+            self._stopping.set()
             self._server.should_exit = True
+            self.queue.wake()  # a page's long poll returns now
             self._thread.join(timeout=10)
             self._thread = self._server = None
         self.renderer.close()

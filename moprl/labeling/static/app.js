@@ -6,12 +6,13 @@ const TOKEN = new URLSearchParams(location.search).get("token") || "";
 const SVGNS = "http://www.w3.org/2000/svg";
 const STEP_MS = 140;        // one imagined step of the animation
 const PAUSE_STEPS = 6;      // the animation rests on the last step this long before it starts again
-const IDLE_POLL_MS = 250;   // nothing waits: ask again this often
-const BUSY_POLL_MS = 1000;  // a query is shown: refresh the counts this often
+const LONG_POLL_S = 10;     // the status request returns at the next change, or after this long
+const RETRY_MS = 500;       // after an error, try again this soon
 const NAME_KEY = "moprl.labeler";
 
 const $ = (id) => document.getElementById(id);
-const state = { current: null, shownAt: 0, busy: false, views: new Map(), status: null, outbox: null, anim: [] };
+const state = { current: null, shownAt: 0, busy: false, views: new Map(), status: null, outbox: null, anim: [],
+                version: null };
 // what happened, for people reading the console and for tests: [{id, choice, clicked_at, stored}]
 window.moprlLog = [];
 
@@ -198,8 +199,11 @@ function updateStatus(st) {
   document.title = (st.pending ? `(${st.pending}) ` : "") + "moprl labeling";
 }
 
-async function refresh() {
-  const st = await api("api/status");
+async function refresh(longPoll) {
+  // a long poll once the page shows what the server holds: it returns at the next change (a new query, an answer)
+  const wait = longPoll && state.version !== null && labelerName() ? `?since=${state.version}&wait_s=${LONG_POLL_S}` : "";
+  const st = await api("api/status" + wait);
+  state.version = st.version;
   message("");
   updateStatus(st);
   if (!labelerName() || state.outbox) return;
@@ -240,15 +244,18 @@ function onError(err) {
   message(err.fatal ? err.message : "connection lost (" + err.message + "); retrying…");
 }
 
-let timer = null;
-function tick(delay) {
+let timer = null, generation = 0;
+function tick(delay, longPoll) {
+  // one refresh chain at a time: a newer tick makes an older chain stop when its request returns
   clearTimeout(timer);
+  const mine = ++generation;
   timer = setTimeout(async () => {
+    let next = labelerName() ? 0 : RETRY_MS;  // no name yet: the form waits, the counts refresh slowly
     try {
       if (state.outbox && !state.busy) { state.busy = true; try { await send(); } finally { state.busy = false; } }
-      await refresh();
-    } catch (err) { onError(err); if (err.fatal) return; }
-    tick(state.current ? BUSY_POLL_MS : IDLE_POLL_MS);
+      await refresh(longPoll);
+    } catch (err) { onError(err); if (err.fatal) return; next = RETRY_MS; state.version = null; }
+    if (mine === generation) tick(next, next === 0 && !state.outbox);
   }, delay);
 }
 

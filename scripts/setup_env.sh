@@ -1,11 +1,12 @@
 #!/usr/bin/env bash
 # Creates (or reuses) the virtual environment and installs moprl with the pinned CPU set.
 # Source it: `. scripts/setup_env.sh`. MOPRL_VENV picks the folder (default .venv);
-# MOPRL_EXTRAS picks the extras (default recipes,test,docs,ray: ray runs the Ray collector test).
+# MOPRL_EXTRAS picks the extras (default recipes,test,docs,ray,web: ray runs the Ray collector test, web the
+# labeling page's tests; its browser tests also need Debian's chromium, which .ci/run installs).
 set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
 venv="${MOPRL_VENV:-.venv}"
-extras="${MOPRL_EXTRAS:-recipes,test,docs,ray}"
+extras="${MOPRL_EXTRAS:-recipes,test,docs,ray,web}"
 if [ ! -x "$venv/bin/python" ]; then
   echo "[setup] creating $venv"
   python3 -m venv "$venv"

@@ -139,7 +139,12 @@ def _answer_out(ans: Answer, new: bool) -> AnswerOut:
 
 
 class TokenGate:
-    """ASGI middleware: every HTTP request must carry the token (query ``token``, bearer or ``X-Moprl-Token``)."""
+    """ASGI middleware: every HTTP request must carry the token (query ``token``, bearer or ``X-Moprl-Token``).
+
+    It also marks every response ``Cache-Control: no-store`` (unless it says otherwise: answers and counts
+    change) and ``X-Content-Type-Options: nosniff``. Pure ASGI (no ``BaseHTTPMiddleware``), so a long poll
+    whose client went away ends cleanly.
+    """
 
     def __init__(self, app: Any, token: str | None) -> None:
         self.app = app
@@ -161,7 +166,20 @@ class TokenGate:
                 await JSONResponse({"detail": "a valid token is needed: open the URL the recipe printed"},
                                    status_code=401, headers=NO_STORE)(scope, receive, send)
                 return
-        await self.app(scope, receive, send)
+        if scope["type"] != "http":
+            await self.app(scope, receive, send)
+            return
+
+        async def send_marked(message: dict) -> None:
+            if message["type"] == "http.response.start":
+                headers = list(message.get("headers", []))
+                if not any(name.lower() == b"cache-control" for name, _ in headers):
+                    headers.append((b"cache-control", b"no-store"))
+                headers.append((b"x-content-type-options", b"nosniff"))
+                message = {**message, "headers": headers}
+            await send(message)
+
+        await self.app(scope, receive, send_marked)
 
 
 def make_app(queue: QueryQueue, renderer: QueryRenderer, token: str | None, title: str = "moprl labeling",
@@ -256,12 +274,5 @@ def make_app(queue: QueryQueue, renderer: QueryRenderer, token: str | None, titl
         detail = [{"loc": [str(p) for p in e.get("loc", ())], "msg": str(e.get("msg", "")),
                    "type": str(e.get("type", ""))} for e in exc.errors()]
         return JSONResponse({"detail": detail}, status_code=422)
-
-    @app.middleware("http")
-    async def no_store(request, call_next):  # answers and counts change: never cached
-        response = await call_next(request)
-        response.headers.setdefault("Cache-Control", "no-store")
-        response.headers["X-Content-Type-Options"] = "nosniff"
-        return response
 
     return TokenGate(app, token)

@@ -175,6 +175,7 @@ class QueryQueue:
         self._rows: dict[str, TensorDictBase] = {}  # the labelled pairs answered by this process
         self._loop_state: Literal["planning", "waiting"] = "planning"
         self._version = 0  # counts the changes a page shows (queries queued or answered, the loop's state)
+        self._listeners: list = []
         self._load()
 
     @property
@@ -211,6 +212,18 @@ class QueryQueue:
                     break
                 self._cond.wait(left)
             return self._version
+
+    def on_submit(self, listener) -> None:
+        """Calls ``listener(qid, pair)`` for every query queued from now on, and now for those pending.
+
+        A labeling server renders a query's frames as soon as it is queued (``QueryRenderer.prepare``).
+        The listener runs in the submitting thread: it must return quickly.
+        """
+        with self._cond:
+            self._listeners.append(listener)
+            pending = list(self._pending.items())
+        for qid, pair in sorted(pending, key=lambda item: parse_query_id(item[0], self.run)):
+            listener(qid, pair)
 
     def wake(self) -> None:
         """Ends every :meth:`wait_for_change` now (a server that stops)."""
@@ -274,6 +287,7 @@ class QueryQueue:
         """
         qids = self.ids_of(pairs)
         now = time.time()
+        added = []
         with self._cond:
             for row, qid in enumerate(qids):
                 if qid in self._answers or qid in self._pending:
@@ -282,7 +296,12 @@ class QueryQueue:
                 self._write_pending(qid, pair, now)
                 self._pending[qid] = pair
                 self._submitted_at[qid] = now
+                added.append((qid, pair))
             self._changed()
+            listeners = list(self._listeners)
+        for qid, pair in added:
+            for listener in listeners:
+                listener(qid, pair)
         return qids
 
     def wait(self, qids: list[str], timeout_s: float | None = None, slice_s: float = 0.25) -> bool:

@@ -106,6 +106,7 @@ class LabelingServer:
         self.title = title
         self._server: Any = None
         self._bound: int | None = None
+        self._subscribed = False
         self._thread: threading.Thread | None = None
 
     @property
@@ -151,6 +152,9 @@ class LabelingServer:
         self._thread = threading.Thread(target=self._server.run, kwargs={"sockets": [sock]}, name="moprl-labeling",
                                         daemon=True)
         self._thread.start()
+        if not self._subscribed:  # frames are rendered as soon as a query is queued, not when first asked for
+            self.queue.on_submit(self.renderer.prepare)
+            self._subscribed = True
         deadline = time.monotonic() + timeout_s
         while not self._server.started:
             if not self._thread.is_alive() or time.monotonic() > deadline:

@@ -97,8 +97,8 @@ function drawItch(box, v) {
   const row = document.createElement("div"); row.style.display = "flex"; row.style.gap = "6px"; box.appendChild(row);
   const agents = [];
   for (const [a, b, name] of views) {
-    const cell = document.createElement("div"); row.appendChild(cell);
-    const svg = el("svg", { viewBox: `${-ext} ${-ext} ${2 * ext} ${2 * ext}`, "data-view": "itch-" + name, width: 150 }, cell);
+    const cell = document.createElement("div"); cell.style.flex = "1"; row.appendChild(cell);
+    const svg = el("svg", { viewBox: `${-ext} ${-ext} ${2 * ext} ${2 * ext}`, "data-view": "itch-" + name }, cell);
     const g = el("g", { transform: "scale(1,-1)" }, svg);
     el("circle", { class: "zone", cx: 0, cy: 0, r: r, "stroke-width": ext * 0.01 }, g);
     const pts = tip.map((p) => [p[a], p[b]]);
@@ -120,7 +120,7 @@ function drawMujoco(box, v, query, side) {
   // MuJoCo frames of the predicted states, one PNG strip per trajectory, played as an animation
   const canvas = document.createElement("canvas"); box.appendChild(canvas);
   const ctx = canvas.getContext("2d"), img = new Image(), n = v.steps;
-  img.onload = () => { canvas.width = img.width / n; canvas.height = img.height; frame(0); };
+  img.onload = () => { canvas.width = img.width / n; canvas.height = img.height; canvas.dataset.loaded = "1"; frame(0); };
   img.src = `api/queries/${encodeURIComponent(query.id)}/frames/${side}?token=${encodeURIComponent(TOKEN)}`;
   const frame = (t) => {
     if (!img.complete || !img.width) return;

@@ -29,6 +29,7 @@ nav:
       - MoP-RL loop: components/algorithms.md
       - Baselines: components/baselines.md
   - Recipes: recipes.md
+  - Teach it yourself: teach.md
   - Distributed collection: distributed.md
   - Benchmarks: benchmarks.md
   - Results:

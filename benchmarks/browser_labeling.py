@@ -12,18 +12,28 @@ If the page shows the right pairs in the right order and records the right answe
 pairs, labels and ``results.json`` histories are equal (labels' source, labeler id, timestamps and the
 ``time/*`` figures differ by nature). Printed::
 
-    browser_labels=60 identical_to_synthetic=true label_latency_ms_p50=... stall_s_per_episode=...
-    loop_s=... person_s=... synthetic_s=...
+    browser_labels=60 identical_to_synthetic=true label_latency_ms_p50=... stall_s_per_episode=... (max ...)
+    loop_s=... person_s=... labeling_s=... synthetic_loop_s=... synthetic_labeling_s=... ground_truth_leaks=0
 
 * ``label_latency_ms_p50``: from the answer's click (the page's clock) to the dataset write (the chunk's
   ``created``; same machine, same clock);
 * ``stall_s_per_episode``: per episode with queries, how long the loop waited for its answers
   (``time/label_s``) beyond the person's own time (each answer's ``answered_at - shown_at``), the mean
   (and the max beside it): the page's polling, rendering, requests and writes;
-* ``loop_s``: the web run's wall clock minus the person's time, beside ``synthetic_s``, the synthetic run's.
+* ``loop_s``: the web run's own wall clock (``results.json``'s, less the world phase if it made the world)
+  minus the person's time, beside ``synthetic_loop_s``, the synthetic run's; both are dominated by
+  planning (collection and evaluation), which the machine's load sways. ``labeling_s``: the part of
+  ``loop_s`` spent on the queries (the sum of the stalls), beside the synthetic labeler's
+  ``synthetic_labeling_s``.
+
+Measured (seed 0, default maze config, 2-core CPU shared with two other runs, ``threads=1``):
+``browser_labels=60 identical_to_synthetic=true label_latency_ms_p50=5.8 stall_s_per_episode=0.351`` (max 0.419
+over 15 episodes), ``ground_truth_leaks=0``; ``loop_s=402.6 person_s=3.0 labeling_s=5.3 synthetic_loop_s=478.2``
+(``docs/teach.md``).
 
 Usage:
     python benchmarks/browser_labeling.py [--seed 0] [--threads 1] [--runs-root DIR] [KEY=VALUE ...]
+    python benchmarks/browser_labeling.py --from-runs SYNTHETIC_RUN WEB_RUN   # the comparison and timings only
 
 KEY=VALUE are recipe overrides for both runs (e.g. the tests' tiny budget). Needs the ``[web]`` extra,
 Playwright and Debian's ``chromium`` (``--chromium PATH``).
@@ -291,6 +301,33 @@ def timing(web_dir: Path) -> dict[str, float]:
             "stalls_s": stalls, "waits_s": [waits[e] for e in sorted(waits)]}
 
 
+def run_times(run_dir: Path) -> dict[str, float]:
+    """A run's wall clock (``results.json``), its world phase (when it made the world) and its labeling time."""
+    sums: dict[str, float] = {}
+    for csv in (run_dir / "logs").glob("*/scalars/time/*.csv"):
+        sums[csv.stem] = sum(float(line.split(",")[1]) for line in csv.read_text().split())
+    wall = float(json.loads((run_dir / "results.json").read_text())["wall_clock_s"])
+    return {"wall_s": wall, "world_s": sums.get("exploration_s", 0.0) + sums.get("dynamics_fit_s", 0.0),
+            "label_s": sums.get("label_s", 0.0)}
+
+
+def summary(syn_dir: Path, web_dir: Path) -> dict[str, Any]:
+    """What the two run folders show: the differences, the web run's latency and stall, and both runs' times."""
+    t, ws, ss = timing(web_dir), run_times(web_dir), run_times(syn_dir)
+    return {"identical_to_synthetic": not (diffs := compare(syn_dir, web_dir)), "differences": diffs, **t,
+            "loop_s": ws["wall_s"] - ws["world_s"] - t["person_s"], "labeling_s": ws["label_s"] - t["person_s"],
+            "synthetic_loop_s": ss["wall_s"] - ss["world_s"], "synthetic_labeling_s": ss["label_s"],
+            "synthetic_run": str(syn_dir), "web_run": str(web_dir)}
+
+
+def _line(res: dict[str, Any]) -> str:
+    return (f"identical_to_synthetic={str(res['identical_to_synthetic']).lower()} "
+            f"label_latency_ms_p50={res['label_latency_ms_p50']:.1f} stall_s_per_episode={res['stall_s_per_episode']:.3f} "
+            f"(max {res['stall_s_max']:.3f}, {int(res['episodes_with_queries'])} episodes) "
+            f"loop_s={res['loop_s']:.1f} person_s={res['person_s']:.1f} labeling_s={res['labeling_s']:.1f} "
+            f"synthetic_loop_s={res['synthetic_loop_s']:.1f} synthetic_labeling_s={res['synthetic_labeling_s']:.1f}")
+
+
 def main(argv: list[str] | None = None) -> dict[str, Any]:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--seed", type=int, default=0)
@@ -298,8 +335,16 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     p.add_argument("--runs-root", default=None, help="where both runs go (default: a temporary folder, removed)")
     p.add_argument("--chromium", default=shutil.which("chromium") or shutil.which("chromium-browser"))
     p.add_argument("--timeout-s", type=float, default=7200.0)
+    p.add_argument("--from-runs", nargs=2, metavar=("SYNTHETIC_RUN", "WEB_RUN"), default=None,
+                   help="compare two finished run folders (no browser): the identity and the timings")
     p.add_argument("overrides", nargs="*", help="recipe overrides for both runs (KEY=VALUE)")
     args = p.parse_args(argv)
+    if args.from_runs:
+        res = summary(Path(args.from_runs[0]), Path(args.from_runs[1]))
+        print(_line(res))
+        for d in res["differences"]:
+            print(f"  {d}")
+        return res
     if not args.chromium:
         raise SystemExit("no chromium: apt-get install chromium (or --chromium PATH)")
 
@@ -312,30 +357,23 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     common = [f"seed={args.seed}", f"threads={args.threads}", "logger=csv", "progress=false",
               f"runs_root={root}", *args.overrides]
     try:
-        t0 = time.perf_counter()
         out = subprocess.run(recipe_cmd(common), cwd=ROOT, capture_output=True, text=True,
                              env=dict(os.environ, PYTHONPATH=str(ROOT)))
         if out.returncode != 0:
             raise RuntimeError(f"the synthetic run failed: {out.stderr[-3000:]}")
-        syn_s, syn_dir = time.perf_counter() - t0, run_dir_of(out.stdout)
+        syn_dir = run_dir_of(out.stdout)
         cfg = OmegaConf.load(syn_dir / "config.yaml")
         lab = cfg.labeler
         rule = SyntheticLabeler(F.make_domain(cfg).reward_fn, mode=lab.mode, threshold=lab.threshold, beta=float(lab.beta),
                                 eps_mistake=lab.eps_mistake, gamma=lab.gamma)  # the recipe's rule
-        web_dir, web_s, person = run_web(common, args.chromium, rule, args.timeout_s)
-        diffs, leaks, t = compare(syn_dir, web_dir), ground_truth_leaks(person, syn_dir), timing(web_dir)
-        res = {"browser_labels": len(person.answers), "identical_to_synthetic": not diffs, "differences": diffs,
-               "ground_truth_leaks": leaks, **t, "loop_s": web_s - t["person_s"], "synthetic_s": syn_s,
-               "web_s": web_s, "synthetic_run": str(syn_dir), "web_run": str(web_dir)}
+        web_dir, _, person = run_web(common, args.chromium, rule, args.timeout_s)
+        leaks = ground_truth_leaks(person, syn_dir)
+        res = {"browser_labels": len(person.answers), **summary(syn_dir, web_dir), "ground_truth_leaks": leaks}
     finally:
         if not args.runs_root:
             shutil.rmtree(root, ignore_errors=True)
-    print(f"browser_labels={res['browser_labels']} identical_to_synthetic={str(res['identical_to_synthetic']).lower()} "
-          f"label_latency_ms_p50={res['label_latency_ms_p50']:.1f} "
-          f"stall_s_per_episode={res['stall_s_per_episode']:.3f} (max {res['stall_s_max']:.3f}, "
-          f"{int(res['episodes_with_queries'])} episodes) loop_s={res['loop_s']:.1f} person_s={res['person_s']:.1f} "
-          f"synthetic_s={res['synthetic_s']:.1f} ground_truth_leaks={len(leaks)}")
-    for d in diffs + leaks:
+    print(f"browser_labels={res['browser_labels']} {_line(res)} ground_truth_leaks={len(leaks)}")
+    for d in res["differences"] + leaks:
         print(f"  {d}")
     return res
 

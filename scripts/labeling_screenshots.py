@@ -1,12 +1,14 @@
 """Screenshots of the labeling page for the docs: ``docs/assets/labeling_{maze,hopper,itch}.png``.
 
 Serves each domain's page on a tiny query queue in a temporary folder and photographs it in headless
-Chromium (Playwright driving Debian's ``chromium``). The pairs are real trajectories of each env (a
-scripted controller against random actions from the same start), standing in for imagined ones: the
-page draws any states the same way. Not run by the tests (they leave the checkout clean).
+Chromium (Playwright driving Debian's ``chromium``). With ``--maze-run RUN_DIR`` the maze page shows a
+pair that a MoP-RL run really asked (imagined trajectories from its ``preferences/``); otherwise, and for
+the other domains, the pairs are real trajectories of each env (a scripted controller against random
+actions from the same start), standing in for imagined ones: the page draws any states the same way.
+Not run by the tests (they leave the checkout clean).
 
 Usage:
-    python scripts/labeling_screenshots.py [--out docs/assets] [--chromium /usr/bin/chromium]
+    python scripts/labeling_screenshots.py [--out docs/assets] [--maze-run RUN_DIR] [--chromium PATH]
 """
 
 from __future__ import annotations
@@ -53,14 +55,21 @@ def rollout_pair(domain, seed: int, horizon: int) -> TensorDict:
                        keys.QUERY_ID: torch.tensor([[3, 0]])}, [1])
 
 
-def shoot(name: str, out: Path, chromium: str, seed: int = 0) -> Path:
+def asked_pair(run_dir: Path, index: int) -> TensorDict:
+    """Pair ``index`` that a run asked, as its queue held it (no label)."""
+    stored = PreferenceDataset(Path(run_dir) / "preferences").as_tensordict(sources=["synthetic", "human"])
+    pair = stored[index:index + 1]
+    return pair.select(*[k for k in (keys.OBS, keys.ACTION, keys.START_OBS, keys.QUERY_ID) if k in pair.keys()])
+
+
+def shoot(name: str, out: Path, chromium: str, seed: int = 0, pair: TensorDict | None = None) -> Path:
     from playwright.sync_api import sync_playwright
 
     domain = make_domain(name, horizon=max(HORIZON[name], 5))
     folder = Path(tempfile.mkdtemp(prefix=f"labeling-{name}-"))
     try:
         queue = QueryQueue(folder / "labeling", PreferenceDataset(folder / "preferences"), run="seed0")
-        queue.submit(rollout_pair(domain, seed, HORIZON[name]))
+        queue.submit(pair if pair is not None else rollout_pair(domain, seed, HORIZON[name]))
         queue.loop_state = "waiting"
         with LabelingServer(queue, QueryRenderer(domain, frame_size=200), port=0, token="docs") as server:
             with sync_playwright() as p:
@@ -85,13 +94,16 @@ def main() -> None:
     p.add_argument("--out", default=str(ROOT / "docs" / "assets"))
     p.add_argument("--chromium", default=shutil.which("chromium") or shutil.which("chromium-browser"))
     p.add_argument("--domains", nargs="*", default=["maze_lowdim", "hopper", "itch"])
+    p.add_argument("--maze-run", default=None, help="a maze run folder: show a pair it asked")
+    p.add_argument("--maze-pair", type=int, default=40, help="which of its pairs")
     args = p.parse_args()
     if not args.chromium:
         raise SystemExit("no chromium: apt-get install chromium (or --chromium PATH)")
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     for name in args.domains:
-        print(shoot(name, out, args.chromium))
+        pair = asked_pair(Path(args.maze_run), args.maze_pair) if name == "maze_lowdim" and args.maze_run else None
+        print(shoot(name, out, args.chromium, pair=pair))
 
 
 if __name__ == "__main__":

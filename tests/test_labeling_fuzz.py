@@ -23,11 +23,14 @@ from moprl.preferences.dataset import PreferenceDataset
 pytest.importorskip("fastapi", reason="the labeling app needs the [web] extra")
 hypothesis = pytest.importorskip("hypothesis", reason="the fuzz test needs hypothesis (the [test] extra)")
 from fastapi.testclient import TestClient  # noqa: E402
-from hypothesis import HealthCheck, given, settings  # noqa: E402
+from hypothesis import HealthCheck, example, given, settings  # noqa: E402
 from hypothesis import strategies as st  # noqa: E402
+from hypothesis.configuration import set_hypothesis_home_dir  # noqa: E402
 from test_labeling import TOKEN, maze_pairs  # noqa: E402
 
 from moprl.labeling import make_app  # noqa: E402
+
+set_hypothesis_home_dir(tempfile.mkdtemp(prefix="hypothesis-"))  # its caches go there, not into the checkout
 
 JSON = st.recursive(st.none() | st.booleans() | st.integers() | st.floats(allow_nan=False) | st.text(max_size=20),
                     lambda inner: st.lists(inner, max_size=3) | st.dictionaries(st.text(max_size=8), inner, max_size=3),
@@ -106,8 +109,15 @@ def test_the_schema_lists_every_api_operation():
         ("/api/queries/{query_id}/frames/{side}", "get"), ("/api/queries/{query_id}/answer", "post")}
 
 
-@settings(max_examples=300, deadline=None, suppress_health_check=list(HealthCheck))
+VALID = ("post", f"/api/queries/{IDS[0]}/answer", {},
+         {"choice": "tie", "labeler": "fuzz", "shown_at": 1000.0, "answered_at": 1000.5})
+
+
+# database=None: nothing is written into the checkout (.hypothesis/)
+@settings(max_examples=300, deadline=None, suppress_health_check=list(HealthCheck), database=None)
 @given(requests())
+@example(VALID)
+@example(VALID)  # twice: the second returns the stored answer and writes nothing
 def test_fuzzed_requests_get_200_404_or_422_and_store_each_answer_once(request):
     method, url, params, body = request
     before = len(QUEUE.dataset)
@@ -129,7 +139,7 @@ def test_fuzzed_requests_get_200_404_or_422_and_store_each_answer_once(request):
     assert len(QUEUE.pending_ids()) + QUEUE.num_answered == len(IDS)
 
 
-@settings(max_examples=100, deadline=None, suppress_health_check=list(HealthCheck))
+@settings(max_examples=100, deadline=None, suppress_health_check=list(HealthCheck), database=None)
 @given(requests(), st.sampled_from([{}, {"Authorization": "Bearer nope"}, {"X-Moprl-Token": TOKEN[:-1]}]))
 def test_without_the_token_every_fuzzed_request_is_refused(request, headers):
     method, url, params, body = request
@@ -141,5 +151,5 @@ def test_without_the_token_every_fuzzed_request_is_refused(request, headers):
 
 def test_the_stored_answers_are_well_formed_after_fuzzing():
     pairs = QUEUE.dataset.as_tensordict()
-    assert len(pairs) >= 1  # the fuzzing answered some queries (valid bodies are drawn often enough)
+    assert len(pairs) >= 1  # at least the explicit example's answer
     assert pairs[keys.QUERY_ID][:, 0].eq(0).all() and torch.isin(pairs[keys.PREF_LABEL], torch.tensor([0.0, 0.5, 1.0])).all()

@@ -10,7 +10,7 @@ differing key and both values, before anything is written.
 
 The keys that may change on resume are listed here, in one place: the budget
 (``train.num_episodes``), evaluation (``eval.*``), progress bars, the logger,
-the thread count, and where things go (``run_dir``, ``resume``, ``runs_root``,
+the labeling page's address, token switch and frame size, the thread count, and where things go (``run_dir``, ``resume``, ``runs_root``,
 ``worlds_dir``).
 
 Examples:
@@ -54,6 +54,10 @@ RESUMABLE_KEYS: tuple[str, ...] = (
     "progress",
     "plots",
     "logger.",
+    "labeler.host",  # where the labeling page is served, and how it looks: not what is learnt
+    "labeler.port",
+    "labeler.token",
+    "labeler.frame_size",
     "threads",
     "run_dir",
     "resume",

@@ -81,6 +81,7 @@ from tensordict.utils import unravel_key
 
 from moprl import keys
 from moprl.files import fsync_dir, pid_alive
+from moprl.preferences.pair_checks import check_pairs
 
 __all__ = ["SOURCES", "SOURCE_CODES", "FORMAT", "GROUND_TRUTH_KEYS", "PreferenceDataset"]
 
@@ -267,70 +268,7 @@ class PreferenceDataset:
         return [key for key in self.ground_truth_keys if key in names]
 
     def _validate(self, pairs: TensorDictBase, source: str, labeler_id: str) -> int:
-        if not isinstance(pairs, TensorDictBase):
-            raise TypeError(f"pairs must be a TensorDict, got {type(pairs)}")
-        if source not in SOURCE_CODES:
-            raise ValueError(f"source must be one of {SOURCES}, got {source!r}")
-        if not isinstance(labeler_id, str) or not labeler_id:
-            raise ValueError(f"labeler_id must be a non-empty str, got {labeler_id!r}")
-        if pairs.batch_dims != 1 or pairs.batch_size[0] < 1:
-            raise ValueError(f"pairs must have a non-empty batch [N], got {tuple(pairs.batch_size)}")
-        n = pairs.batch_size[0]
-        leaked = self._ground_truth_in(pairs)
-        if leaked:
-            raise ValueError(
-                f"pairs carry ground-truth keys {leaked}: a stored pair holds only what a person could give; "
-                "keep the ground truth in the audit record (moprl.preferences.audit.AuditLog)"
-            )
-        names = pairs.keys(include_nested=True)
-        for key in (self.obs_key, self.label_key, self.mask_key):
-            if key not in names:
-                raise KeyError(f"pairs lack the key {key!r}")
-        obs = pairs.get(self.obs_key)
-        if obs.ndim < 3 or obs.shape[1] != 2:
-            raise ValueError(
-                f"pairs key {self.obs_key!r} must be shaped [N, 2, H, ...], got {tuple(obs.shape)}"
-            )
-        if self.horizon is not None and obs.shape[2] != self.horizon:
-            raise ValueError(
-                f"pairs key {self.obs_key!r} has H={obs.shape[2]}, the dataset's horizon is {self.horizon}"
-            )
-        label, mask = pairs.get(self.label_key), pairs.get(self.mask_key)
-        if label.shape != (n,) or not label.is_floating_point():
-            raise ValueError(
-                f"pairs key {self.label_key!r} must be a float tensor [N]=[{n}], got {label.dtype} {tuple(label.shape)}"
-            )
-        if ((label < 0) | (label > 1) | label.isnan()).any():
-            raise ValueError(f"pairs key {self.label_key!r} must lie in [0, 1]")
-        if mask.shape != (n,) or mask.dtype != torch.bool:
-            raise ValueError(
-                f"pairs key {self.mask_key!r} must be a bool tensor [N]=[{n}], got {mask.dtype} {tuple(mask.shape)}"
-            )
-        if self._chunks:
-            ref = self._chunks[0].data
-            for key in (self.obs_key, self.action_key):
-                if key in ref.keys(include_nested=True) and key in names:
-                    want, got = ref.get(key), pairs.get(key)
-                    if want.shape[1:] != got.shape[1:] or want.dtype != got.dtype:
-                        raise ValueError(
-                            f"pairs key {key!r} has per-pair shape {tuple(got.shape[1:])} and dtype "
-                            f"{got.dtype}, but the dataset holds {tuple(want.shape[1:])} {want.dtype}"
-                        )
-        if self.query_key in names:
-            qid = pairs.get(self.query_key)
-            if qid.shape != (n, 2) or qid.is_floating_point() or qid.dtype == torch.bool:
-                raise ValueError(f"pairs key {self.query_key!r} must be an int tensor [N, 2]=[{n}, 2] of "
-                                 f"(episode, index), got {qid.dtype} {tuple(qid.shape)}")
-            ids = self._ids_of(pairs)
-            held = sorted({q for q in ids if q in self._query_ids})
-            if held or len(set(ids)) != n:
-                raise ValueError(f"query ids must be new and distinct: the dataset holds {held}" if held
-                                 else "query ids must be distinct within an append")
-        if self.time_key in names and pairs.get(self.time_key).shape != (n,):
-            raise ValueError(
-                f"pairs key {self.time_key!r} must be shaped [N]=[{n}], got {tuple(pairs.get(self.time_key).shape)}"
-            )
-        return n
+        return check_pairs(self, pairs, source, labeler_id)
 
     def append(self, pairs: TensorDictBase, source: str, labeler_id: str) -> int:
         """Persists labelled pairs as a new chunk; returns once it is on disk.

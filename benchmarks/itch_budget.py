@@ -139,7 +139,7 @@ def write_md(rows: list[dict], summary: dict[int, dict], runs: Path, path: Path,
     text = json.dumps(build(rows, summary, runs, made_by, prov or rio.provenance()), indent=2) + "\n"
     path.with_suffix(".json").write_text(text)
     record = json.loads(text)
-    analysis = path.with_name(f"{path.stem}_analysis.md")
+    analysis = ROOT / "benchmarks" / "analysis" / f"{path.stem}.md"
     path.write_text(render(record, analysis.read_text() if analysis.exists() else None))
     return final_line(record["summary"])
 

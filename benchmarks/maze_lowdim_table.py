@@ -5,7 +5,7 @@ random exploration trajectories, 60 queries in all) and evaluates on the true
 env after 18, 24 and 30 training rollouts. Results go into
 ``docs/results/maze_lowdim.json`` (one row per method, its runs kept per seed split) and
 the page ``docs/results/maze_lowdim.md`` is rendered from that file alone
-(:func:`render`; the dated analysis in ``docs/results/maze_lowdim_analysis.md`` is appended).
+(:func:`render`; the dated analysis in ``benchmarks/analysis/maze_lowdim.md`` is appended).
 
 Seeds (``benchmarks/results_io.py``): tuning seeds (0-2) are evaluated from
 ``eval.seed=10000`` and a tuning invocation replaces the row's tuning runs; held-out seeds
@@ -53,7 +53,7 @@ from benchmarks import results_io as rio  # noqa: E402
 
 RESULTS_JSON = ROOT / "docs" / "results" / "maze_lowdim.json"
 RESULTS_MD = ROOT / "docs" / "results" / "maze_lowdim.md"
-ANALYSIS_MD = ROOT / "docs" / "results" / "maze_lowdim_analysis.md"
+ANALYSIS_MD = ROOT / "benchmarks" / "analysis" / "maze_lowdim.md"
 SCRIPT = "benchmarks/maze_lowdim_table.py"
 DEFAULT_METHOD = "MoP-RL (w/o demos)"
 DEFAULT_CHECKPOINTS = [18, 24, 30]

@@ -4,7 +4,7 @@ Runs 16 rollouts of each on the true MuJoCo env and prints their success counts
 and mean summed ground-truth cost (the cost of the 30 states reached). With
 ``--write`` it runs both steppings and writes ``docs/results/maze_reference.json``
 and the page ``docs/results/maze_reference.md`` rendered from it (:func:`render`;
-the dated analysis in ``docs/results/maze_reference_analysis.md`` is appended).
+the dated analysis in ``benchmarks/analysis/maze_reference.md`` is appended).
 
 Usage:
     python benchmarks/maze_reference.py [--stepping faithful|coarse] [--seed 0]
@@ -30,7 +30,7 @@ from benchmarks import results_io as rio  # noqa: E402
 
 RESULTS_JSON = ROOT / "docs" / "results" / "maze_reference.json"
 RESULTS_MD = ROOT / "docs" / "results" / "maze_reference.md"
-ANALYSIS_MD = ROOT / "docs" / "results" / "maze_reference_analysis.md"
+ANALYSIS_MD = ROOT / "benchmarks" / "analysis" / "maze_reference.md"
 #: The domain spec's reference figures (the paper's authors' controller and random actions, 16 rollouts).
 SPEC = {"source": "the domain spec's Maze-LowDim reference figures", "expert_success": 15,
         "random_success": 0, "expert_cost": 5.45, "random_cost": 15.2}

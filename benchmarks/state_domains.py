@@ -162,8 +162,8 @@ def write_cached(run_dir: Path, cfg, result: dict) -> None:
 
 
 def analysis_path(page: Path) -> Path:
-    """The dated hand-written analysis appended to ``page``: ``<page stem>_analysis.md`` beside it."""
-    return page.with_name(f"{page.stem}_analysis.md")
+    """The dated hand-written analysis appended to ``page``: ``benchmarks/analysis/<page stem>.md``."""
+    return ROOT / "benchmarks" / "analysis" / f"{page.stem}.md"
 
 
 def write_md(res: dict, path: Path) -> None:

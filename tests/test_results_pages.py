@@ -18,6 +18,7 @@ if str(ROOT) not in sys.path:  # the benchmarks are scripts that import their sh
 from benchmarks import results_io as rio  # noqa: E402
 
 RESULTS = ROOT / "docs" / "results"
+ANALYSES = Path(__file__).resolve().parents[1] / "benchmarks" / "analysis"  # the dated hand-written parts
 
 #: page -> (the script that writes it, the pages whose generated part its analysis may quote)
 PAGES = {
@@ -49,7 +50,7 @@ def generated(scripts, page: str) -> str:
 
 
 def analysis(page: str) -> str | None:
-    path = RESULTS / f"{page}_analysis.md"
+    path = ANALYSES / f"{page}.md"
     return path.read_text() if path.exists() else None
 
 
@@ -62,12 +63,12 @@ def figures(text: str) -> set[str]:
 
 
 def test_every_results_page_has_its_json_and_script():
-    pages = {p.stem for p in RESULTS.glob("*.md") if not p.stem.endswith("_analysis")}
+    pages = {p.stem for p in RESULTS.glob("*.md")}
     assert pages == set(PAGES)
     for page in pages:
         assert (RESULTS / f"{page}.json").exists()
-    for a in RESULTS.glob("*_analysis.md"):
-        assert a.stem.removesuffix("_analysis") in PAGES
+    for a in ANALYSES.glob("*.md"):
+        assert a.stem in PAGES
 
 
 @pytest.mark.parametrize("page", sorted(PAGES))
@@ -84,7 +85,7 @@ def test_analysis_figures_are_on_the_generated_pages(scripts, page):
     assert re.match(r"## Analysis \(\d{4}-\d{2}-\d{2}\)\n", text), "the analysis starts with a dated heading"
     shown = set().union(*(figures(generated(scripts, p)) for p in PAGES[page][1]))
     missing = figures(text) - shown - WHITELIST[page]
-    assert not missing, f"figures in {page}_analysis.md that no generated page shows: {sorted(missing)}"
+    assert not missing, f"figures in benchmarks/analysis/{page}.md that no generated page shows: {sorted(missing)}"
 
 
 def test_figures_ignore_code_links_and_dates():

@@ -259,13 +259,13 @@ def test_itch_budget_scores_every_evaluation_against_the_seed_references(tmp_pat
 
 def test_results_page_is_written_from_its_json_and_names_refit_oracles(tmp_path, load_benchmark):
     # the committed page is what write_md makes of the committed JSON, with the dated analysis
-    # (itch_hopper_analysis.md) appended; a run with online dynamics refits also lists the
+    # (benchmarks/analysis/itch_hopper.md) appended; a run with online dynamics refits also lists the
     # exploration-fit oracles
     sd = load_benchmark("state_domains")
     results = Path(__file__).resolve().parents[1] / "docs" / "results"
     res = json.loads((results / "itch_hopper.json").read_text())
-    assert sd.analysis_path(results / "itch_hopper.md") == results / "itch_hopper_analysis.md"
-    page = sd.render(res, (results / "itch_hopper_analysis.md").read_text())
+    assert sd.analysis_path(results / "itch_hopper.md") == results.parents[1] / "benchmarks" / "analysis" / "itch_hopper.md"
+    page = sd.render(res, (results.parents[1] / "benchmarks" / "analysis" / "itch_hopper.md").read_text())
     assert (results / "itch_hopper.md").read_text() == page
     sd.write_md(res, tmp_path / "page.md")  # no analysis beside it: the generated part alone
     written = (tmp_path / "page.md").read_text()

@@ -287,7 +287,8 @@ def test_render_trajectory_describes_an_imagined_trajectory_as_json():
     assert [w["x"] for w in maze["walls"]] == [-0.1, 0.1] and maze["walls"][0]["opening"] == [-0.13, 0.22]
     assert maze["path"] == path.tolist() and maze["actions"] == [[0.0, 0.0]] * 3
     itch = make_domain("itch").render_trajectory(torch.tensor([[0.0, 0.0, 0.1, 0.0], [0.0, 0.0, 0.01, 3.0]]))
-    assert (itch["view"], itch["force"], itch["scratching"]) == ("itch", [0.0, 3.0], [False, True])
+    assert (itch["view"], itch["force"]) == ("itch", [0.0, 3.0])
+    assert "scratching" not in itch  # the reward's verdict per step is ground truth: the page draws distance and force
     assert itch["distance"] == pytest.approx([0.1, 0.01])
     hopper = make_domain("hopper").render_trajectory(torch.ones(4, 11))
     assert hopper["view"] == "mujoco" and "MuJoCo" in hopper["note"] and hopper["height"] == [1.0] * 4

@@ -16,8 +16,8 @@ Examples:
     >>> itch.episode_length, itch.eval_metric, itch.success_fn is None
     (20, 'eval/return', True)
     >>> page = itch.render_trajectory(torch.tensor([[0.0, 0.0, 0.05, 0.0], [0.0, 0.0, 0.01, 2.0]]))
-    >>> page["view"], page["force"], page["scratching"]
-    ('itch', [0.0, 2.0], [False, True])
+    >>> page["view"], page["force"], "scratching" in page  # the task's radius and force window, not its verdict
+    ('itch', [0.0, 2.0], False)
 """
 
 from __future__ import annotations
@@ -82,4 +82,4 @@ class ItchScratch(Domain):
             raise ValueError(f"the itch page draws states [T, 4], got {tuple(obs.shape)}")
         return self._page("itch", obs, actions, itch_radius=ITCH_RADIUS, force_limit=ITCH_FORCE_LIMIT,
                           tip_offset=obs[:, :3].tolist(), distance=obs[:, :3].norm(dim=-1).tolist(),
-                          force=obs[:, 3].tolist(), scratching=itch_scratching(obs).tolist())
+                          force=obs[:, 3].tolist())

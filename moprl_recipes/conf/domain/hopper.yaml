@@ -34,10 +34,10 @@ reward:
 
 planner:                    # authors: 5 / 200 / 20, horizon = the whole remaining episode (<= 40)
   horizon: 40
-  to_episode_end: true      # plans stop at the episode end: the authors' horizon. With the true reward
-  iterations: 5             # (3 x 64 / 8, horizon 20) it doubled the backflip rate against a fixed
-  population: 200           # horizon: 0.750 vs 0.375 on the simulator, 0.325 vs 0.150 on the learned
-  elites: 20                # models (docs/results/itch_hopper.md)
+  to_episode_end: true      # plans stop at the episode end: the authors' horizon (with the true reward it
+  iterations: 5             # beat a fixed horizon on the simulator and on the learned models in an earlier,
+  population: 200           # uncommitted measurement; issue #25 reruns the Hopper page)
+  elites: 20
 
 query:
   pool_size: 20             # authors: 20 candidate pairs, 5 queries per episode

@@ -44,7 +44,7 @@ planner:                    # authors: 5 / 200 / 20, horizon = the whole remaini
   elites: 20
 
 query:                      # authors: 10 candidate pairs, 10 queries per episode. Ours: 45 pairs, so that
-  pool_size: 45             # the information gain picks; with m_keep 10 it lifted 8 seeds from 0.308 to 0.442
+  pool_size: 45             # the information gain picks (measured to help on the tuning seeds; not on a committed page)
 
 train:
   num_episodes: 8           # the paper's table: 8 training rollouts, 80 queries

@@ -287,11 +287,13 @@ def make_dynamics_trainer(cfg: DictConfig, model, generator: torch.Generator, pr
     )
 
 
-def make_reward(cfg: DictConfig):
+def make_reward(cfg: DictConfig, cls: type | None = None):
+    """The reward ensemble of ``cfg.reward`` (``cls``: a :class:`~moprl.models.RewardEnsemble` subclass,
+    e.g. PEBBLE's ``TanhRewardEnsemble``; default the plain ensemble)."""
     from moprl.models import RewardEnsemble
 
     r = cfg.reward
-    return RewardEnsemble(
+    return (cls or RewardEnsemble)(
         cfg.domain.obs_dim,
         cfg.domain.action_dim if r.use_action else None,
         num_members=r.num_members,

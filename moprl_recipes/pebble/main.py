@@ -132,15 +132,7 @@ def make_agent(cfg: DictConfig, action_spec) -> SACAgent:
 
 
 def make_reward(cfg: DictConfig) -> TanhRewardEnsemble:
-    r = cfg.reward
-    return TanhRewardEnsemble(
-        cfg.domain.obs_dim,
-        cfg.domain.action_dim if r.use_action else None,
-        num_members=r.num_members,
-        num_cells=r.num_cells,
-        depth=r.depth,
-        activation=F.ACTIVATIONS[r.activation],
-    )
+    return F.make_reward(cfg, cls=TanhRewardEnsemble)
 
 
 def run(cfg: DictConfig, pebble_cls: type[PEBBLE] = PEBBLE) -> dict[str, Any]:

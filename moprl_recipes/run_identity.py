@@ -37,6 +37,7 @@ from omegaconf import DictConfig, OmegaConf
 from moprl_recipes.factories import ConfigError
 
 __all__ = [
+    "NULL_OMITTED_KEYS",
     "RESUMABLE_KEYS",
     "WORLD_KEYS",
     "check_run_dir",
@@ -68,6 +69,10 @@ RESUMABLE_KEYS: tuple[str, ...] = (
 #: What produces a world (exploration data + fitted dynamics): its cache key.
 WORLD_KEYS: tuple[str, ...] = ("seed", "domain.", "exploration.", "dynamics.")
 
+#: optional keys added after runs existed: while null ("as before") they stay out of the hash, so
+#: the folders of earlier runs keep their names
+NULL_OMITTED_KEYS: tuple[str, ...] = ("world", "domain.user")
+
 
 def flat_config(cfg: DictConfig | dict) -> dict[str, Any]:
     """The resolved config as ``{"a.b.c": value}`` (lists kept whole)."""
@@ -90,7 +95,8 @@ def _matches(key: str, patterns: tuple[str, ...]) -> bool:
 
 
 def _identity(cfg: DictConfig | dict) -> dict[str, Any]:
-    return {k: v for k, v in flat_config(cfg).items() if not _matches(k, RESUMABLE_KEYS)}
+    return {k: v for k, v in flat_config(cfg).items()
+            if not _matches(k, RESUMABLE_KEYS) and not (v is None and k in NULL_OMITTED_KEYS)}
 
 
 def _digest(obj: dict[str, Any], n: int = 10) -> str:
@@ -104,7 +110,8 @@ def config_hash(cfg: DictConfig | dict) -> str:
 
 def subset_hash(cfg: DictConfig | dict, patterns: tuple[str, ...]) -> tuple[str, dict[str, Any]]:
     """The digest of the keys matching ``patterns`` (e.g. :data:`WORLD_KEYS`), and those keys."""
-    sub = {k: v for k, v in flat_config(cfg).items() if _matches(k, patterns)}
+    sub = {k: v for k, v in flat_config(cfg).items()
+           if _matches(k, patterns) and not (v is None and k in NULL_OMITTED_KEYS)}
     return _digest(sub), sub
 
 

@@ -26,6 +26,10 @@ runs_root: ${oc.env:MOPRL_RUNS,runs}   # or set MOPRL_RUNS
 # exploration data + fitted dynamics, one folder per (seed, domain, exploration, dynamics) config,
 # shared by every run with those settings (e.g. the points of a query or reward sweep)
 worlds_dir: ${runs_root}/worlds
+# use a saved world instead of exploring (a world folder, or a folder name under
+# ${worlds_dir}/<domain>/): no exploration, no dynamics fit, 0 exploration env steps; the world's
+# exploration and dynamics settings become the run's (docs/worlds.md)
+world: null
 resume: true
 device: cpu
 threads: 2          # torch.set_num_threads: 2 for one run on an idle 2-core machine; 1 when runs share the cores

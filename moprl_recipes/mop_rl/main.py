@@ -19,12 +19,8 @@ which nothing in training reads.
 from __future__ import annotations
 
 import json
-import os
-import shutil
 import sys
-import tempfile
 import time
-from pathlib import Path
 from typing import Any
 
 import hydra
@@ -33,13 +29,10 @@ from tqdm.auto import tqdm
 
 from moprl import keys
 from moprl.algorithms import MoPRL
-from moprl.algorithms.checkpoint import NoValidCheckpointError, load_replay_buffer
-from moprl.models import DynamicsModel
+from moprl.algorithms.checkpoint import NoValidCheckpointError
 from moprl.preferences.audit import AuditLog
-from moprl.pretrain.exploration import collect_random
 from moprl_recipes import factories as F
 from moprl_recipes import plots
-from moprl_recipes import state_domains as SD
 from moprl_recipes.common import (
     cli,
     finish_logger,
@@ -49,99 +42,14 @@ from moprl_recipes.common import (
     start_run,
     write_json,
 )
-from moprl_recipes.run_identity import WORLD_KEYS, config_hash, subset_hash
+from moprl_recipes.run_identity import config_hash
+from moprl_recipes.worlds import adopt_world_settings, explore_and_fit_dynamics, world_dir
+
+__all__ = ["explore_and_fit_dynamics", "main", "pretrain_with_demos", "run", "world_dir"]
 
 
 def _bar(enabled: bool, **kw):
     return tqdm(disable=not enabled, dynamic_ncols=True, file=sys.stderr, **kw)
-
-
-def world_dir(cfg: DictConfig) -> Path:
-    """The folder of the world (exploration data + fitted dynamics) that ``cfg`` makes or reuses.
-
-    ``<worlds_dir>/<domain>/seed<seed>-<hash>``, the hash over what produces a world
-    (:data:`~moprl_recipes.run_identity.WORLD_KEYS`: the seed, the domain, the exploration
-    and the dynamics settings).
-    """
-    digest, _ = subset_hash(cfg, WORLD_KEYS)
-    return Path(cfg.worlds_dir).absolute() / str(cfg.domain.name) / f"seed{cfg.seed}-{digest}"
-
-
-def _load_world(cfg: DictConfig, folder: Path, transitions) -> tuple[Any, int]:
-    meta = json.loads((folder / "world.json").read_text())
-    _, wanted = subset_hash(cfg, WORLD_KEYS)
-    saved = meta.get("config", {})
-    diffs = [f"{k} (world {saved.get(k, '<unset>')!r}, now {wanted.get(k, '<unset>')!r})"
-             for k in sorted(set(saved) | set(wanted)) if saved.get(k, "<unset>") != wanted.get(k, "<unset>")]
-    if diffs:
-        raise F.ConfigError(f"the world in {folder} was made by another config: {'; '.join(diffs)}; "
-                            "delete the folder or point worlds_dir elsewhere")
-    dynamics = DynamicsModel.load(folder / "dynamics.pt")
-    load_replay_buffer(folder / "exploration_buffer", transitions)
-    return dynamics, int(meta["env_steps"])
-
-
-def explore_and_fit_dynamics(cfg: DictConfig, make_env, transitions, gen, logger) -> tuple[Any, int, Path]:
-    """Phase 1: exploration and the dynamics fit, or the cached world that the same settings made.
-
-    A world is written whole under a temporary name and renamed into place, so a kill leaves
-    either no world or a complete one. It does not depend on the run's other settings, so runs
-    that differ only in, say, the query strategy share it.
-
-    Returns:
-        ``(dynamics, exploration env steps, world folder)``.
-    """
-    folder = world_dir(cfg)
-    if (folder / "world.json").exists():
-        dynamics, env_steps = _load_world(cfg, folder, transitions)
-        return dynamics, env_steps, folder
-    folder.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(dir=folder.parent, prefix=f".tmp-{folder.name}-"))
-    try:
-        n = cfg.exploration.num_trajectories
-        collect = collect_random if cfg.exploration.method == "random" else SD.make_explorer(cfg)
-        t_explore = time.perf_counter()
-        with _bar(cfg.progress, total=n, desc=f"explore ({cfg.exploration.method})", unit="traj") as bar:
-            buffer, env_steps = collect(
-                make_env(seed=cfg.seed + 1_000_000),
-                n,
-                max_steps=cfg.domain.episode_length,
-                storage_dir=str(tmp / "scratch"),
-                seed=cfg.seed,
-                progress=lambda done, _steps: bar.update(done - bar.n),
-            )
-        t_explore = time.perf_counter() - t_explore
-        transitions.extend(buffer[: len(buffer)].clone())
-        del buffer
-        shutil.rmtree(tmp / "scratch", ignore_errors=True)
-        transitions.dumps(tmp / "exploration_buffer")
-        dynamics = F.make_dynamics(cfg)
-        with _bar(cfg.progress, total=cfg.dynamics.epochs, desc="fit dynamics", unit="epoch") as bar:
-            def progress(epoch: int, m: dict) -> None:
-                bar.update(1)
-                bar.set_postfix(val=f"{m.get('val/loss', float('nan')):.4f}")
-
-            trainer = F.make_dynamics_trainer(cfg, dynamics, gen, progress=progress)
-            t0 = time.perf_counter()
-            metrics = trainer.train(transitions)
-        metrics["time/dynamics_fit_s"] = time.perf_counter() - t0
-        metrics["budget/exploration_env_steps"] = env_steps
-        metrics["time/exploration_s"] = t_explore
-        F.log_metrics(logger, {f"dynamics/{k}" if "/" not in k else k: v for k, v in metrics.items()}, 0)
-        dynamics.save(tmp / "dynamics.pt")
-        digest, subset = subset_hash(cfg, WORLD_KEYS)
-        write_json(tmp / "world.json", {"env_steps": env_steps, "hash": digest, "config": subset,
-                                        "metrics": {k: float(v) for k, v in metrics.items()}})
-        try:
-            os.replace(tmp, folder)
-        except OSError:  # another run made the same world meanwhile: use that one
-            if not (folder / "world.json").exists():
-                raise
-            transitions.empty()
-            dynamics, env_steps = _load_world(cfg, folder, transitions)
-    finally:
-        shutil.rmtree(tmp, ignore_errors=True)
-    return dynamics, env_steps, folder
 
 
 def pretrain_with_demos(cfg: DictConfig, domain, make_env, algo: MoPRL, model_env, gen) -> dict[str, float]:
@@ -174,6 +82,7 @@ def _eval_now(cfg: DictConfig, episode: int) -> bool:
 def run(cfg: DictConfig) -> dict[str, Any]:
     """Runs the recipe on a composed config; returns the final results dict."""
     F.validate_mop_rl(cfg)
+    adopt_world_settings(cfg)  # world=PATH: the run's exploration and dynamics are the world's
     gens, run_dir, logger = start_run(
         cfg, "mop_rl", ["dynamics", "reward", "planner", "query", "labeler", "t_keep", "dynamics_refit"])
     if not cfg.resume:  # a fresh run: an earlier run's labels and checkpoints in this folder are kept aside, unread
@@ -190,9 +99,9 @@ def run(cfg: DictConfig) -> dict[str, Any]:
         cfg, F.make_env_fn(cfg, count_steps=False), transitions, gens["dynamics"], logger)
     dynamics.eval()
     link = run_dir / "world"  # the run's world, for the benchmarks and for people
-    if not link.is_symlink() or link.resolve() != world:
+    if not link.is_symlink() or link.resolve() != world.path:
         link.unlink(missing_ok=True)
-        link.symlink_to(world)
+        link.symlink_to(world.path)
     # from here on the run draws the same numbers whether it made its world or found it made
     seed_everything(cfg.seed * 1000 + 999)
 
@@ -299,7 +208,10 @@ def run(cfg: DictConfig) -> dict[str, Any]:
             "config_hash": config_hash(cfg),
             "commit": commit,
             "run_dir": str(run_dir),
-            "world": str(world),
+            "world": str(world.path),
+            "world_hash": world.config_hash,
+            "world_given": bool(OmegaConf.select(cfg, "world", default=None)),
+            "world_env_steps": world.env_steps,  # what the world's exploration spent (counted here only if made here)
             "wall_clock_s": time.perf_counter() - t_start,
             "history": history,
             "config": OmegaConf.to_container(cfg, resolve=True),

@@ -1,5 +1,7 @@
 site_name: moprl
 site_description: Model-based preference-based RL (MoP-RL) as TorchRL components
+exclude_docs: |
+  api/_*.py
 theme:
   name: material
   features:
@@ -12,6 +14,27 @@ markdown_extensions:
       permalink: true
   - pymdownx.highlight
   - pymdownx.superfences
+plugins:
+  - search
+  # the API reference (docs/api/): griffe reads the sources statically (nothing is imported);
+  # tests/test_api_docs.py checks that every name in a subpackage's __all__ has an entry
+  - mkdocstrings:
+      handlers:
+        python:
+          paths: [.]
+          options:
+            extensions:
+              - docs/api/_griffe_sphinx_roles.py:SphinxRoles   # :class:`...` roles -> links
+            docstring_style: google
+            show_root_heading: true
+            show_root_full_path: false
+            show_source: false
+            show_signature_annotations: true
+            separate_signature: true
+            merge_init_into_class: true
+            members_order: source
+            filters: ["!^_"]
+            heading_level: 3
 nav:
   - Home: index.md
   - Getting started: getting-started.md
@@ -32,6 +55,20 @@ nav:
   - Teach it yourself: teach.md
   - Distributed collection: distributed.md
   - Benchmarks: benchmarks.md
+  - API reference:
+      - Agents: api/agents.md
+      - Algorithms: api/algorithms.md
+      - Baselines: api/baselines.md
+      - Collectors: api/collectors.md
+      - Domains: api/domains.md
+      - Environments: api/envs.md
+      - Labeling: api/labeling.md
+      - Models: api/models.md
+      - Objectives: api/objectives.md
+      - Planning: api/planning.md
+      - Preferences: api/preferences.md
+      - Pre-training: api/pretrain.md
+      - Testing helpers: api/testing.md
   - Results:
       - Maze domain reference: results/maze_reference.md
       - Maze-LowDim Table I: results/maze_lowdim.md

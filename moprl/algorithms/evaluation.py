@@ -72,7 +72,7 @@ def evaluate_policy(
         episode_length: steps per episode.
         seed: the first env's seed.
         success_fn: maps the rollout ``[B, T]`` to per-rollout success ``[B]``.
-        reward_key: the true reward key.
+        reward_key (NestedKey): the true reward key.
         progress: called with the number of steps done (all rollouts step together) after each
             step, e.g. to move a progress bar (``None``: nothing).
 

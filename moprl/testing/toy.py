@@ -197,7 +197,7 @@ def make_toy_model_env(
         rnd_weight: if positive, a :class:`NormBonus` is added with this weight.
 
     Returns:
-        The model env.
+        env (LearnedModelEnv): the model env.
 
     Examples:
         >>> env = make_toy_model_env(num_members=3)

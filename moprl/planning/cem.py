@@ -5,8 +5,10 @@
 :class:`~torchrl.modules.planners.MPCPlannerBase`) and adds what MoP-RL
 needs: candidate recording from every CEM iteration, an optional warm start,
 a minimum std, momentum, batched planning of many start states, the
-``action_key`` honoured everywhere, an explicit generator, and a precision
-option.
+``action_key`` honoured everywhere, an explicit generator, a precision
+option, and iCEM's sample-saving options (coloured noise, elites kept across
+iterations and steps, a decaying population, the best plan seen; see
+:mod:`moprl.planning.icem`), each off by default.
 
 Examples:
     >>> import torch
@@ -26,32 +28,18 @@ import contextlib
 from typing import Literal
 
 import torch
-from tensordict import NestedKey, TensorDict, TensorDictBase
+from tensordict import NestedKey, TensorDictBase
 from torchrl.envs import EnvBase
 from torchrl.modules.planners import CEMPlanner as _TorchRLCEMPlanner
-from torchrl.modules.planners.common import _mask_post_done_reward, _planning_done_keys
 
 from moprl import keys
+from moprl.planning.icem import check_icem_options, coloured_noise, population_schedule, round_half_up
+from moprl.planning.recording import assemble_items, keep_items
+from moprl.planning.rollout import rollout_sequences
 
 __all__ = ["CEMPlanner"]
 
 _DTYPES = ("float32", "bfloat16")
-
-
-class _ActionSequenceSetter:
-    """Writes the t-th precomputed action under ``action_key`` (stock writes ``"action"``)."""
-
-    def __init__(self, actions: torch.Tensor, action_key: NestedKey) -> None:
-        self.actions = actions
-        self.action_key = action_key
-        self.step = 0
-
-    def __call__(self, tensordict: TensorDictBase) -> TensorDictBase:
-        if self.step >= self.actions.shape[-2]:
-            raise ValueError("the precomputed action sequence is too short")
-        tensordict.set(self.action_key, self.actions[..., self.step, :])
-        self.step += 1
-        return tensordict
 
 
 class CEMPlanner(_TorchRLCEMPlanner):
@@ -92,6 +80,35 @@ class CEMPlanner(_TorchRLCEMPlanner):
     ``m_keep * optim_steps`` items per start state, independent of the
     population.
 
+    **iCEM options** (Pinneri et al., 2020; all off by default, and off
+    they leave the plans and the random stream exactly as without them):
+
+    * ``noise_beta > 0`` samples the noise with power spectrum ``1/f**beta``
+      along the horizon (:func:`~moprl.planning.icem.coloured_noise`, unit
+      variance per step, drawn with the planner's generator).
+    * ``keep_elites = f > 0`` adds the best ``max(1, round(f * e))`` elites
+      of each iteration (``e`` its elites) to the next iteration's fresh
+      samples, and the last iteration's, shifted by one step with a fresh
+      last step drawn from the first iteration's distribution, to the first
+      iteration of the next call (when the batch shape matches; cleared by
+      :meth:`reset_warm_start`). Carried sequences are evaluated again, so a
+      stochastic model re-scores them.
+    * ``population_decay = d > 1`` draws ``max(round(K / d**i),
+      min_population)`` fresh samples in iteration ``i``, with the elites a
+      fixed fraction ``top_k / K`` of them (at least 2); see
+      :func:`~moprl.planning.icem.population_schedule`.
+    * ``return_best`` executes the best sequence evaluated in any iteration
+      (by the ranked return) instead of the final mean.
+
+    :attr:`model_steps` counts every sequence evaluated, carried ones included.
+    With these options each iteration's recording follows the population it
+    ranked (fresh samples plus carried elites, ``e_i`` elites); an iteration
+    with fewer than ``m_keep`` non-elites keeps all it has. A carried elite
+    is a non-elite of a later iteration only once it drops out of the elites,
+    so within one call it is recorded at most once with a deterministic
+    model; :class:`~moprl.preferences.query.QuerySelector` never pairs two
+    identical action sequences either way.
+
     **Precision.** ``dtype="bfloat16"`` runs the rollouts under
     ``torch.autocast(device_type, dtype=torch.bfloat16)``; states, rewards and
     the CEM statistics stay float32. It pays off only on hardware with fast
@@ -124,6 +141,12 @@ class CEMPlanner(_TorchRLCEMPlanner):
             plans the full horizon at every step.
         step_count_key: where the input holds the episode step ``t``
             (int, ``[*B]`` or ``[*B, 1]``); needed only with ``episode_length``.
+        noise_beta: the coloured-noise exponent (``0``: white noise).
+        keep_elites: the fraction of elites carried over, in ``[0, 1]``.
+        population_decay: the population's decay per iteration, ``>= 1``.
+        min_population: the floor of the decayed population,
+            ``2 <= min_population <= num_candidates``; ``None`` means ``top_k``.
+        return_best: execute the best sequence seen instead of the final mean.
 
     Examples:
         >>> import torch
@@ -139,6 +162,13 @@ class CEMPlanner(_TorchRLCEMPlanner):
         (torch.Size([5, 6]), torch.Size([5, 6, 4, 2]))
         >>> cands[keys.CEM_ITER][0].tolist(), cands[keys.IS_ELITE][0].tolist()
         ([0, 0, 1, 1, 2, 2], [False, False, False, False, True, True])
+        >>> icem = CEMPlanner(env, 8, 3, 32, 4, noise_beta=2.0, keep_elites=0.3, population_decay=2.0,
+        ...                   min_population=8, return_best=True, generator=torch.Generator().manual_seed(0))
+        >>> icem.population_sizes
+        [(32, 4), (16, 2), (8, 2)]
+        >>> _ = icem(TensorDict({keys.OBS: torch.zeros(2)}, []))
+        >>> icem.model_steps  # 32 + (16 + 1 carried) + (8 + 1 carried) sequences of 8 steps
+        464
     """
 
     def __init__(
@@ -160,6 +190,11 @@ class CEMPlanner(_TorchRLCEMPlanner):
         obs_key: NestedKey | None = None,
         episode_length: int | None = None,
         step_count_key: NestedKey = keys.STEP_COUNT,
+        noise_beta: float = 0.0,
+        keep_elites: float = 0.0,
+        population_decay: float = 1.0,
+        min_population: int | None = None,
+        return_best: bool = False,
     ) -> None:
         if not isinstance(planning_horizon, int) or planning_horizon < 1:
             raise ValueError(f"planning_horizon must be an int >= 1, got {planning_horizon!r}")
@@ -181,6 +216,9 @@ class CEMPlanner(_TorchRLCEMPlanner):
             isinstance(episode_length, bool) or not isinstance(episode_length, int) or episode_length < 1
         ):
             raise ValueError(f"episode_length must be None or an int >= 1, got {episode_length!r}")
+        check_icem_options(
+            num_candidates, noise_beta, keep_elites, population_decay, min_population, return_best
+        )
         super().__init__(
             env,
             planning_horizon=planning_horizon,
@@ -203,6 +241,15 @@ class CEMPlanner(_TorchRLCEMPlanner):
         #: model steps rolled out so far (candidates x steps x iterations, over every call)
         self.model_steps = 0
         self.step_count_key = step_count_key
+        self.noise_beta = float(noise_beta)
+        self.keep_elites = float(keep_elites)
+        self.population_decay = float(population_decay)
+        self.min_population = min_population
+        self.return_best = bool(return_best)
+        #: ``[(fresh samples, elites)]`` per iteration
+        self.population_sizes = population_schedule(
+            num_candidates, top_k, optim_steps, self.population_decay, min_population
+        )
         full = env.full_action_spec
         spec = full[action_key] if action_key in full.keys(True, True) else env.action_spec
         # MPCPlannerBase projects onto ``self.action_spec``: use the leaf under action_key
@@ -222,6 +269,7 @@ class CEMPlanner(_TorchRLCEMPlanner):
         )
         self._centre = centre.expand(a).clone().to(env.device)
         self._prev_mean: torch.Tensor | None = None
+        self._prev_elites: torch.Tensor | None = None
         self._record_m: int | None = None
         self._candidates: TensorDictBase | None = None
 
@@ -231,8 +279,9 @@ class CEMPlanner(_TorchRLCEMPlanner):
         return None
 
     def reset_warm_start(self) -> None:
-        """Forgets the previous plan; the next call starts from the centre of the bounds."""
+        """Forgets the previous plan (and carried elites); the next call starts from the centre of the bounds."""
         self._prev_mean = None
+        self._prev_elites = None
 
     def record_next_call(self, m_keep: int) -> None:
         """Arms candidate recording for the next call only.
@@ -264,10 +313,11 @@ class CEMPlanner(_TorchRLCEMPlanner):
         return out
 
     def plan(self, tensordict: TensorDictBase) -> torch.Tensor:
-        """Runs CEM and returns the whole final mean, ``[*B, H, A]``.
+        """Runs CEM and returns the whole plan, ``[*B, H, A]``: the final mean (or, with
+        ``return_best``, the best sequence seen).
 
-        :meth:`forward` executes its first step. It honours warm start and
-        recording like a normal call.
+        :meth:`forward` executes its first step. It honours warm start, carried
+        elites and recording like a normal call.
         """
         batch = tensordict.batch_size
         n = batch.numel()
@@ -292,11 +342,15 @@ class CEMPlanner(_TorchRLCEMPlanner):
         live = self._live_steps(tensordict, n, h, device)
         # steps past every start state's episode end are not rolled out (recording keeps all H)
         h_roll = h if live is None or record_m is not None else max(1, int(live.sum(-1).max()))
-        self.model_steps += n * self.num_candidates * h_roll * self.optim_steps
+        carry = self._shifted_elites(n, h, a, mean, std) if self.keep_elites > 0 else None
+        best_ret = best_act = None
         with torch.no_grad():
-            for it in range(self.optim_steps):
-                noise = torch.randn((n, self.num_candidates, h, a), generator=self.generator, device=device)
+            for it, (k_fresh, e) in enumerate(self.population_sizes):
+                noise = self._noise(n, k_fresh, h, a, device)
                 actions = torch.clamp(mean.unsqueeze(1) + std.unsqueeze(1) * noise, self._low, self._high)
+                if carry is not None:
+                    actions = torch.cat([actions, carry], 1)
+                self.model_steps += n * actions.shape[1] * h_roll
                 with self._precision():
                     if fast:
                         obs, reward, members = self.env.imagine(obs0, actions[..., :h_roll, :])
@@ -306,8 +360,16 @@ class CEMPlanner(_TorchRLCEMPlanner):
                 if live is not None:
                     reward = reward * live[..., :h_roll]
                 returns = reward.sum(-1)
-                elite_idx = returns.topk(self.top_k, dim=1).indices
-                elites = actions.gather(1, elite_idx[..., None, None].expand(n, self.top_k, h, a))
+                top = returns.topk(e, dim=1)
+                elite_idx = top.indices
+                elites = actions.gather(1, elite_idx[..., None, None].expand(n, e, h, a))
+                if self.return_best:
+                    if best_ret is None:
+                        best_ret, best_act = top.values[:, 0], elites[:, 0]
+                    else:
+                        better = top.values[:, 0] > best_ret
+                        best_ret = torch.where(better, top.values[:, 0], best_ret)
+                        best_act = torch.where(better[:, None, None], elites[:, 0], best_act)
                 new_mean = elites.mean(1)
                 new_std = elites.std(1)
                 if self.momentum > 0:
@@ -315,12 +377,33 @@ class CEMPlanner(_TorchRLCEMPlanner):
                     new_std = self.momentum * std + (1 - self.momentum) * new_std
                 mean = new_mean
                 std = new_std.clamp_min(self.min_std)
+                if self.keep_elites > 0:
+                    carry = elites[:, : max(1, round_half_up(self.keep_elites * e))]
                 if record_m is not None:
-                    kept.append(self._keep(it, record_m, elite_idx, obs, actions, reward, members, returns))
+                    kept.append(
+                        keep_items(
+                            it,
+                            it == self.optim_steps - 1,
+                            record_m,
+                            elite_idx,
+                            obs,
+                            actions,
+                            reward,
+                            members,
+                            returns,
+                            generator=self.generator,
+                            obs_key=self.obs_key,
+                            members_key=self.members_key,
+                        )
+                    )
         if self.warm_start:
             self._prev_mean = mean.detach().clone()
+        if self.keep_elites > 0:
+            self._prev_elites = carry.detach().clone()
         if record_m is not None:
             self._candidates = self._assemble(kept, tensordict, batch, obs0)
+        if self.return_best:
+            return best_act.reshape(*batch, h, a)
         return mean.reshape(*batch, h, a)
 
     # ------------------------------------------------------------------ MPCPlannerBase hook
@@ -329,6 +412,34 @@ class CEMPlanner(_TorchRLCEMPlanner):
         return self.plan(tensordict)[..., 0, :]
 
     # ------------------------------------------------------------------ internals
+    def _noise(self, n: int, k: int, h: int, a: int, device) -> torch.Tensor:
+        """``[n, k, H, A]`` standard noise: white, or coloured along ``H`` with ``noise_beta``."""
+        if self.noise_beta == 0:
+            return torch.randn((n, k, h, a), generator=self.generator, device=device)
+        return coloured_noise(
+            (n, k, a, h), self.noise_beta, generator=self.generator, device=device
+        ).transpose(-1, -2)
+
+    def _shifted_elites(
+        self, n: int, h: int, a: int, mean: torch.Tensor, std: torch.Tensor
+    ) -> torch.Tensor | None:
+        """The previous call's carried elites shifted by one step, with a fresh last step (or ``None``)."""
+        prev = self._prev_elites
+        if prev is None or prev.shape[0] != n or prev.shape[2:] != (h, a):
+            return None
+        last = (
+            mean[:, None, -1] + std[:, None, -1] * self._noise(n, prev.shape[1], 1, a, mean.device)[:, :, 0]
+        )
+        return torch.cat([prev[:, :, 1:], torch.clamp(last, self._low, self._high)[:, :, None]], 2)
+
+    def _assemble(
+        self, kept: list[dict], tensordict: TensorDictBase, batch: torch.Size, obs0: torch.Tensor | None
+    ) -> TensorDictBase:
+        if obs0 is None:
+            start = tensordict.get(self.obs_key, None)
+            obs0 = None if start is None else start.reshape(batch.numel(), -1).float()
+        return assemble_items(kept, batch, obs0, self.action_key)
+
     def _precision(self):
         if self.dtype == "bfloat16":
             return torch.autocast(self._low.device.type, dtype=torch.bfloat16)
@@ -356,84 +467,9 @@ class CEMPlanner(_TorchRLCEMPlanner):
 
     def _rollout(
         self, tensordict: TensorDictBase, actions: torch.Tensor
-    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
+    ) -> tuple[torch.Tensor | None, torch.Tensor, torch.Tensor | None]:
         """The generic path through ``env.rollout`` (any EnvBase that takes any batch)."""
-        n, k, h = actions.shape[:3]
-        start = tensordict.select(*self.in_keys, strict=False).reshape(n)
-        start = start.unsqueeze(-1).expand(n, k).clone()
-        rollout = self.env.rollout(
-            max_steps=h,
-            policy=_ActionSequenceSetter(actions, self.action_key),
-            auto_reset=False,
-            tensordict=start,
-            break_when_any_done=False,
-        ).contiguous()
-        reward = _mask_post_done_reward(
-            rollout,
-            reward_key=self.reward_key,
-            done_key=_planning_done_keys(self.env),
-            time_dim=2,
+        start = tensordict.select(*self.in_keys, strict=False).reshape(actions.shape[0])
+        return rollout_sequences(
+            self.env, start, actions, self.action_key, self.reward_key, self.obs_key, self.members_key
         )
-        obs = rollout.get((keys.NEXT, self.obs_key), None)
-        members = rollout.get((keys.NEXT, self.members_key), None)
-        return obs, reward.reshape(n, k, h), members
-
-    def _keep(
-        self,
-        it: int,
-        m_keep: int,
-        elite_idx: torch.Tensor,
-        obs: torch.Tensor | None,
-        actions: torch.Tensor,
-        reward: torch.Tensor,
-        members: torch.Tensor | None,
-        returns: torch.Tensor,
-    ) -> dict[str, torch.Tensor]:
-        """Picks distinct items of one iteration: non-elites before the last, elites in it."""
-        n, k = returns.shape
-        last = it == self.optim_steps - 1
-        if last:
-            m = min(m_keep, self.top_k)
-            scores = torch.rand((n, self.top_k), generator=self.generator, device=returns.device)
-            pick = elite_idx.gather(1, scores.argsort(dim=1)[:, :m])
-        else:
-            m = min(m_keep, k - self.top_k)
-            scores = torch.rand((n, k), generator=self.generator, device=returns.device)
-            scores.scatter_(1, elite_idx, float("inf"))  # never pick an elite
-            pick = scores.argsort(dim=1)[:, :m]
-
-        def take(x: torch.Tensor) -> torch.Tensor:
-            idx = pick.reshape(n, m, *([1] * (x.ndim - 2))).expand(n, m, *x.shape[2:])
-            return x.gather(1, idx)
-
-        item = {
-            keys.ACTION: take(actions),
-            keys.REWARD_HAT: take(reward),
-            keys.MODEL_RETURN: take(returns),
-            keys.CEM_ITER: torch.full((n, m), it, dtype=torch.int64, device=returns.device),
-            keys.IS_ELITE: torch.full((n, m), last, dtype=torch.bool, device=returns.device),
-        }
-        if obs is not None:
-            item[self.obs_key] = take(obs.float())
-        if members is not None:
-            item[self.members_key] = take(members.float())
-        return item
-
-    def _assemble(
-        self,
-        kept: list[dict[str, torch.Tensor]],
-        tensordict: TensorDictBase,
-        batch: torch.Size,
-        obs0: torch.Tensor | None,
-    ) -> TensorDictBase:
-        n = batch.numel()
-        fields = {key: torch.cat([k[key] for k in kept], 1) for key in kept[0]}
-        fields[self.action_key] = fields.pop(keys.ACTION)
-        m = fields[keys.CEM_ITER].shape[1]
-        if obs0 is None:
-            start = tensordict.get(self.obs_key, None)
-            obs0 = None if start is None else start.reshape(n, -1).float()
-        if obs0 is not None:
-            fields[keys.START_OBS] = obs0.unsqueeze(1).expand(n, m, obs0.shape[-1]).clone()
-        td = TensorDict(fields, batch_size=[n, m])
-        return td.reshape(*batch, m)

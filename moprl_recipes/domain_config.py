@@ -27,15 +27,20 @@ __all__ = ["check_domain", "eval_metric", "make_demonstrator", "make_domain", "m
 
 
 def make_domain(cfg: DictConfig) -> Domain:
-    """The domain object of ``cfg.domain``: ``DOMAINS[domain.name](**domain.env)``.
+    """The domain object of ``cfg.domain``: ``DOMAINS[domain.name](**domain.env)``, for ``domain.user`` if set.
+
+    ``domain.user`` (optional, absent by default, so that it changes no existing run's config
+    hash: ``+domain.user=B`` on the command line) names one of the domain's synthetic users
+    (:attr:`moprl.domains.Domain.users`, e.g. the maze's ``A``, ``B``, ``C``): the domain is
+    made with that user's parameters (:meth:`~moprl.domains.Domain.for_user`).
 
     ``domain.module`` (optional) names a module to import first: a user's own domain
     registers itself there (:func:`moprl.domains.register_domain`), so that it needs no
     change to moprl.
 
     Raises:
-        ConfigError: the module does not import, the name is not registered, or the domain
-            refuses its parameters.
+        ConfigError: the module does not import, the name is not registered, the domain
+            refuses its parameters, or ``domain.user`` is unknown or set beside a user parameter.
     """
     module = OmegaConf.select(cfg, "domain.module", default=None)
     if module:
@@ -47,9 +52,22 @@ def make_domain(cfg: DictConfig) -> Domain:
     require(name in DOMAINS, f"domain.name must be one of {sorted(DOMAINS)}, got {name!r}")
     params = OmegaConf.to_container(cfg.domain.env, resolve=True) if OmegaConf.select(cfg, "domain.env") else {}
     try:
-        return DOMAINS.make(name, **params)
+        domain = DOMAINS.make(name, **params)
     except (TypeError, ValueError) as err:
         raise ConfigError(f"domain.env: {err}") from err
+    user = OmegaConf.select(cfg, "domain.user", default=None)
+    if user is None:
+        return domain
+    users = sorted(type(domain).users)
+    require(isinstance(user, str) and user in type(domain).users,
+            f"domain.user must be one of {users} (domain {name!r}), got {user!r}")
+    given = sorted(set(params) & set(domain.user_params))
+    require(not given, f"domain.user={user} and domain.env.{', domain.env.'.join(given)} both set the user's "
+                       "wishes; give one of them")
+    try:
+        return domain.for_user(user)
+    except (TypeError, ValueError) as err:
+        raise ConfigError(f"domain.user={user}: {err}") from err
 
 
 def check_domain(cfg: DictConfig, domain: Domain) -> None:

@@ -27,6 +27,8 @@ Examples:
 
 from __future__ import annotations
 
+import inspect
+import json
 import os
 from collections.abc import Callable, Iterator, Mapping
 from pathlib import Path
@@ -72,11 +74,18 @@ class Domain:
     Attributes:
         name: the registry key (``domain.name`` in the recipes).
         env_cls: the real env's class, called as ``env_cls(seed=seed, **params)``.
+        user_params: the names of the parameters that belong to the *user* (the reward and the
+            success rule: the maze's goal), not to the *world* (dynamics and specs). One world
+            serves every user: :meth:`world_params` leaves these out.
+        users: named synthetic users, each a mapping of user parameters (the maze's
+            :data:`~moprl.domains.maze.MAZE_USERS`); :meth:`for_user` makes the domain for one.
         params: the parameters given.
     """
 
     name: ClassVar[str] = ""
     env_cls: ClassVar[Callable[..., EnvBase] | None] = None
+    user_params: ClassVar[tuple[str, ...]] = ()
+    users: ClassVar[Mapping[str, Mapping[str, Any]]] = {}
 
     def __init__(self, **params: Any) -> None:
         self.params = dict(params)
@@ -84,6 +93,69 @@ class Domain:
 
     def __repr__(self) -> str:
         return f"{type(self).__name__}({', '.join(f'{k}={v!r}' for k, v in self.params.items())})"
+
+    # ------------------------------------------------------------------ world and user
+    def world_params(self) -> dict[str, Any]:
+        """The parameters given, minus :attr:`user_params`, as JSON values (tuples become lists).
+
+        Two domains with equal ``world_params()`` share a world (dynamics, specs) whatever
+        their users want. Only the parameters given are listed: see :meth:`world_identity`
+        for one with the env's defaults filled in.
+
+        Raises:
+            TypeError: a parameter is not JSON-serialisable.
+        """
+        return _json_values({k: v for k, v in self.params.items() if k not in self.user_params},
+                            f"{type(self).__name__}.world_params")
+
+    def world_identity(self) -> dict[str, Any]:
+        """The world's full description: the domain's name and every env option but the user's and the seed.
+
+        The options the caller did not give are filled in from :attr:`env_cls`'s signature, so that
+        ``stepping="faithful"`` given and left to its default describe one world.
+        """
+        options: dict[str, Any] = {}
+        if self.env_cls is not None:
+            target = self.env_cls.__init__ if isinstance(self.env_cls, type) else self.env_cls
+            try:  # a class's own __init__: TorchRL's env metaclass hides the signature of the call
+                signature = inspect.signature(target)
+            except (TypeError, ValueError):
+                signature = None
+            if signature is not None:
+                options = {k: p.default for k, p in signature.parameters.items()
+                           if p.default is not inspect.Parameter.empty and k != "seed"
+                           and p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY)}
+        options = {k: v for k, v in options.items() if k not in self.user_params}
+        return {"domain": self.name, "params": {**_json_values(options, "world_identity"), **self.world_params()}}
+
+    def user(self) -> dict[str, Any]:
+        """The user's parameters that were given (the names in :attr:`user_params`), as JSON values."""
+        return _json_values({k: v for k, v in self.params.items() if k in self.user_params},
+                            f"{type(self).__name__}.user")
+
+    def for_user(self, user: str | Mapping[str, Any]) -> Domain:
+        """The same world for another user: these parameters with the user's replaced.
+
+        Args:
+            user: a name in :attr:`users`, or a mapping of user parameters (names in :attr:`user_params`).
+
+        Returns:
+            A new domain of this class.
+
+        Raises:
+            KeyError: an unknown user name.
+            ValueError: a parameter that is not one of :attr:`user_params`.
+        """
+        if isinstance(user, str):
+            if user not in self.users:
+                raise KeyError(f"{type(self).__name__} has no user {user!r}; its users: {sorted(self.users)}")
+            user = self.users[user]
+        foreign = sorted(set(user) - set(self.user_params))
+        if foreign:
+            raise ValueError(f"{foreign} are not user parameters of {type(self).__name__} "
+                             f"(its user parameters: {list(self.user_params)})")
+        world = {k: v for k, v in self.params.items() if k not in self.user_params}
+        return type(self)(**world, **dict(user))
 
     # ------------------------------------------------------------------ the real env
     def make_env(self, seed: int | None = None, **options: Any) -> EnvBase:
@@ -220,6 +292,24 @@ class Domain:
             ``{"frames": [uint8 arrays], "eval_seed_offset": i, ...}`` (the domain may add figures).
         """
         raise NotImplementedError(f"domain {self.name!r} renders no episode video")
+
+
+def _json_values(params: Mapping[str, Any], what: str) -> dict[str, Any]:
+    """``params`` with tuples turned into lists, checked JSON-serialisable."""
+
+    def plain(v: Any) -> Any:
+        if isinstance(v, (tuple, list)):
+            return [plain(x) for x in v]
+        if isinstance(v, Mapping):
+            return {str(k): plain(x) for k, x in v.items()}
+        return v
+
+    out = {k: plain(v) for k, v in params.items()}
+    try:
+        json.dumps(out, allow_nan=False)
+    except (TypeError, ValueError) as err:
+        raise TypeError(f"{what}: the parameters must be JSON values (numbers, strings, lists): {err}") from err
+    return out
 
 
 def check_trajectory(obs: torch.Tensor, actions: torch.Tensor | None) -> torch.Tensor:

@@ -1,28 +1,37 @@
-"""The maze domain (Maze-LowDim): :class:`MazeLowDim` and its layout, :class:`MazeLayout`.
+"""The maze domain (Maze-LowDim): :class:`MazeLowDim`, its layout :class:`MazeLayout` and its users.
 
 Everything the recipes, plots, benchmarks and the labeling page need to know
 about the maze: the real env (:class:`~moprl.envs.MazeEnv` with the domain's
-parameters), the layout (arena, walls, goal, start region and the waypoints of
-the ground-truth cost), the ground truth
-(:func:`~moprl.envs.ground_truth.maze_reward` and the goal-distance success
-rule), the scripted D-REX demonstrator
-(:class:`~moprl.pretrain.ScriptedMazeDemonstrator`), the reference waypoint
-controller, what the labeling page draws (the arena, the walls, the goal and
-the xy path) and the plots of a run (evaluation rollouts and query pairs on
-the maze). It is the worked example of ``docs/domains.md``.
+parameters), the layout (arena, walls, goal, start region, and the path of the
+ground-truth cost through the walls' openings), the ground truth (the layout's
+cost, negated, and the goal-distance success rule), the scripted D-REX
+demonstrator (:class:`~moprl.pretrain.ScriptedMazeDemonstrator`), the reference
+waypoint controller, what the labeling page draws (the arena, the walls, the
+goal and the xy path) and the plots of a run (evaluation rollouts and query
+pairs on the maze). It is the worked example of ``docs/domains.md``.
 
-The ground-truth cost is the paper's: a fixed function of the position whose
-waypoints are the paper's wall openings (``MazeLayout.waypoints``); it does not
-follow a changed ``walls`` parameter.
+The ground truth is a function of the layout (:meth:`MazeLayout.cost`): the
+walls' pass points (:func:`~moprl.envs.ground_truth.maze_gates`) cut the arena into
+rooms, and the cost leads from any room to the goal's room through the
+openings in between (:func:`~moprl.envs.ground_truth.maze_path_cost`). The
+paper's layout is the default, and its cost is the paper's
+(:func:`~moprl.envs.ground_truth.maze_cost`) bit for bit.
+
+The goal belongs to the *user*, not to the world (:attr:`MazeLowDim.user_params`):
+:data:`MAZE_USERS` holds three synthetic users on the one paper maze, whose
+dynamics and specs are the same.
 
 Examples:
     >>> import torch
     >>> from moprl.domains import make_domain
     >>> maze = make_domain("maze_lowdim", stepping="coarse")
-    >>> maze.layout.goal, maze.layout.walls[0]
-    ((0.25, -0.25), (-0.1, -0.13, 0.22))
+    >>> maze.layout.goal, maze.layout.walls[0], maze.layout.waypoints
+    ((0.25, -0.25), (-0.1, -0.13, 0.22), ((-0.15, -0.125), (0.15, 0.125)))
     >>> float(maze.reward_fn(torch.tensor([[0.25, -0.25]]))[0])
     -0.0
+    >>> user_c = maze.for_user("C")  # the goal in the start room: the same world, another wish
+    >>> user_c.layout.goal, user_c.layout.waypoints, user_c.world_params() == maze.world_params()
+    ((-0.25, 0.25), (), True)
     >>> page = maze.render_trajectory(torch.tensor([[-0.2, 0.0], [-0.15, -0.05]]))
     >>> page["view"], page["path"][1], page["goal"]
     ('maze', [-0.15000000596046448, -0.05000000074505806], [0.25, -0.25])
@@ -41,7 +50,15 @@ from tensordict import TensorDictBase
 
 from moprl import keys
 from moprl.domains.base import Domain, check_trajectory, register_domain, save_figure
-from moprl.envs.ground_truth import MAZE_GOAL, MAZE_SUCCESS_DIST, MAZE_W1, MAZE_W2, maze_reward, maze_success
+from moprl.envs.ground_truth import (
+    MAZE_GOAL,
+    MAZE_SUCCESS_DIST,
+    maze_gates,
+    maze_path,
+    maze_path_cost,
+    maze_room,
+    maze_success,
+)
 from moprl.envs.maze import (
     AGENT_RADIUS,
     ARENA_HALF,
@@ -52,12 +69,26 @@ from moprl.envs.maze import (
     MazeWaypointController,
 )
 
-__all__ = ["MazeLayout", "MazeLowDim", "draw_maze", "plot_eval_trajectories", "plot_query_pairs"]
+__all__ = ["MAZE_USERS", "MazeLayout", "MazeLowDim", "draw_maze", "plot_eval_trajectories", "plot_query_pairs"]
+
+#: Three synthetic users on the one paper maze, in world coordinates (y up): each one's user parameters.
+#: ``A`` wants the paper's goal (bottom right), ``B`` the top right of the same right room, ``C`` the top
+#: left of the start room (its path goes through no opening).
+MAZE_USERS: dict[str, dict[str, Any]] = {
+    "A": {"goal": (0.25, -0.25)},
+    "B": {"goal": (0.25, 0.25)},
+    "C": {"goal": (-0.25, 0.25)},
+}
 
 
 @dataclasses.dataclass(frozen=True)
 class MazeLayout:
-    """The maze's world: the arena ``[-arena_half, arena_half]²``, the walls, the goal and the start region.
+    """The maze's world and goal: the arena ``[-arena_half, arena_half]²``, the walls, the goal and the start.
+
+    The path of the ground truth is derived from the walls and the goal: each
+    wall's pass point (:attr:`gates`, :func:`~moprl.envs.ground_truth.maze_gates`) is a
+    border between two rooms, and from any room the cost leads through the
+    gates between it and the goal's room (:meth:`path_from`, :meth:`cost`).
 
     Attributes:
         arena_half: half the arena's side.
@@ -65,9 +96,18 @@ class MazeLayout:
         wall_half_thickness: half a wall's thickness.
         goal: the goal position.
         start_region: ``(x_low, x_high, y_low, y_high)`` of the uniform start.
-        waypoints: the points the ground-truth cost leads through, before the goal (the paper's openings).
         success_distance: the success rule's bound on the final RMS distance to the goal.
         agent_radius: the agent cylinder's radius.
+
+    Examples:
+        >>> import torch
+        >>> lay = MazeLayout(goal=(0.25, 0.25))
+        >>> lay.gates, lay.path_from((0.2, 0.0))
+        (((-0.15, -0.125), (0.15, 0.125)), ((0.25, 0.25),))
+        >>> lay.cost(torch.tensor([[0.25, 0.25], [0.2, 0.0]]))
+        tensor([0.0000, 0.1275])
+        >>> MazeLayout(goal=(-0.25, 0.25)).path_from((0.2, 0.0))  # back through both openings
+        ((0.15, 0.125), (-0.15, -0.125), (-0.25, 0.25))
     """
 
     arena_half: float = ARENA_HALF
@@ -75,9 +115,13 @@ class MazeLayout:
     wall_half_thickness: float = WALL_HALF_THICKNESS
     goal: tuple[float, float] = MAZE_GOAL
     start_region: tuple[float, float, float, float] = PAPER_START
-    waypoints: tuple[tuple[float, float], ...] = (MAZE_W1, MAZE_W2)
     success_distance: float = MAZE_SUCCESS_DIST
     agent_radius: float = AGENT_RADIUS
+
+    def __post_init__(self) -> None:
+        if len(self.goal) != 2:
+            raise ValueError(f"goal must be (x, y), got {self.goal}")
+        maze_gates(self.walls)  # refuses two walls at one x
 
     @classmethod
     def from_params(cls, walls: Sequence[Sequence[float]] = PAPER_WALLS, goal: Sequence[float] = MAZE_GOAL,
@@ -87,10 +131,47 @@ class MazeLayout:
         return cls(walls=tuple(tuple(float(v) for v in w) for w in walls), goal=tuple(float(g) for g in goal),
                    start_region=tuple(float(v) for v in start_region), agent_radius=float(agent_radius))
 
+    # ------------------------------------------------------------------ the path
+    @property
+    def gates(self) -> tuple[tuple[float, float], ...]:
+        """Each wall's pass point, sorted by x (:func:`~moprl.envs.ground_truth.maze_gates`; the paper's for its walls)."""
+        return maze_gates(self.walls)
+
+    def room(self, xy: Sequence[float]) -> int:
+        """The cost's room of a position: how many gates lie at or left of its x."""
+        return maze_room(float(xy[0]), self.gates)
+
+    def path_from(self, xy: Sequence[float]) -> tuple[tuple[float, float], ...]:
+        """The points the cost leads through from ``xy``'s room: the gates on the way, then the goal."""
+        return maze_path(self.room(xy), self.gates, self.goal)
+
+    @property
+    def waypoints(self) -> tuple[tuple[float, float], ...]:
+        """The gates on the path from the start region (its centre's room) to the goal, in order."""
+        x0, x1, y0, y1 = self.start_region
+        return self.path_from(((x0 + x1) / 2, (y0 + y1) / 2))[:-1]
+
+    # ------------------------------------------------------------------ the ground truth
+    def cost(self, states: torch.Tensor) -> torch.Tensor:
+        """The ground-truth cost of positions ``[..., 2]`` (:func:`~moprl.envs.ground_truth.maze_path_cost`)."""
+        return maze_path_cost(states, self.gates, self.goal)
+
+    def reward(self, states: torch.Tensor, actions: torch.Tensor | None = None) -> torch.Tensor:
+        """The ground-truth reward ``-cost(states)`` (the actions are ignored): a domain's ``reward_fn``."""
+        return -self.cost(states)
+
+    def success(self, final_states: torch.Tensor) -> torch.Tensor:
+        """The paper's rule: the final position's RMS distance to the goal is below :attr:`success_distance`."""
+        return maze_success(final_states, self.goal, self.success_distance)
+
 
 @register_domain
 class MazeLowDim(Domain):
     """Maze-LowDim: the paper's 2-D maze, with the position as the state.
+
+    The goal is the user's (:attr:`user_params`): the reward, the success rule, the
+    demonstrator and the reference controller follow it, the dynamics and specs do not.
+    :meth:`~moprl.domains.Domain.for_user` makes the domain for one of :data:`MAZE_USERS`.
 
     Args:
         **params: :class:`~moprl.envs.MazeEnv` options (``f_max``, ``stepping``, ``from_pixels``,
@@ -99,6 +180,8 @@ class MazeLowDim(Domain):
 
     name = "maze_lowdim"
     env_cls = MazeEnv
+    user_params = ("goal",)
+    users = MAZE_USERS
 
     def __init__(self, **params: Any) -> None:
         super().__init__(**params)
@@ -107,6 +190,20 @@ class MazeLowDim(Domain):
     @property
     def layout(self) -> MazeLayout:
         return self._layout
+
+    def world_params(self) -> dict[str, Any]:
+        """The parameters minus the goal; with ``from_pixels`` the goal stays in, since the frames draw its marker."""
+        params = super().world_params()
+        if self.params.get("from_pixels", False) and "goal" in self.params:
+            params["goal"] = [float(g) for g in self.params["goal"]]
+        return params
+
+    def world_identity(self) -> dict[str, Any]:
+        """:meth:`Domain.world_identity <moprl.domains.Domain.world_identity>`; with ``from_pixels``, the goal too."""
+        identity = super().world_identity()
+        if self.params.get("from_pixels", False):
+            identity["params"]["goal"] = list(self.layout.goal)
+        return identity
 
     @property
     def state_key(self) -> str:
@@ -121,7 +218,8 @@ class MazeLowDim(Domain):
     # ------------------------------------------------------------------ ground truth
     @property
     def reward_fn(self):
-        return maze_reward
+        """The layout's reward (:meth:`MazeLayout.reward`; for the paper's layout, ``maze_reward``'s values)."""
+        return self.layout.reward
 
     @property
     def success_fn(self):
@@ -129,8 +227,7 @@ class MazeLowDim(Domain):
 
     def success(self, rollout: TensorDictBase) -> torch.Tensor:
         """The final true position's RMS distance to the goal is below ``layout.success_distance``."""
-        final = rollout.get((keys.NEXT, self.state_key))[..., -1, :]
-        return maze_success(final, self.layout.goal, self.layout.success_distance)
+        return self.layout.success(rollout.get((keys.NEXT, self.state_key))[..., -1, :])
 
     # ------------------------------------------------------------- scripted policies
     def _waypoints(self) -> tuple[tuple[float, float], ...]:

@@ -22,6 +22,7 @@ Examples:
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 
 import torch
 
@@ -30,6 +31,11 @@ MAZE_GOAL = (0.25, -0.25)
 #: Waypoints the ground-truth cost passes through (the two wall openings).
 MAZE_W1 = (-0.15, -0.125)
 MAZE_W2 = (0.15, 0.125)
+#: The paper's walls, ``(x, opening_low, opening_high)`` each (``moprl.envs.maze.PAPER_WALLS`` is this).
+MAZE_WALLS: tuple[tuple[float, float, float], ...] = ((-0.1, -0.13, 0.22), (0.1, 0.03, 0.28))
+#: The paper's pass points, one per wall of :data:`MAZE_WALLS` (sorted by x): where the path to the
+#: goal crosses each wall's opening, and the border between the cost's rooms.
+MAZE_GATES: tuple[tuple[float, float], ...] = (MAZE_W1, MAZE_W2)
 #: Success threshold on the RMS distance of the final state to the goal.
 MAZE_SUCCESS_DIST = 0.05
 
@@ -41,12 +47,139 @@ def _check_last_dim(states: torch.Tensor, dim: int, name: str) -> None:
         )
 
 
+def _segment_cost(a: tuple[float, float], b: tuple[float, float]) -> float:
+    """The cost's weighted squared distance ``dx^2 + 2 dy^2`` between two points (python floats)."""
+    return (a[0] - b[0]) ** 2 + 2 * (a[1] - b[1]) ** 2
+
+
+def _check_gates(gates: Sequence[Sequence[float]], goal: Sequence[float]) -> tuple[tuple[tuple[float, float], ...],
+                                                                                    tuple[float, float]]:
+    gates = tuple((float(g[0]), float(g[1])) for g in gates)
+    goal_t = tuple(float(v) for v in goal)
+    if len(goal_t) != 2:
+        raise ValueError(f"goal must be (x, y), got {goal}")
+    xs = [g[0] for g in gates]
+    if any(b <= a for a, b in zip(xs, xs[1:], strict=False)):
+        raise ValueError(f"gates must be sorted by strictly increasing x (one per wall), got {gates}")
+    return gates, goal_t
+
+
+def maze_gates(walls: Sequence[Sequence[float]] = MAZE_WALLS) -> tuple[tuple[float, float], ...]:
+    """Each wall's pass point (its *gate*), sorted by x: where the ground-truth cost's path crosses it.
+
+    The paper's walls keep the paper's points (:data:`MAZE_GATES`: 5 cm
+    beside each wall, a wall's half thickness plus the agent's radius, and at the heights the
+    authors chose). Any other wall's gate is the middle of its opening, on the wall. A gate's x is
+    also the border between two rooms of the cost (:func:`maze_path_cost`).
+
+    Args:
+        walls: one ``(x, opening_low, opening_high)`` per interior wall, in any order.
+
+    Returns:
+        One ``(x, y)`` per wall, sorted by x.
+
+    Raises:
+        ValueError: a wall is not ``(x, low, high)``, or two walls stand at the same x.
+
+    Examples:
+        >>> maze_gates()
+        ((-0.15, -0.125), (0.15, 0.125))
+        >>> maze_gates([(0.1, -0.2, 0.0)])
+        ((0.1, -0.1),)
+    """
+    walls = sorted(tuple(float(v) for v in w) for w in walls)
+    if any(len(w) != 3 for w in walls):
+        raise ValueError(f"each wall must be (x, opening_low, opening_high), got {walls}")
+    xs = [w[0] for w in walls]
+    if len(set(xs)) != len(xs):
+        raise ValueError(f"two walls stand at the same x: {walls}; the cost's rooms need one wall per x")
+    if tuple(walls) == tuple(sorted(MAZE_WALLS)):
+        return MAZE_GATES
+    return tuple((x, (lo + hi) / 2) for x, lo, hi in walls)
+
+
+def maze_room(x: float, gates: Sequence[Sequence[float]]) -> int:
+    """The cost's room of a position's ``x``: how many gates lie at or left of it (0: left of every gate).
+
+    Examples:
+        >>> maze_room(-0.2, MAZE_GATES), maze_room(-0.15, MAZE_GATES), maze_room(0.25, MAZE_GATES)
+        (0, 1, 2)
+    """
+    return sum(1 for g in gates if not x < g[0])
+
+
+def maze_path(room: int, gates: Sequence[Sequence[float]], goal: Sequence[float]) -> tuple[tuple[float, float], ...]:
+    """The points the cost leads through from ``room`` to the goal: the gates between the rooms, then the goal.
+
+    Gate ``i`` is the border between rooms ``i`` and ``i + 1``; a room right of the goal's
+    goes back through the gates leftwards.
+
+    Examples:
+        >>> maze_path(0, MAZE_GATES, MAZE_GOAL)
+        ((-0.15, -0.125), (0.15, 0.125), (0.25, -0.25))
+        >>> maze_path(2, MAZE_GATES, (-0.25, 0.25))
+        ((0.15, 0.125), (-0.15, -0.125), (-0.25, 0.25))
+    """
+    gates, goal_t = _check_gates(gates, goal)
+    target = maze_room(goal_t[0], gates)
+    through = gates[room:target] if room <= target else gates[target:room][::-1]
+    return (*through, goal_t)
+
+
+def maze_path_cost(states: torch.Tensor, gates: Sequence[Sequence[float]] = MAZE_GATES,
+                   goal: Sequence[float] = MAZE_GOAL) -> torch.Tensor:
+    """Per-state ground-truth cost of a maze layout (lower is better), built as the paper's.
+
+    The gates (one pass point per wall, sorted by x) cut the arena into rooms
+    (:func:`maze_room`). In a room, the cost is the weighted squared distance
+    ``dx^2 + 2 dy^2`` to the next point on the path to the goal
+    (:func:`maze_path`: the gate towards the goal's room, or the goal in the
+    goal's room) plus the same distance summed over the path's segments from
+    that point to the goal. So the cost is 0 at the goal and drops when the
+    agent crosses into the next room towards it; the goal may lie in any room.
+
+    With the paper's gates and goal this is :func:`maze_cost`, bit for bit: each
+    room's piece is computed with the same operations in the same order
+    (``0.215`` is the segment from ``W1`` to ``W2``, ``0.29125`` the one from
+    ``W2`` to the goal).
+
+    Args:
+        states: positions ``[..., 2]`` (x, y).
+        gates: the pass points ``((x, y), ...)``, sorted by increasing x.
+        goal: the goal ``(x, y)``.
+
+    Returns:
+        The cost per state, shaped ``states.shape[:-1]``.
+
+    Examples:
+        >>> import torch
+        >>> s = torch.tensor([[-0.2, 0.0], [0.25, 0.25]])
+        >>> maze_path_cost(s, MAZE_GATES, (0.25, 0.25))  # user B: the goal at the top right
+        tensor([0.2900, 0.0000])
+    """
+    _check_last_dim(states, 2, "maze_path_cost")
+    gates, goal_t = _check_gates(gates, goal)
+    x, y = states[..., 0], states[..., 1]
+    pieces = []
+    for room in range(len(gates) + 1):
+        path = maze_path(room, gates, goal_t)
+        piece = (x - path[0][0]) ** 2 + 2 * (y - path[0][1]) ** 2
+        for a, b in zip(path, path[1:], strict=False):
+            piece = piece + _segment_cost(a, b)
+        pieces.append(piece)
+    cost = pieces[-1]
+    for room in range(len(gates) - 1, -1, -1):
+        cost = torch.where(x < gates[room][0], pieces[room], cost)
+    return cost
+
+
 def maze_cost(states: torch.Tensor) -> torch.Tensor:
-    """Per-state ground-truth cost of the maze (lower is better).
+    """Per-state ground-truth cost of the paper's maze (lower is better).
 
     A piecewise quadratic that leads through the opening of the left wall,
     then the opening of the right wall, then to the goal. Each piece is offset
-    so that the cost drops when the agent crosses to the next region.
+    so that the cost drops when the agent crosses to the next region:
+    :func:`maze_path_cost` with the paper's gates and goal.
 
     Args:
         states: positions ``[..., 2]`` (x, y).
@@ -55,11 +188,7 @@ def maze_cost(states: torch.Tensor) -> torch.Tensor:
         The cost per state, shaped ``states.shape[:-1]``.
     """
     _check_last_dim(states, 2, "maze_cost")
-    x, y = states[..., 0], states[..., 1]
-    left = (x - MAZE_W1[0]) ** 2 + 2 * (y - MAZE_W1[1]) ** 2 + 0.215 + 0.29125
-    middle = (x - MAZE_W2[0]) ** 2 + 2 * (y - MAZE_W2[1]) ** 2 + 0.29125
-    right = (x - MAZE_GOAL[0]) ** 2 + 2 * (y - MAZE_GOAL[1]) ** 2
-    return torch.where(x < -0.15, left, torch.where(x < 0.15, middle, right))
+    return maze_path_cost(states, MAZE_GATES, MAZE_GOAL)
 
 
 def maze_reward(states: torch.Tensor, actions: torch.Tensor | None = None) -> torch.Tensor:

@@ -44,7 +44,15 @@ from torchrl.data import Bounded, Composite, Unbounded
 
 from moprl import keys
 from moprl.envs.dm_base import DMControlTimeLimitEnv
-from moprl.envs.ground_truth import MAZE_GOAL, MAZE_SUCCESS_DIST, maze_reward, maze_success
+from moprl.envs.ground_truth import (
+    MAZE_GATES,
+    MAZE_GOAL,
+    MAZE_SUCCESS_DIST,
+    MAZE_WALLS,
+    maze_gates,
+    maze_path_cost,
+    maze_success,
+)
 from moprl.envs.specs import time_limit_done_spec
 
 # Headless rendering: dm_control reads MUJOCO_GL when it is first imported.
@@ -59,7 +67,7 @@ WALL_HALF_THICKNESS = 0.01
 #: The agent cylinder's radius.
 AGENT_RADIUS = 0.04
 #: The paper's wall layout: (x of the wall, opening low y, opening high y).
-PAPER_WALLS: tuple[tuple[float, float, float], ...] = ((-0.1, -0.13, 0.22), (0.1, 0.03, 0.28))
+PAPER_WALLS: tuple[tuple[float, float, float], ...] = MAZE_WALLS
 #: The paper's start region (x_low, x_high, y_low, y_high).
 PAPER_START: tuple[float, float, float, float] = (-0.22, -0.13, -0.25, 0.25)
 #: Stepping modes: (number of MuJoCo steps, MuJoCo timestep in seconds).
@@ -179,8 +187,9 @@ class MazeTask(base.Task):
     Args:
         f_max: actions are clipped to ``[-f_max, f_max]``.
         start_region: ``(x_low, x_high, y_low, y_high)`` of the uniform start.
-        goal: the goal position.
+        goal: the goal position (the reward's; it does not change the dynamics).
         random: a seed or :class:`numpy.random.RandomState`.
+        gates: the walls' pass points of the reward (:func:`maze_gates`; default: the paper's).
     """
 
     def __init__(
@@ -189,10 +198,12 @@ class MazeTask(base.Task):
         start_region: tuple[float, float, float, float] = PAPER_START,
         goal: tuple[float, float] = MAZE_GOAL,
         random: int | np.random.RandomState | None = None,
+        gates: Sequence[tuple[float, float]] = MAZE_GATES,
     ) -> None:
         self.f_max = float(f_max)
         self.start_region = start_region
         self.goal = goal
+        self.gates = tuple(tuple(float(v) for v in g) for g in gates)
         self._reset_to: np.ndarray | None = None
         super().__init__(random=random)
 
@@ -224,7 +235,7 @@ class MazeTask(base.Task):
         return {"position": physics.position()}
 
     def get_reward(self, physics: MazePhysics) -> float:
-        return float(maze_reward(torch.as_tensor(physics.position())))
+        return float(-maze_path_cost(torch.as_tensor(physics.position()), self.gates, self.goal))
 
 
 def make_dm_env(
@@ -247,7 +258,7 @@ def make_dm_env(
     """
     n_sub, dt = STEPPING[stepping]
     physics = MazePhysics.from_xml_string(maze_mjcf(walls, agent_radius, dt, goal))
-    task = MazeTask(f_max=f_max, start_region=start_region, goal=goal, random=seed)
+    task = MazeTask(f_max=f_max, start_region=start_region, goal=goal, random=seed, gates=maze_gates(walls))
     # The episode's end is handled by MazeEnv (truncation at ``horizon``); dm_control's
     # own time limit would silently reset the physics when a rollout steps past it.
     del horizon
@@ -265,8 +276,10 @@ class MazeEnv(DMControlTimeLimitEnv):
     The observation is the agent's position ``[2]`` (``from_pixels=False``) or a
     ``[1, size, size]`` uint8 grayscale top-down frame (``from_pixels=True``),
     in which case the true position is also written under ``keys.STATE`` for
-    evaluation. ``("next", "reward")`` is the hidden ground-truth reward
-    (:func:`moprl.envs.ground_truth.maze_reward` of the next position). Episodes
+    evaluation. ``("next", "reward")`` is the hidden ground-truth reward of the
+    next position: the negated :func:`~moprl.envs.ground_truth.maze_path_cost` of
+    the walls' gates (:func:`maze_gates`) and the goal, which for the paper's walls
+    and goal is :func:`~moprl.envs.ground_truth.maze_reward`. Episodes
     last ``horizon`` steps and end with ``truncated``; there is no early
     termination.
 
@@ -285,7 +298,7 @@ class MazeEnv(DMControlTimeLimitEnv):
             default is the paper's layout.
         start_region: ``(x_low, x_high, y_low, y_high)``; starts touching a wall
             are resampled.
-        goal: the goal position (for the success rule and the marker).
+        goal: the goal (the reward's, the success rule's and the marker's; not the dynamics').
         agent_radius: the cylinder's radius.
         horizon: the episode length.
         seed: the seed of the start distribution.
@@ -338,6 +351,7 @@ class MazeEnv(DMControlTimeLimitEnv):
             if not -ARENA_HALF < w[0] < ARENA_HALF:
                 raise ValueError(f"walls[{i}] x must lie inside the arena (-0.3, 0.3), got {w[0]}")
             _check_interval(f"walls[{i}] opening", w[1], w[2])
+        maze_gates(walls)  # two walls at one x have no rooms between them
         if len(start_region) != 4:
             raise ValueError(f"start_region must be (x_low, x_high, y_low, y_high), got {start_region}")
         _check_interval("start_region x", start_region[0], start_region[1])
@@ -420,8 +434,10 @@ class MazeEnv(DMControlTimeLimitEnv):
 class MazeWaypointController(torch.nn.Module):
     """A hand-coded reference controller: a P-controller through the wall openings.
 
-    It steers towards the first waypoint while left of it, then the second, then
-    the goal, with ``action = clip(gain * (target - position), ±f_max)``. It is
+    It steers towards the first waypoint until it reaches the waypoint's x, then
+    the second, then the goal, with ``action = clip(gain * (target - position),
+    ±f_max)``. A waypoint is passed rightwards if the next one lies right of it (reached
+    past ``x - tol``), else leftwards (past ``x + tol``): a path may lead back. It is
     the domain's reference expert (``benchmarks/maze_reference.py``) and the
     base of the scripted demonstrator. It reads the true position, so it is not
     a learning component.
@@ -429,7 +445,7 @@ class MazeWaypointController(torch.nn.Module):
     Args:
         gain: the proportional gain.
         f_max: the action bound.
-        waypoints: the targets, in order; the default passes the paper's openings.
+        waypoints: the targets, in order, the goal last; the default passes the paper's openings.
         tol: a waypoint counts as reached once the agent is within ``tol`` of its x.
         obs_key: the position key.
         action_key: where the action is written.
@@ -458,15 +474,21 @@ class MazeWaypointController(torch.nn.Module):
             raise ValueError(f"gain and f_max must be positive, got gain={gain}, f_max={f_max}")
         self.gain = float(gain)
         self.f_max = float(f_max)
-        self.register_buffer("waypoints", torch.tensor(waypoints, dtype=torch.float32))
+        wp = torch.tensor(waypoints, dtype=torch.float32)
+        if wp.ndim != 2 or wp.shape[0] < 1 or wp.shape[1] != 2:
+            raise ValueError(f"waypoints must be one or more (x, y) points, the goal last, got {waypoints!r}")
+        self.register_buffer("waypoints", wp)
         self.obs_key = obs_key
         self.action_key = action_key
 
     def action(self, pos: torch.Tensor) -> torch.Tensor:
         """The action for positions ``[..., 2]``."""
         wp = self.waypoints
-        # the first waypoint whose x the agent has not reached (within ``tol``); the goal last
-        ahead = pos[..., :1] < wp[:-1, 0] - self.tol
+        if len(wp) == 1:
+            return (self.gain * (wp[0] - pos)).clamp(-self.f_max, self.f_max)
+        # the first waypoint whose x the agent has not reached (within ``tol``, going its way); the goal last
+        rightwards = wp[1:, 0] >= wp[:-1, 0]
+        ahead = torch.where(rightwards, pos[..., :1] < wp[:-1, 0] - self.tol, pos[..., :1] > wp[:-1, 0] + self.tol)
         idx = torch.where(ahead.any(-1), ahead.float().argmax(-1), torch.full_like(ahead[..., 0], len(wp) - 1, dtype=torch.long))
         target = wp[idx]
         return (self.gain * (target - pos)).clamp(-self.f_max, self.f_max)

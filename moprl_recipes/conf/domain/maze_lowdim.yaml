@@ -6,6 +6,10 @@ kind: maze                # read by no code: kept so that runs and worlds made b
 obs_dim: 2
 action_dim: 2
 episode_length: ${.env.horizon}
+# A synthetic user (moprl.domains.maze.MAZE_USERS: A, the paper's goal; B, the top right; C, the start room's
+# top left) is `+domain.user=B` on the command line. The key is absent here on purpose: a key in this file,
+# even `user: null`, would change the config hash of every existing run. The goal is the user's (the reward
+# and the success rule), not the world's: the same dynamics serve every user.
 env:
   f_max: 2.0
   stepping: coarse      # faithful: 500 x 2 ms per step (paper); coarse: 100 x 10 ms, 4.7x faster

@@ -52,6 +52,7 @@ nav:
       - MoP-RL loop: components/algorithms.md
       - Baselines: components/baselines.md
   - Recipes: recipes.md
+  - Using a finished run: using_a_run.md
   - Teach it yourself: teach.md
   - Distributed collection: distributed.md
   - Benchmarks: benchmarks.md

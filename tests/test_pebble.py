@@ -299,9 +299,116 @@ def test_pebble_config_shares_the_mop_rl_groups():
         ("reward.activation=gelu", "reward.activation"),
         ("sac.tau=2.0", "sac.tau"),
         ("reward.min_epochs=4", "reward.min_epochs"),
+        ("sac.target_update_every=0", "sac.target_update_every"),
+        ("sac.scale_mapping=tanh_bounds", "sac.scale_mapping"),
+        ("sac.scale_lb=0", "sac.scale_lb"),
+        ("feedback.pool_episodes=0", "feedback.pool_episodes"),
+        ("reward.normalize_inputs=sometimes", "reward.normalize_inputs"),
+        ("checkpoint_every=0", "checkpoint_every"),
+        ("resume=maybe", "resume"),
     ],
 )
 def test_bad_config_fails_up_front(tmp_path, override, message):
     with pytest.raises(F.ConfigError, match=message):
         _run(_cfg(tmp_path / "run", override))
     assert not (tmp_path / "run").exists()
+
+
+# ------------------------------------------------------------------- levers (#28)
+def _targets(agent):
+    return [p.clone() for p in agent.loss.target_qvalue_network_params.values(True, True)]
+
+
+def _sac_batch(n=8):
+    g = torch.Generator().manual_seed(3)
+    return TensorDict({
+        keys.OBS: torch.randn(n, 2, generator=g), keys.ACTION: torch.rand(n, 2, generator=g) * 4 - 2,
+        keys.NEXT: {keys.OBS: torch.randn(n, 2, generator=g), keys.REWARD_HAT: torch.randn(n, 1, generator=g),
+                    keys.DONE: torch.zeros(n, 1, dtype=torch.bool), keys.TERMINATED: torch.zeros(n, 1, dtype=torch.bool)},
+    }, [n])
+
+
+def test_target_critics_move_on_every_kth_update_only():
+    torch.manual_seed(0)
+    agent = SACAgent(2, Bounded(-2.0, 2.0, shape=(2,)), num_cells=16, depth=1, target_update_every=2)
+    moved = []
+    for _ in range(4):
+        before = _targets(agent)
+        agent.update(_sac_batch())
+        moved.append(any(not torch.equal(a, b) for a, b in zip(before, _targets(agent), strict=True)))
+    assert moved == [True, False, True, False]
+    every = SACAgent(2, Bounded(-2.0, 2.0, shape=(2,)), num_cells=16, depth=1)
+    before = _targets(every)
+    every.update(_sac_batch())
+    mid = _targets(every)
+    every.update(_sac_batch())
+    assert any(not torch.equal(a, b) for a, b in zip(before, mid, strict=True))
+    assert any(not torch.equal(a, b) for a, b in zip(mid, _targets(every), strict=True))
+    with pytest.raises(ValueError, match="target_update_every"):
+        SACAgent(2, Bounded(-2.0, 2.0, shape=(2,)), target_update_every=0)
+
+
+def test_scale_mapping_sets_the_actors_initial_std():
+    spec = Bounded(-2.0, 2.0, shape=(2,))
+    stds = {}
+    for mapping in ("biased_softplus_1.0", "biased_softplus_0.22_0.0067"):
+        agent = SACAgent(2, spec, num_cells=8, depth=1, scale_mapping=mapping, scale_lb=0.0067)
+        with torch.no_grad():
+            for p in agent.actor.parameters():
+                p.zero_()  # a zero raw output: the std is the mapping's value at 0
+        td = agent.actor(TensorDict({keys.OBS: torch.zeros(1, 2)}, [1]))
+        stds[mapping] = float(td.get(keys.SCALE).detach().mean())
+    assert stds["biased_softplus_1.0"] == pytest.approx(1.0, rel=1e-4)
+    assert stds["biased_softplus_0.22_0.0067"] == pytest.approx(0.22, rel=1e-4)
+    with pytest.raises(ValueError, match="scale_mapping"):
+        SACAgent(2, spec, scale_mapping="tanh_bounds")
+
+
+def _tiny_algo(**kwargs):
+    torch.manual_seed(0)
+    make_env = lambda seed=None: MazeEnv(seed=seed, stepping="coarse", horizon=5)  # noqa: E731
+    agent = SACAgent(2, make_env().action_spec_unbatched, num_cells=16, depth=1)
+    reward = TanhRewardEnsemble(2, 2, num_cells=16, depth=1)
+    trainer = RewardTrainer(reward, epochs=1, batch_size=8, generator=torch.Generator().manual_seed(1))
+    opts = dict(episode_length=5, unsup_episodes=4, random_episodes=1, batch_size=8, segment_len=3,
+                queries_per_feed=3, feed_every=1, max_queries=6, max_reward_epochs=2, reset_updates=2,
+                generator=torch.Generator().manual_seed(2)) | kwargs
+    return PEBBLE(make_env, agent, reward, trainer, SyntheticLabeler(maze_reward), **opts)
+
+
+def test_query_pool_holds_the_last_episodes_only():
+    algo = _tiny_algo(pool_episodes=2)
+    for _ in range(4):
+        algo.train_episode()
+    pool = algo.segments[: len(algo.segments)]
+    assert len(algo.segments) == 10 and len(algo.buffer) == 20
+    assert sorted(pool.get(keys.TRAJ_IDS).unique().tolist()) == [2, 3]
+    recent = algo.buffer[10:20].get(keys.NEXT_OBS)
+    pairs = sample_segment_pairs(algo.segments, 20, 3)
+    seg = pairs.get(keys.OBS).reshape(-1, 3, 2)
+    # every segment is three consecutive states of episode 2 or 3
+    for s in seg:
+        hits = [(recent[i : i + 3] == s).all().item() for i in range(len(recent) - 2)]
+        assert any(hits)
+    algo.train_episode()  # the first feedback session draws its queries from that pool
+    assert algo.num_queries == 3
+    algo.close()
+    with pytest.raises(ValueError, match="pool_episodes"):
+        _tiny_algo(pool_episodes=0)
+
+
+def test_reward_inputs_are_normalised_on_the_unsupervised_data():
+    for flag in (False, True):
+        algo = _tiny_algo(normalize_reward_inputs=flag)
+        for _ in range(4):
+            algo.train_episode()
+        unsup_obs = algo.buffer[:20].get(keys.NEXT_OBS)
+        algo.train_episode()  # the first session fits the normaliser, then the reward
+        norm = algo.reward_model.input_normalizer
+        assert bool(norm.fitted) is flag
+        if flag:
+            torch.testing.assert_close(norm.mean[:2], unsup_obs.mean(0))  # (state, action) features
+            # the stored rewards are the normalised model's
+            torch.testing.assert_close(algo.buffer[:].get((keys.NEXT, keys.REWARD_HAT)),
+                                       predict_rewards(algo.reward_model, algo.buffer[:]))
+        algo.close()

@@ -14,7 +14,10 @@ BPref's SAC defaults (``config/agent/sac.yaml``): γ 0.99, initial
 temperature 0.1 with a learned temperature (target entropy ``-|A|``),
 Adam lr 1e-4 for actor, critic and temperature (3e-4 for actor and critic in
 its Meta-world scripts), τ 0.005, MSE critic loss, log-std bounds [-5, 2],
-2 × 1024 MLPs (3 × 256 in the Meta-world scripts), batch 1024 (512).
+2 × 1024 MLPs (3 × 256 in the Meta-world scripts), batch 1024 (512), the
+target critics updated every second step (``target_update_every=2``) and a
+log-std squashed into [-5, 2] by ``tanh`` (about ``scale_mapping=
+"biased_softplus_0.22_0.0067"``: std 0.22 at a zero output, at least e^-5).
 
 Examples:
     >>> import torch
@@ -48,6 +51,7 @@ from tensordict.utils import NestedKey
 from torch import nn
 from torchrl.data import Bounded, TensorSpec
 from torchrl.modules import MLP, NormalParamExtractor, ProbabilisticActor, TanhNormal, ValueOperator
+from torchrl.modules.utils import mappings
 from torchrl.objectives import SACLoss, SoftUpdate, ValueEstimators
 
 from moprl import keys
@@ -80,6 +84,8 @@ def make_actor(
     activation: type[nn.Module] = nn.ReLU,
     obs_key: NestedKey = keys.OBS,
     action_key: NestedKey = keys.ACTION,
+    scale_mapping: str = "biased_softplus_1.0",
+    scale_lb: float = 1e-4,
 ) -> ProbabilisticActor:
     """A tanh-Gaussian SAC actor squashed into ``action_spec``'s bounds.
 
@@ -91,6 +97,10 @@ def make_actor(
         activation: hidden activation class.
         obs_key: the observation key.
         action_key: where the action is written.
+        scale_mapping: TorchRL's map of the net's raw output to the Gaussian's
+            std (:class:`~torchrl.modules.NormalParamExtractor`; the default is
+            TorchRL's, std 1 at a zero output).
+        scale_lb: the std's lower bound.
 
     Returns:
         The actor; it writes ``action_key`` and ``"sample_log_prob"``-style
@@ -114,7 +124,7 @@ def make_actor(
     net = nn.Sequential(
         MLP(in_features=obs_dim, out_features=2 * action_dim, num_cells=num_cells, depth=depth,
             activation_class=activation),
-        NormalParamExtractor(),
+        NormalParamExtractor(scale_mapping=scale_mapping, scale_lb=scale_lb),
     )
     module = TensorDictModule(net, in_keys=[obs_key], out_keys=[LOC_KEY, SCALE_KEY])
     return ProbabilisticActor(
@@ -186,6 +196,10 @@ class SACAgent:
             ``keys.REWARD``.
         obs_key: the observation key.
         action_key: the action key.
+        target_update_every: soft-update the target critics on every this-many-th
+            gradient step (the first included; BPref: 2).
+        scale_mapping: the actor's std mapping (see :func:`make_actor`).
+        scale_lb: the actor's std lower bound.
 
     Examples:
         >>> from torchrl.data import Bounded
@@ -212,7 +226,16 @@ class SACAgent:
         reward_key: NestedKey = keys.REWARD_HAT,
         obs_key: NestedKey = keys.OBS,
         action_key: NestedKey = keys.ACTION,
+        target_update_every: int = 1,
+        scale_mapping: str = "biased_softplus_1.0",
+        scale_lb: float = 1e-4,
     ) -> None:
+        _check_pos_int(target_update_every, "target_update_every")
+        _check_pos(scale_lb, "scale_lb")
+        try:
+            mappings(scale_mapping)
+        except (NotImplementedError, ValueError) as err:
+            raise ValueError(f"scale_mapping {scale_mapping!r} is not one of TorchRL's mappings: {err}") from err
         for name, v in (("actor_lr", actor_lr), ("critic_lr", critic_lr), ("alpha_lr", alpha_lr),
                         ("alpha_init", alpha_init)):
             _check_pos(v, name)
@@ -224,7 +247,9 @@ class SACAgent:
         self.action_spec = action_spec
         self._net_kwargs = {"num_cells": num_cells, "depth": depth, "activation": activation,
                             "obs_key": obs_key, "action_key": action_key}
-        self.actor = make_actor(obs_dim, action_spec, **self._net_kwargs)
+        self.actor = make_actor(obs_dim, action_spec, **self._net_kwargs, scale_mapping=scale_mapping,
+                                scale_lb=float(scale_lb))
+        self.target_update_every = target_update_every
         self.action_dim = action_spec.shape[-1]
         self.actor_lr, self.critic_lr, self.alpha_lr = float(actor_lr), float(critic_lr), float(alpha_lr)
         self.alpha_init, self.gamma, self.tau = float(alpha_init), float(gamma), float(tau)
@@ -277,7 +302,8 @@ class SACAgent:
         self.critic_optim.step()
         self.actor_optim.step()
         self.alpha_optim.step()
-        self.target_updater.step()
+        if self.num_updates % self.target_update_every == 0:
+            self.target_updater.step()
         self.num_updates += 1
         return {k: float(out[k].detach()) for k in ("loss_qvalue", "loss_actor", "loss_alpha", "alpha", "entropy")}
 
@@ -302,3 +328,20 @@ class SACAgent:
             "alpha_optim": self.alpha_optim.state_dict(),
             "num_updates": self.num_updates,
         }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Restores what :meth:`state_dict` returned (parameters, targets, temperature, optimisers, count).
+
+        Examples:
+            >>> from torchrl.data import Bounded
+            >>> a = SACAgent(2, Bounded(-1.0, 1.0, shape=(2,)), num_cells=8, depth=1)
+            >>> b = SACAgent(2, Bounded(-1.0, 1.0, shape=(2,)), num_cells=8, depth=1)
+            >>> b.load_state_dict(a.state_dict())
+            >>> all(bool((x == y).all()) for x, y in zip(a.loss.state_dict().values(), b.loss.state_dict().values()))
+            True
+        """
+        self.loss.load_state_dict(state["loss"])
+        self.actor_optim.load_state_dict(state["actor_optim"])
+        self.critic_optim.load_state_dict(state["critic_optim"])
+        self.alpha_optim.load_state_dict(state["alpha_optim"])
+        self.num_updates = int(state["num_updates"])

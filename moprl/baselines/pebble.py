@@ -28,6 +28,9 @@ rll-research/BPref; the facts used here are its defaults:
 4. **Critic reset.** After pre-training the critics are re-initialised and
    the agent takes ``reset_updates`` (100) gradient steps on the relabelled
    buffer before collecting with the learned reward.
+5. **Checkpoints.** With a ``checkpoint_dir``, every ``checkpoint_every``
+   episodes; :meth:`resume` goes on exactly as the uninterrupted run
+   (:mod:`moprl.baselines.pebble_resume`).
 
 Keys. Per moprl's key convention, a segment's ``OBS[t]`` is the state
 *reached* after ``ACTION[t]``, so a transition's learned reward is
@@ -50,9 +53,10 @@ Examples:
 from __future__ import annotations
 
 import logging
+import os
 import time
 from collections.abc import Callable
-from typing import Literal
+from typing import Any, Literal
 
 import torch
 from tensordict import TensorDictBase
@@ -63,7 +67,9 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from moprl import keys
 from moprl.agents import SACAgent
+from moprl.algorithms.checkpoint import CheckpointDir
 from moprl.algorithms.evaluation import evaluate_policy
+from moprl.baselines.pebble_resume import ResumablePEBBLE
 from moprl.baselines.pebble_reward import (
     _STRATEGIES,
     LEARNED_REWARD,
@@ -100,7 +106,7 @@ logger = logging.getLogger(__name__)
 
 
 # ----------------------------------------------------------------- the loop
-class PEBBLE:
+class PEBBLE(ResumablePEBBLE):
     """The PEBBLE loop: unsupervised pre-training, then SAC on a learned, relabelled reward.
 
     One call of :meth:`train_episode` collects one real episode. The first
@@ -135,6 +141,10 @@ class PEBBLE:
         query_strategy: ``"disagreement"`` or ``"entropy"`` (or ``"uniform"``)
             for every session after the first, which is uniform (BPref).
         large_batch: candidate pairs drawn per query kept (BPref: 10).
+        pool_episodes: draw query segments from the last this-many episodes only
+            (BPref: 100); ``None``: from the whole buffer.
+        normalize_reward_inputs: z-score the reward's inputs on the buffer (the
+            unsupervised data) right before the first reward fit (BPref: no).
         max_reward_epochs: the cap on reward epochs per session (BPref: 200).
         min_reward_epochs: reward epochs per session before the accuracy stop
             applies (BPref: 0). With a few dozen labels one epoch is one Adam
@@ -147,6 +157,8 @@ class PEBBLE:
         generator: seeds the segment sampler and the SAC replay sampler.
         audit: an :class:`~moprl.preferences.audit.AuditLog` for the labeler's
             ground-truth record of each feedback session (``None``: dropped; nothing here reads it).
+        checkpoint_dir: where checkpoints go (``None``: none).
+        checkpoint_every: write one after every this-many episodes (unsupervised ones included).
 
     Examples:
         >>> import torch
@@ -193,6 +205,8 @@ class PEBBLE:
         max_queries: int = 60,
         query_strategy: QueryStrategy = "disagreement",
         large_batch: int = 10,
+        pool_episodes: int | None = None,
+        normalize_reward_inputs: bool = False,
         max_reward_epochs: int = 200,
         min_reward_epochs: int = 0,
         reward_accuracy_stop: float = 0.97,
@@ -201,6 +215,8 @@ class PEBBLE:
         env_seed: int = 0,
         generator: torch.Generator | None = None,
         audit: AuditLog | None = None,
+        checkpoint_dir: str | os.PathLike | None = None,
+        checkpoint_every: int = 10,
     ) -> None:
         if not isinstance(agent, SACAgent):
             raise ValueError(f"agent must be a SACAgent, got {type(agent).__name__}")
@@ -228,6 +244,11 @@ class PEBBLE:
         if query_strategy not in _STRATEGIES:
             raise ValueError(f"query_strategy must be one of {_STRATEGIES}, got {query_strategy!r}")
         _check_pos_int(large_batch, "large_batch")
+        if pool_episodes is not None:
+            _check_pos_int(pool_episodes, "pool_episodes")
+        if not isinstance(normalize_reward_inputs, bool):
+            raise ValueError(f"normalize_reward_inputs must be a bool, got {normalize_reward_inputs!r}")
+        _check_pos_int(checkpoint_every, "checkpoint_every")
         _check_pos_int(max_reward_epochs, "max_reward_epochs")
         _check_pos_int(min_reward_epochs, "min_reward_epochs", 0)
         if min_reward_epochs > max_reward_epochs:
@@ -251,6 +272,12 @@ class PEBBLE:
         self.queries_per_feed, self.feed_every, self.max_queries = queries_per_feed, feed_every, max_queries
         self.query_strategy: QueryStrategy = query_strategy
         self.large_batch = large_batch
+        self.pool_episodes, self.normalize_reward_inputs = pool_episodes, normalize_reward_inputs
+        self.env_seed = env_seed
+        self.checkpoints = CheckpointDir(checkpoint_dir) if checkpoint_dir is not None else None
+        self.checkpoint_every = checkpoint_every
+        self.resumed_from = None
+        self._host_rng_to_restore: dict[str, Any] | None = None
         self.max_reward_epochs, self.reward_accuracy_stop = max_reward_epochs, float(reward_accuracy_stop)
         self.min_reward_epochs = min_reward_epochs
         self.reset_updates = reset_updates
@@ -260,23 +287,19 @@ class PEBBLE:
         capacity = buffer_capacity or (unsup_episodes + max_train_episodes + 1) * episode_length
         _check_pos_int(capacity, "buffer_capacity")
         storage = LazyTensorStorage(capacity)
+        self._sampler_rngs = {"buffer": torch.Generator().manual_seed(seeds[0]),
+                              "segments": torch.Generator().manual_seed(seeds[1])}
         self.buffer = TensorDictReplayBuffer(storage=storage, batch_size=batch_size,
-                                             generator=torch.Generator().manual_seed(seeds[0]))
+                                             generator=self._sampler_rngs["buffer"])
+        # queries come from the whole buffer, or from a circular storage of the last pool_episodes episodes
+        pool = storage if pool_episodes is None else LazyTensorStorage(pool_episodes * episode_length)
         self.segments = TensorDictReplayBuffer(
-            storage=storage,
+            storage=pool,
             sampler=SliceSampler(slice_len=segment_len, traj_key=keys.TRAJ_IDS, strict_length=True),
-            generator=torch.Generator().manual_seed(seeds[1]),
+            generator=self._sampler_rngs["segments"],
         )
-        self.collector = Collector(
-            make_env(seed=env_seed),
-            agent.actor,
-            frames_per_batch=episode_length,
-            total_frames=-1,
-            init_random_frames=random_episodes * episode_length,
-            exploration_type=ExplorationType.RANDOM,
-            auto_register_policy_transforms=False,
-        )
-        self._iter = iter(self.collector)
+        self.collector: Collector | None = None  # made at the first episode (after a resume, if any)
+        self._iter = None
         self.entropy_stats = RunningMeanStd()
         self._states = torch.empty(0, reward_model.obs_dim)
         self._pairs: list[TensorDictBase] = []
@@ -314,15 +337,38 @@ class PEBBLE:
         }
 
     # -------------------------------------------------------------- pieces
+    def _ensure_collector(self) -> None:
+        if self.collector is not None:
+            return
+        # a resumed run's env starts where the uninterrupted run's episode ``self.episode`` started
+        # (per-episode seeds), and its random warm-up is what the uninterrupted run had left
+        random_left = max(0, self.random_episodes * self.episode_length - self.env_steps)
+        self.collector = Collector(
+            self.make_env(seed=self.env_seed + self.episode),
+            self.agent.actor,
+            frames_per_batch=self.episode_length,
+            total_frames=-1,
+            init_random_frames=random_left,
+            exploration_type=ExplorationType.RANDOM,
+            auto_register_policy_transforms=False,
+        )
+        self._iter = iter(self.collector)
+        self._restore_host_rng()
+
     def _collect(self) -> TensorDictBase:
+        self._ensure_collector()
         data = next(self._iter)
         data = data.exclude(keys.NEXT_REWARD)  # the hidden true reward never reaches the buffer
+        # one env, one episode per batch: the episode count is the trajectory id (also across a resume)
+        data.set(keys.TRAJ_IDS, torch.full_like(data.get(keys.TRAJ_IDS), self.episode))
         if self.phase == "training" and self.num_reward_updates > 0:
             r = predict_rewards(self.reward_model, data)
         else:
             r = torch.zeros(*data.batch_size, 1)
         data.set(LEARNED_REWARD, r)
         self.buffer.extend(data)
+        if self.segments.storage is not self.buffer.storage:
+            self.segments.extend(data)
         self._states = torch.cat([self._states, data.get(keys.NEXT_OBS).float()], 0)
         self.env_steps += data.numel()
         self.episode += 1
@@ -341,7 +387,8 @@ class PEBBLE:
                 totals["train/state_entropy"] = totals.get("train/state_entropy", 0.0) + float(ent.mean())
             for k, v in self.agent.update(batch).items():
                 totals[f"sac/{k}"] = totals.get(f"sac/{k}", 0.0) + v
-        self.collector.update_policy_weights_()
+        if self.collector is not None:
+            self.collector.update_policy_weights_()
         return {k: v / num for k, v in totals.items()}
 
     def feed(self, strategy: QueryStrategy) -> dict[str, float]:
@@ -350,6 +397,10 @@ class PEBBLE:
         if n <= 0:
             return {}
         t0 = time.perf_counter()
+        if self.normalize_reward_inputs and self.num_reward_updates == 0:  # on the unsupervised data
+            data = self.buffer[: len(self.buffer)]
+            self.reward_model.fit_input_normalizer(
+                data.get(keys.NEXT_OBS), data.get(keys.ACTION) if self.reward_model.uses_action else None)
         pool = n if strategy == "uniform" else n * self.large_batch
         pairs = sample_segment_pairs(self.segments, pool, self.segment_len)
         pairs = select_queries(self.reward_model, pairs, n, strategy)
@@ -405,6 +456,10 @@ class PEBBLE:
                     metrics.update(self._sac_updates(self.reset_updates, intrinsic=False))
             self._collect()
             metrics.update(self._sac_updates(self.episode_length * self.updates_per_step, intrinsic=False))
+        if self.checkpoints is not None and self.episode % self.checkpoint_every == 0:
+            t1 = time.perf_counter()
+            self.save_checkpoint()
+            metrics["time/checkpoint_s"] = time.perf_counter() - t1
         metrics.update(self.counters())
         metrics["time/episode_s"] = time.perf_counter() - t0
         return metrics
@@ -419,7 +474,8 @@ class PEBBLE:
             ``success_fn``, ``eval/success_rate``.
         """
         _check_pos_int(num_rollouts, "num_rollouts")
-        with set_exploration_type(ExplorationType.DETERMINISTIC):
+        # a forked host RNG: an evaluation draws nothing from the training's streams
+        with set_exploration_type(ExplorationType.DETERMINISTIC), torch.random.fork_rng(devices=[]):
             out, td = evaluate_policy(self.make_env, self.agent.actor, num_rollouts, self.episode_length, seed,
                                       self.success_fn)
         self.last_eval_rollout = td
@@ -427,4 +483,6 @@ class PEBBLE:
 
     def close(self) -> None:
         """Shuts the collector down."""
-        self.collector.shutdown()
+        if self.collector is not None:
+            self.collector.shutdown()
+            self.collector, self._iter = None, None

@@ -19,6 +19,8 @@ run_dir: null
 runs_root: ${oc.env:MOPRL_RUNS,runs}   # or set MOPRL_RUNS
 device: cpu
 threads: 2          # torch.set_num_threads
+resume: true        # rerunning the same command goes on from the last checkpoint (false: start afresh)
+checkpoint_every: 10  # episodes (unsupervised ones included) between checkpoints; one more at the end
 
 unsup:
   num_episodes: 150         # unsupervised rollouts in all (the paper: 150), random ones included
@@ -38,6 +40,7 @@ feedback:
   feed_every: 20            # training rollouts between sessions: 6 x 10 labels by rollout 100 (BPref-like 5: all by 25)
   max_queries: 60           # the total label budget
   large_batch: 10           # candidate pairs per query kept (BPref)
+  pool_episodes: null       # segments from the last N episodes only (BPref: 100); null: the whole buffer
 
 eval:
   episodes: [50, 100, 200]  # training rollouts at which to evaluate (and after the last)

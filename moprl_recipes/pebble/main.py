@@ -10,12 +10,16 @@ It uses the same ``domain``, ``labeler`` and ``logger`` groups as
 ``moprl_recipes.mop_rl``, so ``domain=... labeler.mode=tie`` means the same task and
 teacher for both methods. The run writes ``results.json`` (with the real env
 steps of each phase) and PNG plots into ``run_dir`` and prints the final
-success rate. There is no resume: a rerun of the same config starts over (its earlier labels are
-kept aside); a rerun of another config in an explicit ``run_dir`` is refused.
+success rate. It writes a checkpoint every ``checkpoint_every`` episodes (and at the end);
+rerunning the same command resumes from the last one and ends exactly as an uninterrupted run
+would. With ``resume=false`` the run starts afresh: the folder's earlier ``preferences/``,
+``audit/`` and ``checkpoints/`` are renamed to ``*.old-<time>`` (kept, not read). A rerun of
+another config in an explicit ``run_dir`` is refused.
 """
 
 from __future__ import annotations
 
+import json
 import math
 import sys
 import time
@@ -23,8 +27,10 @@ from typing import Any
 
 import hydra
 from omegaconf import DictConfig, OmegaConf
+from torchrl.modules.utils import mappings
 from tqdm.auto import tqdm
 
+from moprl.algorithms.checkpoint import NoValidCheckpointError
 from moprl.baselines import PEBBLE, SACAgent, TanhRewardEnsemble
 from moprl.preferences.audit import AuditLog
 from moprl.preferences.dataset import PreferenceDataset
@@ -56,9 +62,26 @@ def _pos(cfg: DictConfig, path: str) -> None:
         raise F.ConfigError(f"{path} must be a number > 0, got {v!r}")
 
 
+def _bool(cfg: DictConfig, path: str) -> None:
+    if not isinstance(_get(cfg, path), bool):
+        raise F.ConfigError(f"{path} must be true or false, got {_get(cfg, path)!r}")
+
+
 def validate_pebble(cfg: DictConfig) -> None:
     """Checks the PEBBLE config up front, with one clear error per problem."""
     F.validate_common(cfg)
+    _bool(cfg, "resume")
+    _int(cfg, "checkpoint_every", 1)
+    _int(cfg, "sac.target_update_every", 1)
+    _pos(cfg, "sac.scale_lb")
+    try:
+        mappings(str(_get(cfg, "sac.scale_mapping")))
+    except (NotImplementedError, ValueError) as err:
+        raise F.ConfigError(f"sac.scale_mapping must be one of TorchRL's mappings (e.g. biased_softplus_1.0, "
+                            f"exp, softplus), got {_get(cfg, 'sac.scale_mapping')!r}") from err
+    if _get(cfg, "feedback.pool_episodes") is not None:
+        _int(cfg, "feedback.pool_episodes", 1)
+    _bool(cfg, "reward.normalize_inputs")
     _int(cfg, "unsup.num_episodes", 0)
     _int(cfg, "unsup.random_episodes", 0)
     if cfg.unsup.random_episodes > cfg.unsup.num_episodes:
@@ -128,6 +151,9 @@ def make_agent(cfg: DictConfig, action_spec) -> SACAgent:
         alpha_init=s.alpha_init,
         gamma=s.gamma,
         tau=s.tau,
+        target_update_every=s.target_update_every,
+        scale_mapping=s.scale_mapping,
+        scale_lb=s.scale_lb,
     )
 
 
@@ -157,7 +183,8 @@ def run(cfg: DictConfig, pebble_cls: type[PEBBLE] = PEBBLE) -> dict[str, Any]:
     trainer = RewardTrainer(reward, lr=cfg.reward.lr, batch_size=cfg.reward.batch_size, epochs=1,
                             generator=gens["reward"])
     prefs_dir = run_dir / "preferences"
-    set_aside(run_dir, ("preferences", "audit"))  # no resume: keep old labels aside, start a fresh set
+    if not cfg.resume:  # a fresh run: an earlier run's labels and checkpoints in this folder are kept aside, unread
+        set_aside(run_dir, ("preferences", "audit", "checkpoints"))
     algo = pebble_cls(
         make_env,
         agent,
@@ -178,6 +205,8 @@ def run(cfg: DictConfig, pebble_cls: type[PEBBLE] = PEBBLE) -> dict[str, Any]:
         max_queries=cfg.feedback.max_queries,
         query_strategy=cfg.feedback.strategy,
         large_batch=cfg.feedback.large_batch,
+        pool_episodes=cfg.feedback.pool_episodes,
+        normalize_reward_inputs=cfg.reward.normalize_inputs,
         max_reward_epochs=cfg.reward.max_epochs,
         min_reward_epochs=cfg.reward.min_epochs,
         reward_accuracy_stop=cfg.reward.accuracy_stop,
@@ -186,9 +215,24 @@ def run(cfg: DictConfig, pebble_cls: type[PEBBLE] = PEBBLE) -> dict[str, Any]:
         env_seed=cfg.seed,
         generator=gens["buffers"],
         audit=AuditLog(run_dir / "audit"),  # the labeler's ground truth, for diagnostics only
+        checkpoint_dir=run_dir / "checkpoints",
+        checkpoint_every=cfg.checkpoint_every,
     )
     history: list[dict] = []
     results_path = run_dir / "results.json"
+    try:
+        resumed = cfg.resume and algo.resume()
+    except NoValidCheckpointError as err:
+        raise F.ConfigError(str(err)) from err
+    for name, why in algo.checkpoints.skipped:
+        print(f"skipped damaged checkpoint {name} (kept in {algo.checkpoints.root / 'damaged'}): {why}",
+              file=sys.stderr, flush=True)
+    if resumed:
+        print(f"resumed from checkpoint {algo.resumed_from.name.rsplit('-', 1)[0]} (episode {algo.episode})",
+              file=sys.stderr, flush=True)
+        if results_path.exists():
+            history = [h for h in json.loads(results_path.read_text()).get("history", [])
+                       if algo.phase == "training" and h["episode"] <= algo.train_episodes]
 
     def evaluate() -> dict[str, float]:
         t0 = time.perf_counter()
@@ -228,17 +272,26 @@ def run(cfg: DictConfig, pebble_cls: type[PEBBLE] = PEBBLE) -> dict[str, Any]:
 
     total = cfg.unsup.num_episodes + cfg.train.num_episodes
     eval_at = set(cfg.eval.episodes) | {cfg.train.num_episodes}
-    with tqdm(total=total, desc="pebble", unit="ep", disable=not cfg.progress, dynamic_ncols=True,
-              file=sys.stderr) as bar:
+
+    def eval_due() -> bool:
+        return algo.phase == "training" and algo.episode > cfg.unsup.num_episodes and algo.train_episodes in eval_at
+
+    if resumed and eval_due() and (not history or history[-1]["episode"] != algo.train_episodes):
+        evaluate()  # killed between the checkpoint and its evaluation (an evaluation draws on no training stream)
+        write_results()
+    with tqdm(total=total, initial=algo.episode, desc="pebble", unit="ep", disable=not cfg.progress,
+              dynamic_ncols=True, file=sys.stderr) as bar:
         while algo.train_episodes < cfg.train.num_episodes or algo.episode < cfg.unsup.num_episodes:
             m = algo.train_episode()
             F.log_metrics(logger, m, algo.env_steps)
             bar.update(1)
             bar.set_postfix(phase=algo.phase, queries=algo.num_queries)
-            if algo.phase == "training" and algo.episode > cfg.unsup.num_episodes and algo.train_episodes in eval_at:
+            if eval_due():
                 ev = evaluate()
                 bar.set_postfix(phase=algo.phase, queries=algo.num_queries, success=ev.get("eval/success_rate"))
                 write_results()
+    if algo.episode % cfg.checkpoint_every != 0:
+        algo.save_checkpoint()  # the final state (a rerun with a larger budget goes on from here)
     if not history or history[-1]["episode"] != algo.train_episodes:
         evaluate()
     if cfg.plots:

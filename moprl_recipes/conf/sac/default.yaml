@@ -11,3 +11,8 @@ alpha_lr: 1.0e-3        # BPref 1e-4: alpha only fell 0.1 -> 0.038 within the bu
 alpha_init: 0.02        # BPref 0.1
 gamma: 0.95             # BPref 0.99: a 20-step horizon; the goal is ~8 steps away
 tau: 0.01               # BPref 0.005
+target_update_every: 1  # BPref 2: the target critics move on every second gradient step
+# the actor's std: TorchRL's NormalParamExtractor mapping (std 1 at a zero output). BPref squashes the
+# log-std into [-5, 2] by tanh (std 0.22 at a zero output, >= e^-5): about biased_softplus_0.22_0.0067
+scale_mapping: biased_softplus_1.0
+scale_lb: 1.0e-4

@@ -54,6 +54,7 @@ nav:
   - Recipes: recipes.md
   - Using a finished run: using_a_run.md
   - Teach it yourself: teach.md
+  - One world, many users: worlds.md
   - Distributed collection: distributed.md
   - Benchmarks: benchmarks.md
   - API reference:

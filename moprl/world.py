@@ -103,11 +103,11 @@ def _leaves(spec: TensorSpec) -> dict[str, Any]:
 def world_params(domain: Any) -> dict[str, Any]:
     """The domain's parameters that make its world: all of them but the user's (JSON values).
 
-    Uses ``domain.world_params()`` where the domain defines it, else its
-    ``params`` without the names in ``domain.user_params``.
+    Uses ``domain.world_identity()["params"]`` (every env option, defaults filled in) where the
+    domain defines it, else its ``params`` without the names in ``domain.user_params``.
     """
-    method = getattr(domain, "world_params", None)
-    params = method() if callable(method) else {
+    method = getattr(domain, "world_identity", None)
+    params = method()["params"] if callable(method) else {
         k: v for k, v in domain.params.items() if k not in getattr(domain, "user_params", ())}
     return json.loads(json.dumps(params, default=_plain))
 

@@ -257,7 +257,6 @@ def test_maze_ground_truth_and_success_are_bit_identical_on_a_grid(dtype):
     axis = torch.cat([g, extra])
     grid = torch.stack(torch.meshgrid(axis, axis, indexing="ij"), -1).reshape(-1, 2)
     maze = make_domain("maze_lowdim", stepping="coarse")
-    assert maze.reward_fn is maze_reward
     assert torch.equal(maze.reward_fn(grid), -_todays_maze_cost(grid))
     assert torch.equal(maze_reward(grid), -_todays_maze_cost(grid))
     todays_success = ((grid - torch.tensor([0.25, -0.25], dtype=dtype)) ** 2).mean(-1).sqrt() < 0.05

@@ -13,6 +13,7 @@ import torch
 from hydra import compose, initialize_config_dir
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 
+from moprl import keys
 from moprl.domains import make_domain
 from moprl.models import DynamicsModel
 from moprl.world import WorldMismatchError, describe_specs, load_world, save_world
@@ -125,3 +126,40 @@ def test_a_world_of_another_seed_or_no_world_at_all_is_refused_up_front(tmp_path
     assert out.returncode == 2, out.stderr[-2000:]
     assert "domain parameter f_max (world 2.0, here 3.0)" in out.stderr
     assert not (tmp_path / "d" / "checkpoints").exists()
+
+
+def test_two_users_train_at_once_on_one_world_and_each_reward_learns_only_its_own_labels(tmp_path):
+    """Users A and C (goals in opposite rooms) in two processes at once on one world: each run's labels are
+    its own user's (a perfect labeler's verdicts under that user's cost, not the other's), and the
+    reward ensembles differ."""
+    from moprl.preferences.dataset import PreferenceDataset
+    from moprl_recipes.mop_rl.main import run
+
+    world = Path(run(_compose(f"run_dir={tmp_path / 'maker'}", f"worlds_dir={tmp_path / 'worlds'}"))["world"])
+    procs = {}
+    for user in ("A", "C"):
+        cmd = [sys.executable, "-m", "moprl_recipes.mop_rl", *TINY, f"run_dir={tmp_path / user}", f"world={world}",
+               f"+domain.user={user}", "train.num_episodes=4", "train.max_queries=8"]
+        procs[user] = subprocess.Popen(cmd, cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    for proc in procs.values():
+        _, err = proc.communicate(timeout=600)
+        assert proc.returncode == 0, err[-3000:]
+    domains = {u: make_domain("maze_lowdim", stepping="coarse", horizon=6).for_user(u) for u in ("A", "C")}
+    verdicts = {}
+    for user in ("A", "C"):
+        res = json.loads((tmp_path / user / "results.json").read_text())
+        assert res["world"] == str(world) and res["env_steps_exploration"] == 0
+        pairs = PreferenceDataset(tmp_path / user / "preferences").as_tensordict(answered_only=True)
+        assert len(pairs) == res["num_labels"] > 0
+        obs = pairs.get(keys.OBS)  # [N, 2, H, D]
+        returns = {u: d.reward_fn(obs, None).sum(-1) for u, d in domains.items()}  # [N, 2] under each user's cost
+        label = pairs.get(keys.PREF_LABEL)
+        verdicts[user] = {u: (r[:, 0] > r[:, 1]).float() for u, r in returns.items()}
+        decided = returns[user][:, 0] != returns[user][:, 1]
+        assert torch.equal(label[decided], verdicts[user][user][decided]), f"user {user}'s labels are not its own"
+    # the two users disagree on some of these pairs, so the test sees a label that crossed over
+    assert any(not torch.equal(v["A"], v["C"]) for v in verdicts.values())
+    rewards = [torch.load(sorted((tmp_path / u / "checkpoints").glob("ckpt-*/state.pt"))[-1],
+                          weights_only=True)["reward_model"] for u in ("A", "C")]
+    assert rewards[0].keys() == rewards[1].keys()
+    assert any(not torch.equal(rewards[0][k], rewards[1][k]) for k in rewards[0] if torch.is_tensor(rewards[0][k]))

@@ -47,6 +47,11 @@ def _source_files(package: str, suffixes: tuple[str, ...]) -> set[str]:
 
 @pytest.fixture(scope="module")
 def wheel(tmp_path_factory) -> Path:
+    import setuptools
+
+    have = tuple(int(p) for p in setuptools.__version__.split(".")[:2])
+    assert have >= (70, 1), (f"setuptools {setuptools.__version__} cannot build the wheel without the `wheel` "
+                             "package: pip install -c constraints.txt -e '.[test]' (the test extra brings >= 70.1)")
     tmp = tmp_path_factory.mktemp("wheel")
     src = tmp / "src"
     src.mkdir()

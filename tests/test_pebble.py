@@ -305,6 +305,7 @@ def test_pebble_config_shares_the_mop_rl_groups():
         ("feedback.pool_episodes=0", "feedback.pool_episodes"),
         ("reward.normalize_inputs=sometimes", "reward.normalize_inputs"),
         ("checkpoint_every=0", "checkpoint_every"),
+        ("sac.weight_init=xavier", "sac.weight_init"),
         ("resume=maybe", "resume"),
     ],
 )
@@ -412,3 +413,27 @@ def test_reward_inputs_are_normalised_on_the_unsupervised_data():
             torch.testing.assert_close(algo.buffer[:].get((keys.NEXT, keys.REWARD_HAT)),
                                        predict_rewards(algo.reward_model, algo.buffer[:]))
         algo.close()
+
+
+def test_orthogonal_init_reaches_the_actor_and_both_critics_and_their_reset():
+    def orthogonal(w):
+        m = w.T @ w if w.shape[0] >= w.shape[1] else w @ w.T
+        return torch.allclose(m, torch.eye(m.shape[0]), atol=1e-5)
+
+    torch.manual_seed(0)
+    spec = Bounded(-2.0, 2.0, shape=(2,))
+    for init, expected in (("orthogonal", True), ("default", False)):
+        agent = SACAgent(2, spec, num_cells=16, depth=2, weight_init=init)
+        for _ in range(2):  # at construction, then after the critic reset
+            q = agent.loss.qvalue_network_params
+            weights = [p for k, p in q.items(True, True) if k[-1] == "weight"]
+            assert all(orthogonal(w[i].detach()) is expected for w in weights for i in range(2))
+            if expected:
+                assert all(bool((p == 0).all()) for k, p in q.items(True, True) if k[-1] == "bias")
+                targets = agent.loss.target_qvalue_network_params
+                assert all(torch.equal(targets.get(k), p.data) for k, p in q.items(True, True))
+            agent.reset_critic()
+        actor_w = [m.weight.detach() for m in agent.actor.modules() if isinstance(m, torch.nn.Linear)]
+        assert all(orthogonal(w) is expected for w in actor_w)
+    with pytest.raises(ValueError, match="weight_init"):
+        SACAgent(2, spec, weight_init="xavier")

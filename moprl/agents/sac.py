@@ -42,7 +42,7 @@ Examples:
 from __future__ import annotations
 
 import warnings
-from typing import Any
+from typing import Any, Literal
 
 import torch
 from tensordict import TensorDictBase
@@ -57,6 +57,8 @@ from torchrl.objectives import SACLoss, SoftUpdate, ValueEstimators
 from moprl import keys
 
 __all__ = ["SACAgent", "make_actor", "make_qvalue"]
+
+WEIGHT_INITS = ("default", "orthogonal")
 
 LOC_KEY = keys.LOC
 SCALE_KEY = keys.SCALE
@@ -200,6 +202,8 @@ class SACAgent:
             gradient step (the first included; BPref: 2).
         scale_mapping: the actor's std mapping (see :func:`make_actor`).
         scale_lb: the actor's std lower bound.
+        weight_init: ``"default"`` (PyTorch's) or ``"orthogonal"`` (BPref: orthogonal
+            weights, zero biases) for every linear layer of actor and critics.
 
     Examples:
         >>> from torchrl.data import Bounded
@@ -229,8 +233,12 @@ class SACAgent:
         target_update_every: int = 1,
         scale_mapping: str = "biased_softplus_1.0",
         scale_lb: float = 1e-4,
+        weight_init: Literal["default", "orthogonal"] = "default",
     ) -> None:
         _check_pos_int(target_update_every, "target_update_every")
+        if weight_init not in WEIGHT_INITS:
+            raise ValueError(f"weight_init must be one of {WEIGHT_INITS}, got {weight_init!r}")
+        self.weight_init = weight_init
         _check_pos(scale_lb, "scale_lb")
         try:
             mappings(scale_mapping)
@@ -249,6 +257,7 @@ class SACAgent:
                             "obs_key": obs_key, "action_key": action_key}
         self.actor = make_actor(obs_dim, action_spec, **self._net_kwargs, scale_mapping=scale_mapping,
                                 scale_lb=float(scale_lb))
+        self._init_weights(self.actor)
         self.target_update_every = target_update_every
         self.action_dim = action_spec.shape[-1]
         self.actor_lr, self.critic_lr, self.alpha_lr = float(actor_lr), float(critic_lr), float(alpha_lr)
@@ -260,6 +269,28 @@ class SACAgent:
         self.critic_optim = self._make_critic_optim()
         self.alpha_optim = torch.optim.Adam([self.loss.log_alpha], lr=self.alpha_lr)
         self.num_updates = 0
+
+    def _init_weights(self, module: nn.Module) -> None:
+        if self.weight_init == "orthogonal":
+            for m in module.modules():
+                if isinstance(m, nn.Linear):
+                    nn.init.orthogonal_(m.weight)
+                    nn.init.zeros_(m.bias)
+
+    @torch.no_grad()
+    def _init_critics(self, loss: SACLoss) -> None:
+        # SACLoss draws its critics' parameters anew (uniform in the template's range): init them there
+        if self.weight_init != "orthogonal":
+            return
+        for key, p in loss.qvalue_network_params.items(True, True):
+            if key[-1] == "weight":
+                for w in p.data:  # one per critic
+                    nn.init.orthogonal_(w)
+            else:
+                p.data.zero_()
+        with warnings.catch_warnings():  # the target updater is attached after the loss is made
+            warnings.simplefilter("ignore", UserWarning)
+            loss.target_qvalue_network_params.data.update_(loss.qvalue_network_params.data)
 
     def _make_loss(self) -> SACLoss:
         qvalue = make_qvalue(self.obs_dim, self.action_dim, **self._net_kwargs)
@@ -273,6 +304,7 @@ class SACAgent:
             delay_qvalue=True,
             deactivate_vmap=True,  # a loop over the two critics is faster than vmap on CPU at these sizes
         )
+        self._init_critics(loss)
         loss.set_keys(reward=self.reward_key)
         loss.make_value_estimator(ValueEstimators.TD0, gamma=self.gamma)
         return loss

@@ -30,6 +30,7 @@ from omegaconf import DictConfig, OmegaConf
 from torchrl.modules.utils import mappings
 from tqdm.auto import tqdm
 
+from moprl.agents.sac import WEIGHT_INITS
 from moprl.algorithms.checkpoint import NoValidCheckpointError
 from moprl.baselines import PEBBLE, SACAgent, TanhRewardEnsemble
 from moprl.preferences.audit import AuditLog
@@ -79,6 +80,8 @@ def validate_pebble(cfg: DictConfig) -> None:
     except (NotImplementedError, ValueError) as err:
         raise F.ConfigError(f"sac.scale_mapping must be one of TorchRL's mappings (e.g. biased_softplus_1.0, "
                             f"exp, softplus), got {_get(cfg, 'sac.scale_mapping')!r}") from err
+    if _get(cfg, "sac.weight_init") not in WEIGHT_INITS:
+        raise F.ConfigError(f"sac.weight_init must be one of {list(WEIGHT_INITS)}, got {_get(cfg, 'sac.weight_init')!r}")
     if _get(cfg, "feedback.pool_episodes") is not None:
         _int(cfg, "feedback.pool_episodes", 1)
     _bool(cfg, "reward.normalize_inputs")
@@ -154,6 +157,7 @@ def make_agent(cfg: DictConfig, action_spec) -> SACAgent:
         target_update_every=s.target_update_every,
         scale_mapping=s.scale_mapping,
         scale_lb=s.scale_lb,
+        weight_init=s.weight_init,
     )
 
 

@@ -16,3 +16,4 @@ target_update_every: 1  # BPref 2: the target critics move on every second gradi
 # log-std into [-5, 2] by tanh (std 0.22 at a zero output, >= e^-5): about biased_softplus_0.22_0.0067
 scale_mapping: biased_softplus_1.0
 scale_lb: 1.0e-4
+weight_init: default    # default (PyTorch's) | orthogonal (BPref: orthogonal weights, zero biases)

@@ -71,6 +71,7 @@ nav:
       - Preferences: api/preferences.md
       - Pre-training: api/pretrain.md
       - Testing helpers: api/testing.md
+      - Worlds: api/world.md
   - Results:
       - Maze domain reference: results/maze_reference.md
       - Maze-LowDim Table I: results/maze_lowdim.md

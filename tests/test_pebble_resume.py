@@ -147,7 +147,7 @@ def test_resume_false_sets_the_earlier_run_aside(tmp_path):
     assert sb["episode"] == 5  # started afresh: 4 unsupervised + 1 training episode
 
 
-def _algo(checkpoint_dir: Path):
+def _algo(checkpoint_dir: Path, dataset=None):
     """A tiny PEBBLE with per-episode env seeds (as the recipe makes its envs), fresh generators each call."""
     import functools
 
@@ -166,7 +166,8 @@ def _algo(checkpoint_dir: Path):
     return PEBBLE(make_env, agent, reward, trainer, labeler, episode_length=5, unsup_episodes=3, random_episodes=1,
                   batch_size=8, segment_len=3, queries_per_feed=2, feed_every=1, max_queries=5, max_reward_epochs=3,
                   reset_updates=2, pool_episodes=2, normalize_reward_inputs=True, env_seed=3,
-                  generator=torch.Generator().manual_seed(2), checkpoint_dir=checkpoint_dir, checkpoint_every=2)
+                  generator=torch.Generator().manual_seed(2), checkpoint_dir=checkpoint_dir, checkpoint_every=2,
+                  dataset=dataset)
 
 
 def test_a_resumed_loop_goes_on_as_the_uninterrupted_one(tmp_path):
@@ -197,4 +198,21 @@ def test_a_resumed_loop_goes_on_as_the_uninterrupted_one(tmp_path):
         assert torch.equal(final[2].get(key), data.get(key)), key
     with pytest.raises(RuntimeError, match="before the first"):
         resumed.resume()
+    resumed.close()
+
+
+def test_labels_written_after_the_last_checkpoint_are_kept_and_counted(tmp_path):
+    prefs = tmp_path / "preferences"
+    run = _algo(tmp_path / "ckpt", PreferenceDataset(prefs, horizon=3))
+    for _ in range(5):  # checkpoint 4 holds 2 labels; episode 5 asks 2 more, then the run stops before checkpoint 6
+        run.train_episode()
+    run.close()
+    assert run.num_queries == 4 and len(PreferenceDataset(prefs)) == 4
+    resumed = _algo(tmp_path / "ckpt", PreferenceDataset(prefs, horizon=3))
+    assert resumed.resume() and resumed.episode == 4
+    assert resumed.num_queries == 4 and resumed.num_labels == run.num_labels  # the 2 late labels count
+    assert sum(p.batch_size[0] for p in resumed._pairs) == 4
+    while resumed.num_queries < 5 or resumed.train_episodes < 3:
+        resumed.train_episode()
+    assert resumed.num_queries == 5 and len(PreferenceDataset(prefs)) == 5  # the budget holds; nothing lost
     resumed.close()

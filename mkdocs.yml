@@ -71,6 +71,7 @@ nav:
       - Preferences: api/preferences.md
       - Pre-training: api/pretrain.md
       - Testing helpers: api/testing.md
+      - Transforms: api/transforms.md
       - Worlds: api/world.md
   - Results:
       - Maze domain reference: results/maze_reference.md

@@ -111,4 +111,9 @@ CANDIDATES = "candidates"
 CANDIDATE_MASK = "candidate_mask"
 #: The wall time of the planning call at a real step, in seconds (float32, ``[*B]``).
 PLAN_TIME = "plan_time_s"
+# --- a learned reward in another pipeline (moprl.transforms) ---------------------
+#: The env's own reward, kept by :class:`~moprl.transforms.LearnedRewardTransform` beside the learned one it
+#: writes under ``NEXT_REWARD``: for logging and evaluation only, never read by training code.
+TRUE_REWARD = "true_reward"
+NEXT_TRUE_REWARD = (NEXT, TRUE_REWARD)
 __all__ = [name for name in dir() if name.isupper()]  # again, with the keys appended above

@@ -14,6 +14,11 @@ markdown_extensions:
       permalink: true
   - pymdownx.highlight
   - pymdownx.superfences
+  # pages include the examples' own code (--8<-- "docs/examples/x.py:section"); a missing file fails the build
+  - pymdownx.snippets:
+      base_path: ["."]
+      check_paths: true
+      dedent_subsections: true
 plugins:
   - search
   # the API reference (docs/api/): griffe reads the sources statically (nothing is imported);

@@ -179,8 +179,10 @@ def test_a_plain_replay_buffer_of_trajectories_and_a_stored_true_reward_is_kept(
 
 
 # --------------------------------------------------------- several processes
-def _pendulum_reward():
-    return _reward(action_dim=None, obs_dim=3, seed=3)
+# --8<-- [start:multiprocess]
+def _pendulum_reward():  # the same initial ensemble in every process
+    torch.manual_seed(3)
+    return RewardEnsemble(obs_dim=3, num_cells=16, depth=2)
 
 
 def _pendulum_env():  # what each worker builds: its own copy of the (initial) ensemble
@@ -215,6 +217,7 @@ def test_a_reward_update_reaches_the_workers_envs_through_the_weight_sync_scheme
         collector.update_policy_weights_(policy)  # the policy's own scheme still works beside it
     finally:
         collector.shutdown()
+# --8<-- [end:multiprocess]
 
 
 def test_reward_sync_schemes_need_a_path():

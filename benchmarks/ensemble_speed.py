@@ -1,210 +1,246 @@
-"""Time three ways to run an ensemble of MLPs at moprl's sizes.
+"""The reward ensemble's forward pass three ways, against a plain fp32 matmul measured in the same run.
 
-Implementations compared (same maths, same parameters):
+Implementations (same parameters, same maths, under ``torch.no_grad()`` as the planner calls it):
 
-* ``loop``: a python loop over an ``nn.ModuleList`` of ``torchrl.modules.MLP``
-  members, outputs stacked.
-* ``EnsembleModule``: ``tensordict.nn.EnsembleModule`` around a
-  ``TensorDictModule`` (it vmaps over stacked parameters internally).
-* ``vmap``: ``torch.vmap`` over ``TensorDict.from_modules(*members)`` with a
-  meta-device copy of one member as the functional call target.
+* ``loop``: ``moprl.models.dynamics.MLPEnsemble``, a python loop over ``torchrl.modules.MLP``
+  members, outputs stacked (what ``RewardEnsemble.members`` ran before this benchmark);
+* ``vmap``: ``torch.vmap`` of ``torch.func.functional_call`` over the members' stacked
+  parameters (``torch.func.stack_module_state``);
+* ``bmm``: the members' weights stacked per call into ``[E, in, out]`` and one
+  ``torch.baddbmm`` per layer for all members at once (the first layer, whose input every
+  member shares, as one matmul against the concatenated weights), activations in place;
+* ``einsum``: the same stacked weights through ``torch.einsum`` per layer;
+* ``shipped``: ``RewardEnsemble.members`` as it is now (its planning fast path).
 
-Cases: the reward ensemble (3 members, 3x512 SELU, state-only input, 6000 rows
-= 200 candidates x 30 steps), fp32 and bf16 autocast; the dynamics model
-(3x512 SiLU, (s, a) -> delta s) at E=1 and E=5 with 200 rows (one planner
-step of a population of 200) and 6000 rows. Forward timings run under
-``torch.no_grad()`` (the planner hot path); ``fwd+bwd`` is one training step:
-the reward trainer's 10 pairs x 2 x 30 steps = 600 rows, the dynamics
-trainer's 256-row batch.
+Cases: the maze sizes, rows = population 200 x horizon 20 or 30 states, ``E`` = 3 or 5
+members of 2 or 3 hidden layers of 64, 128 or 256 SELU units, state-only input (2-D), and
+the paper's 3 x 3 x 512. GFLOP/s count the matmuls' multiply-adds (2 flops each). The
+roofline is a plain fp32 ``torch.mm`` measured in the same run: at each case's layer shape
+(``rows x width x width``) and a square 2048 GEMM.
 
 Usage::
 
-    python benchmarks/ensemble_speed.py [--threads 2] [--repeats 5]
+    python benchmarks/ensemble_speed.py [--threads 1] [--repeats 7] [--quick] [--write]
 
-It prints one table row per (case, implementation) with the median time in
-milliseconds and the winner of each case.
-
-Measured 2026-12-13 on the 2-core dev machine, shared with other jobs
-(load average ~5), torch 2.13.0+cpu, tensordict 0.14.3::
-
-    torch 2.13.0+cpu, threads=1, cpus=2, median of 5 interleaved runs (ms)
-    case                                      loop  EnsembleModule            vmap          winner
-    ----------------------------------------------------------------------------------------------
-    reward E=3 fwd 6000 fp32               1628.64         1942.70         1881.07            loop
-    reward E=3 fwd 6000 bf16               6535.83         7833.39         7966.58            loop
-    reward E=3 fwd+bwd 10x2x30              336.88          352.53          368.56            loop
-    dyn E=1 fwd 200 fp32                     14.44           16.29           16.45            loop
-    dyn E=1 fwd 6000 fp32                   375.79          406.24          392.23            loop
-    dyn E=5 fwd 200 fp32                     63.86           68.60           64.22            loop
-    dyn E=5 fwd 200 bf16                    452.42          437.71          438.64  EnsembleModule
-    dyn E=5 fwd 6000 fp32                  2053.01         2369.76         2235.55            loop
-    dyn E=5 fwd+bwd 256                     256.13          287.65          280.82            loop
-    wins: loop=8, EnsembleModule=1, vmap=0
-
-    torch 2.13.0+cpu, threads=2, cpus=2, median of 5 interleaved runs (ms)
-    case                                      loop  EnsembleModule            vmap          winner
-    ----------------------------------------------------------------------------------------------
-    reward E=3 fwd 6000 fp32               1491.24         1523.45         1597.55            loop
-    reward E=3 fwd 6000 bf16               7996.30         8288.25         8121.54            loop
-    reward E=3 fwd+bwd 10x2x30              692.47          605.58          552.86            vmap
-    dyn E=1 fwd 200 fp32                     55.46           35.55           12.42            vmap
-    dyn E=1 fwd 6000 fp32                   447.73          512.09          504.21            loop
-    dyn E=5 fwd 200 fp32                    798.60          200.50          197.35            vmap
-    dyn E=5 fwd 200 bf16                   1283.66          840.61          846.54  EnsembleModule
-    dyn E=5 fwd 6000 fp32                  2347.01         2313.72         2357.27  EnsembleModule
-    dyn E=5 fwd+bwd 256                    2347.51          568.29          587.93  EnsembleModule
-    wins: loop=3, EnsembleModule=3, vmap=3
-
-Decision: the python **loop** (``moprl.models.dynamics.MLPEnsemble``). At one
-thread it won 8 of 9 cases, by 5-15 %; at two threads on the loaded machine
-most cases ran slower than at one thread and the winners look like noise
-(the loop's 4-10x outliers there are thread contention). The loop
-also makes "member k on its own batch" (bootstrap training) trivial. bf16
-autocast is 4-5x *slower* than fp32 on this CPU (no native bf16 matmul), so
-the planner should stay in fp32 here.
+``--write`` stores ``docs/results/ensemble_speed.json`` and renders its table into
+``docs/benchmarks.md`` (section ``ensemble_speed``); ``--render`` only re-renders from the
+JSON. The last line is ``wins: loop=… vmap=… bmm=… einsum=…  shipped_vs_loop=×…``.
 """
 
 from __future__ import annotations
 
 import argparse
 import copy
-import os
 import statistics
+import sys
 import time
-from contextlib import nullcontext
+from pathlib import Path
 
 import torch
-from tensordict import TensorDict
-from tensordict.nn import EnsembleModule, TensorDictModule
 from torch import nn
-from torchrl.modules import MLP
+
+ROOT = Path(__file__).resolve().parents[1]
+if str(ROOT) not in sys.path:
+    sys.path.insert(0, str(ROOT))
+from benchmarks import results_io as rio  # noqa: E402
+from benchmarks.doc_sections import write_section  # noqa: E402
+
+RESULTS = ROOT / "docs" / "results" / "ensemble_speed.json"
+PAGES = (ROOT / "docs" / "benchmarks.md",)
+SECTION = "ensemble_speed"
+IMPLS = ("loop", "vmap", "bmm", "einsum", "shipped")
 
 
-def make_members(num: int, in_dim: int, out_dim: int, act: type[nn.Module]) -> list[nn.Module]:
-    return [
-        MLP(in_features=in_dim, out_features=out_dim, depth=3, num_cells=512, activation_class=act)
-        for _ in range(num)
-    ]
+def make_reward(members: int, width: int, depth: int):
+    from moprl.models import RewardEnsemble
+
+    return RewardEnsemble(2, None, num_members=members, num_cells=width, depth=depth, activation=nn.SELU).eval()
 
 
-def loop_impl(members: list[nn.Module]):
-    mods = nn.ModuleList(members)
+def _linears(ens) -> list[list[nn.Linear]]:
+    """Per layer, the members' ``nn.Linear`` modules."""
+    per_member = [[m for m in member if isinstance(m, nn.Linear)] for member in ens.members]
+    return [list(layer) for layer in zip(*per_member, strict=True)]
+
+
+def loop_impl(ens):
+    return lambda x: ens(x)
+
+
+def vmap_impl(ens):
+    params, buffers = torch.func.stack_module_state(list(ens.members))
+    base = copy.deepcopy(ens.members[0]).to("meta")
+
+    def call(p, b, x):
+        return torch.func.functional_call(base, (p, b), (x,))
+
+    vcall = torch.vmap(call, in_dims=(0, 0, None))
+    return lambda x: vcall(params, buffers, x)
+
+
+def bmm_impl(ens):
+    layers = _linears(ens)
 
     def fn(x: torch.Tensor) -> torch.Tensor:
-        return torch.stack([m(x) for m in mods], 0)
+        e, n = len(layers[0]), x.shape[0]
+        first = layers[0]
+        w0 = torch.cat([lin.weight for lin in first], 0)  # [E*w, in]
+        b0 = torch.cat([lin.bias for lin in first], 0)
+        h = torch.addmm(b0, x, w0.t()).view(n, e, -1).transpose(0, 1)  # [E, N, w]
+        for layer in layers[1:]:
+            torch.selu_(h) if h.is_contiguous() else (h := torch.selu(h))
+            w = torch.stack([lin.weight for lin in layer], 0).transpose(1, 2)  # [E, in, out]
+            b = torch.stack([lin.bias for lin in layer], 0).unsqueeze(1)
+            h = torch.baddbmm(b, h, w)
+        return h
 
-    return fn, list(mods.parameters())
-
-
-def ensemble_module_impl(members: list[nn.Module]):
-    tdm = TensorDictModule(copy.deepcopy(members[0]), in_keys=["x"], out_keys=["y"])
-    ens = EnsembleModule(tdm, num_copies=len(members))
-    # copy the members' weights in so every implementation computes the same function
-    stacked = TensorDict.from_modules(*members)
-    ens.params_td["module"].data.update_(stacked.data)
-
-    def fn(x: torch.Tensor) -> torch.Tensor:
-        td = TensorDict({"x": x}, batch_size=x.shape[:-1])
-        return ens(td)["y"]
-
-    return fn, list(ens.parameters())
+    return fn
 
 
-def vmap_impl(members: list[nn.Module]):
-    params = TensorDict.from_modules(*members, as_module=True)
-    base = copy.deepcopy(members[0]).to("meta")
-
-    def call(p, x):
-        with p.to_module(base):
-            return base(x)
-
-    vcall = torch.vmap(call, (0, None), randomness="same")
+def einsum_impl(ens):
+    layers = _linears(ens)
 
     def fn(x: torch.Tensor) -> torch.Tensor:
-        return vcall(params, x)
+        h = None
+        for i, layer in enumerate(layers):
+            w = torch.stack([lin.weight for lin in layer], 0)  # [E, out, in]
+            b = torch.stack([lin.bias for lin in layer], 0).unsqueeze(1)
+            h = torch.einsum("ni,eoi->eno", x, w) + b if i == 0 else torch.einsum("eni,eoi->eno", torch.selu(h), w) + b
+        return h
 
-    return fn, list(params.parameters())
+    return fn
 
 
-IMPLS = {"loop": loop_impl, "EnsembleModule": ensemble_module_impl, "vmap": vmap_impl}
+def shipped_impl(reward):
+    return lambda x: reward.members(x).movedim(-1, 0).unsqueeze(-1)
 
 
-def run_once(fn, x: torch.Tensor, autocast: bool, backward: bool, params) -> float:
-    ctx = torch.autocast("cpu", dtype=torch.bfloat16) if autocast else nullcontext()
+def timed(fn, x) -> float:
     t0 = time.perf_counter()
-    with ctx:
-        if backward:
-            y = fn(x)
-            loss = y.float().pow(2).mean()
-            loss.backward()
-            for p in params:
-                p.grad = None
-        else:
-            with torch.no_grad():
-                fn(x)
-    return time.perf_counter() - t0
+    with torch.no_grad():
+        fn(x)
+    return (time.perf_counter() - t0) * 1e3
 
 
-def bench_interleaved(
-    impls: dict, x: torch.Tensor, repeats: int, autocast: bool, backward: bool
-) -> dict[str, float]:
-    """Median ms per implementation; implementations alternate within each repeat so that
-    load from other processes on the machine hits them alike."""
-    for fn, params in impls.values():  # warm-up
-        run_once(fn, x, autocast, backward, params)
-    times: dict[str, list[float]] = {k: [] for k in impls}
+def interleaved(fns: dict, x: torch.Tensor, repeats: int) -> dict[str, float]:
+    """Median ms of each; they alternate within each repeat so that load on the machine hits them alike."""
+    for fn in fns.values():
+        timed(fn, x)
+    times: dict[str, list[float]] = {k: [] for k in fns}
     for _ in range(repeats):
-        for k, (fn, params) in impls.items():
-            times[k].append(run_once(fn, x, autocast, backward, params))
-    return {k: statistics.median(v) * 1e3 for k, v in times.items()}
+        for k, fn in fns.items():
+            times[k].append(timed(fn, x))
+    return {k: statistics.median(v) for k, v in times.items()}
+
+
+def matmul_gflops(m: int, k: int, n: int, repeats: int) -> float:
+    a, b = torch.randn(m, k), torch.randn(k, n)
+    ms = interleaved({"mm": lambda _: torch.mm(a, b)}, a, repeats)["mm"]
+    return 2 * m * k * n / ms / 1e6
+
+
+def case_flops(members: int, width: int, depth: int, rows: int, in_dim: int = 2) -> float:
+    return 2.0 * members * rows * (in_dim * width + (depth - 1) * width * width + width)
+
+
+def run_case(members: int, width: int, depth: int, rows: int, repeats: int) -> dict:
+    reward = make_reward(members, width, depth)
+    ens = reward.net
+    fns = {"loop": loop_impl(ens), "vmap": vmap_impl(ens), "bmm": bmm_impl(ens), "einsum": einsum_impl(ens),
+           "shipped": shipped_impl(reward)}
+    x = torch.randn(rows, 2)
+    with torch.no_grad():
+        ref = fns["loop"](x[:64])
+        for k, fn in fns.items():
+            torch.testing.assert_close(fn(x[:64]), ref, rtol=1e-4, atol=1e-5, msg=lambda m, k=k: f"{k}: {m}")
+    ms = interleaved(fns, x, repeats)
+    flops = case_flops(members, width, depth, rows)
+    return {"name": f"E={members} {depth}x{width} rows={rows}", "members": members, "depth": depth, "width": width,
+            "rows": rows, "gflop": flops / 1e9, "ms": ms, "gflops": {k: flops / v / 1e6 for k, v in ms.items()},
+            "roofline_layer_gflops": matmul_gflops(rows, width, width, repeats),
+            "winner": min((k for k in ms if k != "shipped"), key=ms.get)}
+
+
+def cases(quick: bool) -> list[tuple[int, int, int, int]]:
+    if quick:
+        return [(3, 256, 2, 4000), (5, 64, 3, 6000)]
+    grid = [(e, w, d, r) for r in (4000, 6000) for e in (3, 5) for d in (2, 3) for w in (64, 128, 256)]
+    return grid + [(3, 512, 3, 6000)]
+
+
+def render(record: dict) -> str:
+    """The table of ``docs/benchmarks.md``'s ``ensemble_speed`` section, from the JSON."""
+    cols = [k for k in IMPLS if k in record["cases"][0]["ms"]]
+    lines = [
+        f"`python benchmarks/ensemble_speed.py --write` ({rio.provenance_text(record['provenance'])}; "
+        f"torch threads {record['threads']}, median of {record['repeats']} interleaved calls). "
+        f"Each cell: ms per forward call (GFLOP/s). Plain fp32 matmul roofline: "
+        f"{record['roofline_square_gflops']:.0f} GFLOP/s on a square 2048 GEMM; the last column is "
+        "`torch.mm` at the case's own layer shape (rows × width × width).",
+        "",
+        "| case | GFLOP | " + " | ".join(cols) + " | matmul at layer shape | fastest |",
+        "|---|---" + "|---" * len(cols) + "|---|---|",
+    ]
+    for c in record["cases"]:
+        cells = " | ".join(f"{c['ms'][k]:.1f} ({c['gflops'][k]:.0f})" for k in cols)
+        lines.append(f"| {c['name']} | {c['gflop']:.2f} | {cells} | {c['roofline_layer_gflops']:.0f} | "
+                     f"{c['winner']} |")
+    wins = record["wins"]
+    lines += ["", "Fastest per case: " + ", ".join(f"{k} {v}" for k, v in wins.items()) + ". "
+              f"`RewardEnsemble.members` (shipped) against the loop: median ×{record['shipped_vs_loop']:.2f}. "
+              + record["decision"]]
+    return "\n".join(lines)
+
+
+def write_pages(record: dict) -> None:
+    for page in PAGES:
+        write_section(page, SECTION, render(record))
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--threads", type=int, default=2)
-    parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--repeats", type=int, default=7)
+    parser.add_argument("--quick", action="store_true", help="two cases, 3 repeats")
+    parser.add_argument("--write", action="store_true", help="write the JSON and docs/benchmarks.md's section")
+    parser.add_argument("--render", action="store_true", help="only re-render the section from the JSON")
     args = parser.parse_args()
+    if args.render:
+        write_pages(rio.json.loads(RESULTS.read_text()))
+        return
+    if args.quick:
+        args.repeats = 3
     torch.set_num_threads(args.threads)
+    # --- seeding, once ---------------------------------------------------------
     torch.manual_seed(0)
-
-    cases = [
-        # name, E, in, out, activation, rows, autocast, backward
-        ("reward E=3 fwd 6000 fp32", 3, 2, 1, nn.SELU, 6000, False, False),
-        ("reward E=3 fwd 6000 bf16", 3, 2, 1, nn.SELU, 6000, True, False),
-        ("reward E=3 fwd+bwd 10x2x30", 3, 2, 1, nn.SELU, 600, False, True),
-        ("dyn E=1 fwd 200 fp32", 1, 4, 2, nn.SiLU, 200, False, False),
-        ("dyn E=1 fwd 6000 fp32", 1, 4, 2, nn.SiLU, 6000, False, False),
-        ("dyn E=5 fwd 200 fp32", 5, 4, 2, nn.SiLU, 200, False, False),
-        ("dyn E=5 fwd 200 bf16", 5, 4, 2, nn.SiLU, 200, True, False),
-        ("dyn E=5 fwd 6000 fp32", 5, 4, 2, nn.SiLU, 6000, False, False),
-        ("dyn E=5 fwd+bwd 256", 5, 4, 2, nn.SiLU, 256, False, True),
-    ]
-    print(
-        f"torch {torch.__version__}, threads={torch.get_num_threads()}, cpus={os.cpu_count()}, median of {args.repeats} interleaved runs (ms)"
-    )
-    header = f"{'case':<30}" + "".join(f"{k:>16}" for k in IMPLS) + f"{'winner':>16}"
-    print(header)
-    print("-" * len(header))
-    wins: dict[str, int] = {k: 0 for k in IMPLS}
-    for name, num, din, dout, act, rows, ac, bwd in cases:
-        members = make_members(num, din, dout, act)
-        x = torch.randn(rows, din)
-        impls = {}
-        ref = None
-        for key, make in IMPLS.items():
-            fn, params = make(members)
-            with torch.no_grad():
-                y = fn(x[:8])
-            if ref is None:
-                ref = y
-            else:
-                torch.testing.assert_close(y, ref)
-            impls[key] = (fn, params)
-        res = bench_interleaved(impls, x, args.repeats, ac, bwd)
-        best = min(res, key=res.get)
-        wins[best] += 1
-        print(f"{name:<30}" + "".join(f"{res[k]:>16.2f}" for k in IMPLS) + f"{best:>16}")
-    print("wins: " + ", ".join(f"{k}={v}" for k, v in wins.items()))
+    t0 = time.perf_counter()
+    square = matmul_gflops(2048, 2048, 2048, max(3, args.repeats // 2))
+    print(f"torch {torch.__version__}, threads={torch.get_num_threads()}, "
+          f"capability={torch.backends.cpu.get_cpu_capability()}; fp32 mm 2048^3: {square:.0f} GFLOP/s")
+    print(f"{'case':<28}{'GFLOP':>7}" + "".join(f"{k:>16}" for k in IMPLS) + f"{'mm@layer':>10}  winner")
+    rows = []
+    for spec in cases(args.quick):
+        c = run_case(*spec, repeats=args.repeats)
+        rows.append(c)
+        print(f"{c['name']:<28}{c['gflop']:>7.2f}"
+              + "".join(f"{c['ms'][k]:>9.1f} ({c['gflops'][k]:>3.0f})" for k in IMPLS)
+              + f"{c['roofline_layer_gflops']:>10.0f}  {c['winner']}")
+    wins = {k: sum(c["winner"] == k for c in rows) for k in IMPLS if k != "shipped"}
+    shipped = statistics.median(c["ms"]["loop"] / c["ms"]["shipped"] for c in rows)
+    best = max(wins, key=wins.get)
+    decision = (f"Fastest in most cases: `{best}`. " + (
+        "Stacking the members' weights buys nothing at these sizes (each member's matmuls are already "
+        "large), so `RewardEnsemble.members` keeps the loop for planning and training alike."
+        if best == "loop" else
+        f"`RewardEnsemble.members` still runs the loop: rerun on an idle machine before shipping `{best}`."))
+    record = {"provenance": rio.provenance(), "threads": torch.get_num_threads(), "repeats": args.repeats,
+              "wall_clock_s": time.perf_counter() - t0, "roofline_square_gflops": square, "cases": rows,
+              "wins": wins, "shipped_vs_loop": shipped, "decision": decision}
+    if args.write:
+        rio.write_json(RESULTS, record)
+        write_pages(record)
+        print(f"wrote {RESULTS.relative_to(ROOT)} and the '{SECTION}' section of docs/benchmarks.md")
+    print("wins: " + " ".join(f"{k}={v}" for k, v in wins.items()) + f"  shipped_vs_loop=x{shipped:.2f}")
 
 
 if __name__ == "__main__":

@@ -352,6 +352,7 @@ def make_planner(cfg: DictConfig, model_env, generator: torch.Generator):
     from moprl.planning import CEMPlanner
 
     p = cfg.planner
+    # the iCEM options (conf/planner/icem.yaml) are off when a config lacks them (cem.yaml, older runs)
     return CEMPlanner(
         model_env,
         p.horizon,
@@ -365,6 +366,11 @@ def make_planner(cfg: DictConfig, model_env, generator: torch.Generator):
         dtype=p.dtype,
         generator=generator,
         episode_length=int(cfg.domain.episode_length) if plans_to_episode_end(cfg) else None,
+        noise_beta=float(p.get("noise_beta", 0.0)),
+        keep_elites=float(p.get("keep_elites", 0.0)),
+        population_decay=float(p.get("population_decay", 1.0)),
+        min_population=p.get("min_population", None),
+        return_best=bool(p.get("return_best", False)),
     )
 
 

@@ -98,7 +98,8 @@ class CEMPlanner(_TorchRLCEMPlanner):
       fixed fraction ``top_k / K`` of them (at least 2); see
       :func:`~moprl.planning.icem.population_schedule`.
     * ``return_best`` executes the best sequence evaluated in any iteration
-      (by the ranked return) instead of the final mean.
+      (by the ranked return) instead of the final mean; as in iCEM, the
+      last iteration's population also holds its sampling mean (clipped).
 
     :attr:`model_steps` counts every sequence evaluated, carried ones included.
     With these options each iteration's recording follows the population it
@@ -145,7 +146,8 @@ class CEMPlanner(_TorchRLCEMPlanner):
         keep_elites: the fraction of elites carried over, in ``[0, 1]``.
         population_decay: the population's decay per iteration, ``>= 1``.
         min_population: the floor of the decayed population,
-            ``2 <= min_population <= num_candidates``; ``None`` means ``top_k``.
+            ``2 <= min_population <= num_candidates``; ``None`` means
+            ``min(2 * top_k, num_candidates)`` (iCEM's floor).
         return_best: execute the best sequence seen instead of the final mean.
 
     Examples:
@@ -167,8 +169,8 @@ class CEMPlanner(_TorchRLCEMPlanner):
         >>> icem.population_sizes
         [(32, 4), (16, 2), (8, 2)]
         >>> _ = icem(TensorDict({keys.OBS: torch.zeros(2)}, []))
-        >>> icem.model_steps  # 32 + (16 + 1 carried) + (8 + 1 carried) sequences of 8 steps
-        464
+        >>> icem.model_steps  # 32 + (16 + 1 carried) + (8 + 1 carried + the mean) sequences of 8 steps
+        472
     """
 
     def __init__(
@@ -350,6 +352,8 @@ class CEMPlanner(_TorchRLCEMPlanner):
                 actions = torch.clamp(mean.unsqueeze(1) + std.unsqueeze(1) * noise, self._low, self._high)
                 if carry is not None:
                     actions = torch.cat([actions, carry], 1)
+                if self.return_best and it == self.optim_steps - 1:  # iCEM: the mean joins the last population
+                    actions = torch.cat([actions, torch.clamp(mean, self._low, self._high).unsqueeze(1)], 1)
                 self.model_steps += n * actions.shape[1] * h_roll
                 with self._precision():
                     if fast:

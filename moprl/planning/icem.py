@@ -134,7 +134,7 @@ def population_schedule(
         optim_steps: the number of iterations.
         decay: the population's decay factor per iteration, ``>= 1``.
         min_population: the floor of ``K_i`` (``2 <= min_population <= K``);
-            ``None`` means ``top_k``.
+            ``None`` means ``min(2 * top_k, K)``, iCEM's floor.
 
     Returns:
         ``[(K_i, elites_i)]`` for ``i = 0 .. optim_steps - 1``.
@@ -143,7 +143,7 @@ def population_schedule(
         >>> population_schedule(50, 5, 4, decay=2.0, min_population=10)
         [(50, 5), (25, 3), (13, 2), (10, 2)]
     """
-    floor = top_k if min_population is None else min_population
+    floor = min(2 * top_k, num_candidates) if min_population is None else min_population
     out = []
     for i in range(optim_steps):
         k = max(round_half_up(num_candidates / decay**i), floor)

@@ -73,6 +73,8 @@ import torch
 from tensordict import NestedKey, TensorDict, TensorDictBase
 
 from moprl import keys
+from moprl.preferences.pairing import distinct_rows
+from moprl.preferences.pairing import triangular_pair as _triangular_pair
 from moprl.preferences.scores import (
     bald_scores,
     binary_entropy,
@@ -134,34 +136,13 @@ def _make_generator(generator: torch.Generator | int | None) -> torch.Generator 
     raise ValueError(f"generator must be a torch.Generator, an int seed or None, got {type(generator)}")
 
 
-def _triangular_pair(k: torch.Tensor, n: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """Map a flat index ``k`` in ``[0, n(n-1)/2)`` to the pair ``(i, j)``, ``i < j``.
-
-    Rows of the strict upper triangle are enumerated in order:
-    ``(0,1), (0,2), …, (0,n-1), (1,2), …``.
-    """
-    kf = k.double()
-    nf = n.double()
-    i = nf - 2 - torch.floor(torch.sqrt(-8 * kf + 4 * nf * (nf - 1) - 7) / 2 - 0.5)
-    i = i.long()
-    # Fix any off-by-one from floating point.
-    start = i * (2 * n - i - 1) // 2
-    too_far = start > k
-    i = torch.where(too_far, i - 1, i)
-    start = i * (2 * n - i - 1) // 2
-    nxt = (i + 1) * (2 * n - i - 2) // 2
-    past = k >= nxt
-    i = torch.where(past, i + 1, i)
-    start = i * (2 * n - i - 1) // 2
-    j = k - start + i + 1
-    return i, j
-
-
 class QuerySelector:
     """Picks the most informative pairs among the planner's candidates.
 
     Pairs are only formed between candidates with the same start id (same
-    planning call, same start state). A pool of ``pool_size`` distinct pairs
+    planning call, same start state), and never between two rows holding the
+    same action sequence (a candidate repeated, say an elite carried into a
+    later CEM iteration, counts once). A pool of ``pool_size`` distinct pairs
     is drawn uniformly at random among all such pairs; each pair's order
     (which trajectory is first) is randomised; the pool is ranked by the
     strategy's score and the top ``num_queries`` are returned, best first.
@@ -449,7 +430,12 @@ class QuerySelector:
         start_ids = self._per_item(candidates, self.start_key, m, h)
         if start_ids.is_floating_point() or start_ids.dtype == torch.bool:
             raise ValueError(f"candidate key {self.start_key!r} must hold integer ids, got {start_ids.dtype}")
-        pool = self.draw_pool(start_ids)
+        # a trajectory that appears twice (an elite carried into a later CEM iteration) is paired only once
+        if self.action_key in candidates.keys(include_nested=True):
+            rows = distinct_rows(start_ids, candidates.get(self.action_key).reshape(m, -1))
+            pool = rows[self.draw_pool(start_ids[rows])]
+        else:
+            pool = self.draw_pool(start_ids)
 
         if self.reward_model is not None:
             returns = self.candidate_returns(candidates)

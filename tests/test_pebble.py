@@ -306,6 +306,7 @@ def test_pebble_config_shares_the_mop_rl_groups():
         ("reward.normalize_inputs=sometimes", "reward.normalize_inputs"),
         ("checkpoint_every=0", "checkpoint_every"),
         ("sac.weight_init=xavier", "sac.weight_init"),
+        ("reward.l2_penalty=-1", "reward.l2_penalty"),
         ("resume=maybe", "resume"),
     ],
 )
@@ -437,3 +438,25 @@ def test_orthogonal_init_reaches_the_actor_and_both_critics_and_their_reset():
         assert all(orthogonal(w) is expected for w in actor_w)
     with pytest.raises(ValueError, match="weight_init"):
         SACAgent(2, spec, weight_init="xavier")
+
+
+def test_l2_penalty_keeps_the_learned_rewards_off_tanhs_flat_ends(tmp_path):
+    from moprl_recipes.pebble.main import make_reward, make_reward_trainer
+
+    # a target that pushes returns apart: labels by the first coordinate's sum, far-apart segments
+    g = torch.Generator().manual_seed(0)
+    obs = torch.rand(40, 2, 4, 2, generator=g) * 2 - 1
+    label = (obs[:, 0, :, 0].sum(-1) > obs[:, 1, :, 0].sum(-1)).float()
+    pairs = TensorDict({keys.OBS: obs, keys.PREF_LABEL: label, keys.PREF_MASK: torch.ones(40, dtype=torch.bool)}, [40])
+    peak = {}
+    for l2 in (0.0, 1.0):
+        cfg = _cfg(tmp_path, f"reward.l2_penalty={l2}", "reward.lr=0.01")  # TINY: 16 cells, 1 hidden layer
+        torch.manual_seed(0)
+        reward = make_reward(cfg)
+        trainer = make_reward_trainer(cfg, reward, torch.Generator().manual_seed(1))
+        assert trainer.l2_penalty == l2 and trainer.epochs == 1
+        for _ in range(60):
+            trainer.train(pairs)
+        with torch.no_grad():
+            peak[l2] = float(reward.members(obs.reshape(-1, 2)).abs().mean())
+    assert peak[1.0] < 0.5 * peak[0.0]

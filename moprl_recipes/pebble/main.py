@@ -85,6 +85,9 @@ def validate_pebble(cfg: DictConfig) -> None:
     if _get(cfg, "feedback.pool_episodes") is not None:
         _int(cfg, "feedback.pool_episodes", 1)
     _bool(cfg, "reward.normalize_inputs")
+    l2 = _get(cfg, "reward.l2_penalty")
+    if not (isinstance(l2, (int, float)) and not isinstance(l2, bool) and l2 >= 0 and math.isfinite(l2)):
+        raise F.ConfigError(f"reward.l2_penalty must be a number >= 0, got {l2!r}")
     _int(cfg, "unsup.num_episodes", 0)
     _int(cfg, "unsup.random_episodes", 0)
     if cfg.unsup.random_episodes > cfg.unsup.num_episodes:
@@ -165,6 +168,12 @@ def make_reward(cfg: DictConfig) -> TanhRewardEnsemble:
     return F.make_reward(cfg, cls=TanhRewardEnsemble)
 
 
+def make_reward_trainer(cfg: DictConfig, reward: TanhRewardEnsemble, generator) -> RewardTrainer:
+    """PEBBLE's reward trainer: one epoch per ``train`` call (the loop counts the epochs and stops them)."""
+    return RewardTrainer(reward, lr=cfg.reward.lr, batch_size=cfg.reward.batch_size, epochs=1,
+                         l2_penalty=cfg.reward.l2_penalty, generator=generator)
+
+
 def run(cfg: DictConfig, pebble_cls: type[PEBBLE] = PEBBLE) -> dict[str, Any]:
     """Runs the recipe on a composed config; returns the final results dict.
 
@@ -184,8 +193,7 @@ def run(cfg: DictConfig, pebble_cls: type[PEBBLE] = PEBBLE) -> dict[str, Any]:
     probe.close()
     agent = make_agent(cfg, action_spec)
     reward = make_reward(cfg)
-    trainer = RewardTrainer(reward, lr=cfg.reward.lr, batch_size=cfg.reward.batch_size, epochs=1,
-                            generator=gens["reward"])
+    trainer = make_reward_trainer(cfg, reward, gens["reward"])
     prefs_dir = run_dir / "preferences"
     if not cfg.resume:  # a fresh run: an earlier run's labels and checkpoints in this folder are kept aside, unread
         set_aside(run_dir, ("preferences", "audit", "checkpoints"))

@@ -10,4 +10,5 @@ batch_size: 16         # BPref 128: with 10-60 labels one epoch would be one ste
 max_epochs: 200
 min_epochs: 50         # epochs before the accuracy stop applies (BPref: 0, which stops after 2-3 steps here)
 accuracy_stop: 0.97
+l2_penalty: 0.0        # weight of the squared-output penalty (BPref: none); keeps the rewards off tanh's flat ends
 normalize_inputs: false  # z-score the reward's inputs on the unsupervised data before the first fit (BPref: no)

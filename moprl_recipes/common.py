@@ -90,6 +90,35 @@ def warn_if_oversubscribed(threads: int) -> None:
               file=sys.stderr, flush=True)
 
 
+def resume_or_start(algo: Any, cfg: DictConfig, results_path: Path) -> tuple[bool, list[dict]]:
+    """Resumes ``algo`` from its newest valid checkpoint when ``cfg.resume`` (saying so on stderr).
+
+    Damaged checkpoints that the resume skipped are named on stderr (they are kept aside).
+
+    Returns:
+        ``(resumed, history)``: the evaluations ``results_path`` holds when resumed (the caller keeps
+        those up to the checkpoint), else ``[]``.
+
+    Raises:
+        ConfigError: the run folder has checkpoints but none is valid.
+    """
+    from moprl.algorithms.checkpoint import NoValidCheckpointError
+
+    try:
+        resumed = bool(cfg.resume and algo.resume())
+    except NoValidCheckpointError as err:
+        raise ConfigError(str(err)) from err
+    for name, why in algo.checkpoints.skipped:
+        print(f"skipped damaged checkpoint {name} (kept in {algo.checkpoints.root / 'damaged'}): {why}",
+              file=sys.stderr, flush=True)
+    if not resumed:
+        return False, []
+    print(f"resumed from checkpoint {algo.resumed_from.name.rsplit('-', 1)[0]} (episode {algo.episode})",
+          file=sys.stderr, flush=True)
+    history = json.loads(results_path.read_text()).get("history", []) if results_path.exists() else []
+    return True, history
+
+
 def set_aside(run_dir: Path, names: tuple[str, ...]) -> list[Path]:
     """Renames the non-empty ``run_dir / name`` folders to ``name.old-<time>`` so that a run starts afresh.
 

@@ -18,7 +18,6 @@ which nothing in training reads.
 
 from __future__ import annotations
 
-import json
 import sys
 import time
 from typing import Any
@@ -29,13 +28,13 @@ from tqdm.auto import tqdm
 
 from moprl import keys
 from moprl.algorithms import MoPRL
-from moprl.algorithms.checkpoint import NoValidCheckpointError
 from moprl.preferences.audit import AuditLog
 from moprl_recipes import factories as F
 from moprl_recipes import plots
 from moprl_recipes.common import (
     cli,
     finish_logger,
+    resume_or_start,
     seed_everything,
     set_aside,
     source_commit,
@@ -155,19 +154,8 @@ def run(cfg: DictConfig) -> dict[str, Any]:
         except OSError as err:
             raise F.ConfigError(f"labeler=web: {err}; pass labeler.port=<a free port> (0: any)") from err
     results_path = run_dir / "results.json"
-    history: list[dict] = []
-    try:
-        resumed = cfg.resume and algo.resume()
-    except NoValidCheckpointError as err:
-        raise F.ConfigError(str(err)) from err
-    for name, why in algo.checkpoints.skipped:
-        print(f"skipped damaged checkpoint {name} (kept in {algo.checkpoints.root / 'damaged'}): {why}",
-              file=sys.stderr, flush=True)
+    resumed, history = resume_or_start(algo, cfg, results_path)
     if resumed:
-        print(f"resumed from checkpoint {algo.resumed_from.name.rsplit('-', 1)[0]} (episode {algo.episode})",
-              file=sys.stderr, flush=True)
-        if results_path.exists():
-            history = json.loads(results_path.read_text()).get("history", [])
         history = [h for h in history if h["episode"] <= algo.episode]
     else:
         if rnd is not None:  # fit the bonus to the exploration data before the first episode

@@ -19,7 +19,6 @@ another config in an explicit ``run_dir`` is refused.
 
 from __future__ import annotations
 
-import json
 import math
 import sys
 import time
@@ -31,14 +30,21 @@ from torchrl.modules.utils import mappings
 from tqdm.auto import tqdm
 
 from moprl.agents.sac import WEIGHT_INITS
-from moprl.algorithms.checkpoint import NoValidCheckpointError
 from moprl.baselines import PEBBLE, SACAgent, TanhRewardEnsemble
 from moprl.preferences.audit import AuditLog
 from moprl.preferences.dataset import PreferenceDataset
 from moprl.preferences.trainer import RewardTrainer
 from moprl_recipes import factories as F
 from moprl_recipes import plots
-from moprl_recipes.common import cli, finish_logger, set_aside, source_commit, start_run, write_json
+from moprl_recipes.common import (
+    cli,
+    finish_logger,
+    resume_or_start,
+    set_aside,
+    source_commit,
+    start_run,
+    write_json,
+)
 from moprl_recipes.run_identity import config_hash
 
 STRATEGIES = ("disagreement", "entropy", "uniform")
@@ -230,21 +236,10 @@ def run(cfg: DictConfig, pebble_cls: type[PEBBLE] = PEBBLE) -> dict[str, Any]:
         checkpoint_dir=run_dir / "checkpoints",
         checkpoint_every=cfg.checkpoint_every,
     )
-    history: list[dict] = []
     results_path = run_dir / "results.json"
-    try:
-        resumed = cfg.resume and algo.resume()
-    except NoValidCheckpointError as err:
-        raise F.ConfigError(str(err)) from err
-    for name, why in algo.checkpoints.skipped:
-        print(f"skipped damaged checkpoint {name} (kept in {algo.checkpoints.root / 'damaged'}): {why}",
-              file=sys.stderr, flush=True)
+    resumed, history = resume_or_start(algo, cfg, results_path)
     if resumed:
-        print(f"resumed from checkpoint {algo.resumed_from.name.rsplit('-', 1)[0]} (episode {algo.episode})",
-              file=sys.stderr, flush=True)
-        if results_path.exists():
-            history = [h for h in json.loads(results_path.read_text()).get("history", [])
-                       if algo.phase == "training" and h["episode"] <= algo.train_episodes]
+        history = [h for h in history if algo.phase == "training" and h["episode"] <= algo.train_episodes]
 
     def evaluate() -> dict[str, float]:
         t0 = time.perf_counter()

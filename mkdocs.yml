@@ -58,6 +58,7 @@ nav:
       - Baselines: components/baselines.md
   - Recipes: recipes.md
   - Using a finished run: using_a_run.md
+  - A preference loop for any TorchRL algorithm: preference_loop.md
   - Teach it yourself: teach.md
   - One world, many users: worlds.md
   - Distributed collection: distributed.md
@@ -83,3 +84,4 @@ nav:
       - Maze-LowDim Table I: results/maze_lowdim.md
       - Itch and Hopper: results/itch_hopper.md
       - Itch along longer runs: results/itch_budget.md
+      - Pendulum from preferences (TorchRL SAC): results/pendulum_preferences.md

@@ -144,7 +144,9 @@ def render(record: dict, analysis: str | None = None) -> str:
              "the true-reward return is measured above random actions on the same starts). Goal: at least "
              f"{GOAL} on each of {record['goal']['seeds']} seeds.", ""]
     reported = list(rio.reported_attempts(record["heldout"]).values())
-    lines += ["## Held-out seeds (frozen budget)", ""]
+    lines += ["## Held-out seeds (frozen budget)", "",
+              f"Run once each with the budget below, evaluation from env seed {rio.HELDOUT_EVAL_SEED}; every "
+              "attempt is logged in the JSON and the first finished one of each seed is shown.", ""]
     if reported:
         rows = [a["result"] for a in reported]
         lines += _table(rows) + ["", _summary(rows), ""]
@@ -212,7 +214,7 @@ def main() -> None:
                 held = record["heldout"]
                 attempt = len(rio.attempts_of(held, seed)) + 1
                 out = rio.attempt_run_dir(args.out, seed, attempt)
-                rec = rio.begin_attempt(held, seed, out, frozen, prov, reattempt=args.reattempt)
+                rec = rio.begin_attempt(held, seed, out, frozen, dict(prov, date=rio.now()), reattempt=args.reattempt)
             try:
                 result = seed_result(out, seed, budget, args.threads)
             except Exception as err:  # recorded, then raised: a failed attempt stays in the log

@@ -98,9 +98,9 @@ if args.reward == "preferences":
     # --8<-- [end:setup]
 
 
+# --8<-- [start:round]
 def ask_and_learn(num_queries):
     """One round: draw segments, ask the most informative pairs, store the labels, refit the reward."""
-    # --8<-- [start:round]
     seg = segments.sample().reshape(M, H)  # only what a person sees goes into a query: states, actions
     candidates = TensorDict({keys.OBS: seg[keys.OBS], keys.ACTION: seg[keys.ACTION],
                              keys.START_ID: torch.zeros(M, dtype=torch.long)}, [M])  # any two may pair
@@ -111,7 +111,7 @@ def ask_and_learn(num_queries):
         stored = rb.storage[: len(rb)]
         reward.fit_input_normalizer(stored[keys.OBS], stored[keys.ACTION])
     return trainer.train(dataset.as_tensordict(answered_only=True))
-    # --8<-- [end:round]
+# --8<-- [end:round]
 
 
 # ------------------------------------------------------------------- the SAC loop
@@ -121,10 +121,12 @@ for data in collector:
     if len(rb) % 1000 < data.numel():  # progress: the env's own reward, which SAC never reads
         print(f"env_steps={len(rb)} queries={asked} true_reward_per_step={data['next', 'reward'].mean():.3f}",
               flush=True)
+    # --8<-- [start:call]
     if args.reward == "preferences" and len(rb) >= next_round and asked < args.queries and len(rb) > H:
         n = min(args.queries_per_round, args.queries - asked)
         metrics = ask_and_learn(n)
         asked, next_round = asked + n, next_round + args.query_every
+    # --8<-- [end:call]
     if len(rb) < args.init_frames:
         continue
     for _ in range(data.numel()):  # one update per env step

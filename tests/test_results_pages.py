@@ -26,6 +26,7 @@ PAGES = {
     "maze_reference": ("maze_reference", ("maze_reference",)),
     "itch_hopper": ("state_domains", ("itch_hopper", "itch_budget")),
     "itch_budget": ("itch_budget", ("itch_budget", "itch_hopper")),
+    "pendulum_preferences": ("pendulum_preferences", ("pendulum_preferences",)),
 }
 
 #: Figures an analysis may state that its pages do not show, each with why.
@@ -34,6 +35,7 @@ WHITELIST = {
     "maze_reference": set(),
     "itch_hopper": {"0.9", "0.8"},  # the goals for the itch score and the Hopper backflip rate
     "itch_budget": set(),
+    "pendulum_preferences": set(),
 }
 
 NUMBER = re.compile(r"(?<![\w.])\d[\d,]*(?:\.\d+)?")

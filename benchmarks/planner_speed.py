@@ -75,17 +75,14 @@ def settings(args) -> list[dict]:
     k, e = args.population, args.elites
     rows = [{"name": f"stock CEM {k}", "kind": "stock", "population": k, "elites": e, "options": {}},
             {"name": f"ours CEM {k}", "kind": "ours", "population": k, "elites": e, "options": {}}]
-    icem = [(kk, {}, f"ours iCEM {kk}") for kk in args.icem_populations]
-    kp = args.preset_population  # variants of the preset's population, to show what an option does
-    if args.extra_beta is not None:
-        icem.append((kp, {"noise_beta": args.extra_beta}, f"ours iCEM {kp} β={args.extra_beta:g}"))
-    if args.extra_warm:
-        icem.append((kp, {"warm_start": not args.warm_start}, f"ours iCEM {kp} warm start {not args.warm_start}"))
-    for kk, change, name in icem:
+    icem = [(kk, args.noise_beta, f"ours iCEM {kk}") for kk in args.icem_populations]
+    if args.extra_beta is not None:  # the preset's population with coloured noise, to show what it does
+        icem.append((args.preset_population, args.extra_beta, f"ours iCEM {args.preset_population} β={args.extra_beta:g}"))
+    for kk, beta, name in icem:
         ee = max(2, round_half_up(kk * e / k))
-        opts = {"noise_beta": args.noise_beta, "keep_elites": args.keep_elites, "population_decay": args.decay,
+        opts = {"noise_beta": beta, "keep_elites": args.keep_elites, "population_decay": args.decay,
                 "min_population": min(2 * ee, kk), "return_best": args.return_best, "warm_start": args.warm_start}
-        rows.append({"name": name, "kind": "ours", "population": kk, "elites": ee, "options": {**opts, **change}})
+        rows.append({"name": name, "kind": "ours", "population": kk, "elites": ee, "options": opts})
     for r in rows:
         o = r["options"]
         r["population_sizes"] = [p for p, _ in population_schedule(
@@ -283,7 +280,7 @@ def final_line(final: dict) -> str:
 def render(record: dict) -> str:
     """The ``planner_speed`` section of the planning and benchmarks pages, from the JSON."""
     s, cl = record["settings"], record.get("closed_loop_settings")
-    icem = next((r["options"] for r in record["rows"] if r["options"]), {})  # the first iCEM row: the preset's
+    icem = next((r["options"] for r in record["rows"] if r["options"]), {})
     lines = [
         f"`{record['provenance']['command']}` ({rio.provenance_text(record['provenance'])}; torch threads "
         f"{record['threads']}; seeds {', '.join(map(str, record['seeds']))}, tuning split; wall clock "
@@ -323,9 +320,8 @@ def render(record: dict) -> str:
               f"or lower): **{f['ours']}**, `{final_line(f)}`."]
     rec = record.get("recording")
     if rec:
-        lines += ["", f"Recording (`record_next_call(10)`, B=1, {s['iterations']} iterations): " + "; ".join(
-            f"population {k} ({v['elites']} elites): {v['items']} items, {v['kib']:.1f} KiB kept"
-            for k, v in rec.items()) + " (the last iteration keeps at most its elites)."]
+        lines += ["", "Recording (`record_next_call(10)`, B=1): " + "; ".join(
+            f"population {k}: {v['items']} items, {v['kib']:.1f} KiB kept" for k, v in rec.items()) + "."]
     return "\n".join(lines)
 
 
@@ -339,12 +335,11 @@ def measure_recording(args) -> dict:
     env = LearnedModelEnv(dyn, rew, Bounded(-F_MAX, F_MAX, shape=(ACT_DIM,)), obs_dim=OBS_DIM)
     out = {}
     for k in (args.population // 4, args.population):
-        e = min(args.elites, k)
-        p = CEMPlanner(env, args.horizon, args.iterations, k, e, generator=torch.Generator())
+        p = CEMPlanner(env, args.horizon, args.iterations, k, max(2, k // 10), generator=torch.Generator())
         p.record_next_call(10)
         p(TensorDict({keys.OBS: start_states(1)}, batch_size=[1]))
         c = p.pop_candidates()
-        out[str(k)] = {"elites": e, "items": int(c.shape[-1]), "kib": c.bytes() / 1024}
+        out[str(k)] = {"items": int(c.shape[-1]), "kib": c.bytes() / 1024}
     return out
 
 
@@ -366,8 +361,6 @@ def main() -> None:
     parser.add_argument("--warm-start", action=argparse.BooleanOptionalAction, default=preset.warm_start)
     parser.add_argument("--extra-beta", type=lambda v: None if v.lower() == "none" else float(v), default=2.0,
                         help="one more iCEM row at the preset's population with this noise_beta (none: omit)")
-    parser.add_argument("--extra-warm", action=argparse.BooleanOptionalAction, default=True,
-                        help="one more iCEM row at the preset's population with warm start flipped")
     parser.add_argument("--calls", type=int, default=10)
     parser.add_argument("--starts", type=int, default=20)
     parser.add_argument("--episodes", type=int, default=16)

@@ -412,7 +412,7 @@ class CEMPlanner(_TorchRLCEMPlanner):
 
     # ------------------------------------------------------------------ MPCPlannerBase hook
     def planning(self, tensordict: TensorDictBase) -> torch.Tensor:
-        """Returns the first step of the plan (the final mean, or the best sequence seen), ``[*B, A]``."""
+        """Returns the first step of the final mean, ``[*B, A]``."""
         return self.plan(tensordict)[..., 0, :]
 
     # ------------------------------------------------------------------ internals

@@ -143,6 +143,13 @@ def validate_mop_rl(cfg: DictConfig) -> None:
     require(cfg.planner.momentum < 1, "planner.momentum must be < 1")
     check_choice(cfg, "planner.dtype", {"float32", "bfloat16"})
     check_bool(cfg, "planner.to_episode_end", default=False)
+    rec_pop, rec_el = cfg.planner.get("record_population", None), cfg.planner.get("record_elites", None)
+    require((rec_pop is None) == (rec_el is None),
+            "planner.record_population and planner.record_elites go together (both null or both set)")
+    if rec_pop is not None:
+        check_int(cfg, "planner.record_population", 2)
+        check_int(cfg, "planner.record_elites", 2)
+        require(rec_el <= rec_pop, f"planner.record_elites must be in [2, planner.record_population], got {rec_el}")
     check_choice(cfg, "query.strategy", {"info_gain", "disagreement", "random"})
     check_int(cfg, "query.pool_size", 1)
     validate_collector(cfg)
@@ -371,6 +378,8 @@ def make_planner(cfg: DictConfig, model_env, generator: torch.Generator):
         population_decay=float(p.get("population_decay", 1.0)),
         min_population=p.get("min_population", None),
         return_best=bool(p.get("return_best", False)),
+        record_population=p.get("record_population", None),
+        record_elites=p.get("record_elites", None),
     )
 
 

@@ -376,3 +376,53 @@ def test_planner_speed_picks_the_cheapest_setting_within_quality_and_noise(load_
     assert final["ours"] == "pick" and final["speedup"] == pytest.approx(4.0)
     assert [r["qualifies"] for r in rows] == [False, True, False, False, True]
     assert bench.final_line(final) == "stock_ms=1000.0 ours_ms=250.0 speedup=4.00 quality_ratio=0.9950"
+
+
+# ------------------------------------------------------------------------ plain CEM at t_keep
+
+
+def test_recorded_calls_plan_as_plain_cem_and_the_others_as_icem():
+    """With record_population, a recorded call rolls out the plain population every iteration (no carried
+    elites, no mean added, white noise) and records the plain call's candidates; unrecorded calls are iCEM's."""
+    env = _spy()
+    p = CEMPlanner(env, H, 3, 24, 4, generator=_gen(), record_population=40, record_elites=6, **ICEM)
+    td = TensorDict({keys.OBS: torch.tensor([[0.3, -0.2]])}, [1])
+    p(td.clone())  # an iCEM call: decaying population, carried elites kept for the next call
+    assert [a.shape[1] for a, _ in env.calls] == [24, 16 + 1, 12 + 1 + 1]
+    env.calls.clear()
+    p.record_next_call(3)
+    p(td.clone())
+    assert [a.shape[1] for a, _ in env.calls] == [40, 40, 40]
+    cands = p.pop_candidates()
+    assert cands.batch_size == torch.Size([1, 9])
+    assert cands[keys.IS_ELITE][0].tolist() == [False] * 6 + [True] * 3
+    first_pop = env.calls[0][0][0]  # [40, H, A]: none of it is a carried elite of the previous call
+    assert p._prev_elites is None
+    env.calls.clear()
+    p(td.clone())  # the next iCEM call carries nothing from the plain call
+    assert [a.shape[1] for a, _ in env.calls] == [24, 16 + 1, 12 + 1 + 1]
+    assert first_pop.shape == (40, H, 2)
+    # a recorded call matches a plain CEMPlanner's recorded call with the same generator state
+    plain = CEMPlanner(_spy(), H, 3, 40, 6, generator=_gen(5))
+    mixed = CEMPlanner(_spy(), H, 3, 24, 4, generator=_gen(5), record_population=40, record_elites=6, **ICEM)
+    for q in (plain, mixed):
+        q.record_next_call(3)
+    a_plain, a_mixed = plain(td.clone())[keys.ACTION], mixed(td.clone())[keys.ACTION]
+    torch.testing.assert_close(a_plain, a_mixed)
+    torch.testing.assert_close(plain.pop_candidates()[keys.ACTION], mixed.pop_candidates()[keys.ACTION])
+
+
+@pytest.mark.parametrize("kw, match", [
+    (dict(record_population=40), "go together"),
+    (dict(record_population=1, record_elites=1), "record_population"),
+    (dict(record_population=10, record_elites=11), "record_elites"),
+])
+def test_record_population_validation(kw, match):
+    with pytest.raises(ValueError, match=match):
+        CEMPlanner(make_toy_model_env(), H, 3, 24, 4, **kw)
+
+
+def test_icem_preset_records_with_the_cem_presets_population():
+    cem = OmegaConf.load(ROOT / "moprl_recipes" / "conf" / "planner" / "cem.yaml")
+    p = _preset()
+    assert (p.record_population, p.record_elites) == (cem.population, cem.elites)

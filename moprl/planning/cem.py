@@ -149,6 +149,14 @@ class CEMPlanner(_TorchRLCEMPlanner):
             ``2 <= min_population <= num_candidates``; ``None`` means
             ``min(2 * top_k, num_candidates)`` (iCEM's floor).
         return_best: execute the best sequence seen instead of the final mean.
+        record_population: with ``record_elites``, a recorded call (after
+            :meth:`record_next_call`) is a plain CEM call of this population
+            and these elites in every iteration, from the centre of the bounds,
+            with white noise and no carried elites, and executes its final
+            mean, whatever the iCEM options: the query candidates are the
+            paper's, while the other calls plan cheaply. ``None``: recorded
+            calls plan like the others.
+        record_elites: the elites of such a recorded call.
 
     Examples:
         >>> import torch
@@ -171,6 +179,12 @@ class CEMPlanner(_TorchRLCEMPlanner):
         >>> _ = icem(TensorDict({keys.OBS: torch.zeros(2)}, []))
         >>> icem.model_steps  # 32 + (16 + 1 carried) + (8 + 1 carried + the mean) sequences of 8 steps
         472
+        >>> mixed = CEMPlanner(env, 8, 3, 32, 4, keep_elites=0.3, population_decay=2.0, min_population=8,
+        ...                    return_best=True, record_population=64, record_elites=8)
+        >>> mixed.record_next_call(m_keep=2)
+        >>> _ = mixed(TensorDict({keys.OBS: torch.zeros(2)}, []))
+        >>> mixed.model_steps  # the recorded call: 3 plain iterations of 64 sequences
+        1536
     """
 
     def __init__(
@@ -197,6 +211,8 @@ class CEMPlanner(_TorchRLCEMPlanner):
         population_decay: float = 1.0,
         min_population: int | None = None,
         return_best: bool = False,
+        record_population: int | None = None,
+        record_elites: int | None = None,
     ) -> None:
         if not isinstance(planning_horizon, int) or planning_horizon < 1:
             raise ValueError(f"planning_horizon must be an int >= 1, got {planning_horizon!r}")
@@ -221,6 +237,17 @@ class CEMPlanner(_TorchRLCEMPlanner):
         check_icem_options(
             num_candidates, noise_beta, keep_elites, population_decay, min_population, return_best
         )
+        if (record_population is None) != (record_elites is None):
+            raise ValueError("record_population and record_elites go together (both None or both set)")
+        if record_population is not None and (
+            isinstance(record_population, bool) or not isinstance(record_population, int) or record_population < 2
+        ):
+            raise ValueError(f"record_population must be None or an int >= 2, got {record_population!r}")
+        if record_elites is not None and (
+            isinstance(record_elites, bool) or not isinstance(record_elites, int)
+            or not 2 <= record_elites <= record_population
+        ):
+            raise ValueError(f"record_elites must be an int in [2, record_population], got {record_elites!r}")
         super().__init__(
             env,
             planning_horizon=planning_horizon,
@@ -251,6 +278,12 @@ class CEMPlanner(_TorchRLCEMPlanner):
         #: ``[(fresh samples, elites)]`` per iteration
         self.population_sizes = population_schedule(
             num_candidates, top_k, optim_steps, self.population_decay, min_population
+        )
+        self.record_population = record_population
+        self.record_elites = record_elites
+        #: the schedule of a recorded call with ``record_population`` (plain CEM), else ``None``
+        self.record_sizes = (
+            None if record_population is None else [(record_population, record_elites)] * optim_steps
         )
         full = env.full_action_spec
         spec = full[action_key] if action_key in full.keys(True, True) else env.action_spec
@@ -326,11 +359,17 @@ class CEMPlanner(_TorchRLCEMPlanner):
         h = self.planning_horizon
         a = self.action_spec.shape[-1]
         device = self._low.device
+        record_m, self._record_m = self._record_m, None
+        # a recorded call with record_population is a plain CEM call: the paper's candidates
+        plain = record_m is not None and self.record_sizes is not None
+        schedule = self.record_sizes if plain else self.population_sizes
+        keep_elites = 0.0 if plain else self.keep_elites
+        return_best = False if plain else self.return_best
         mean = self._centre.expand(n, h, a).clone()
-        if self.warm_start and self._prev_mean is not None and self._prev_mean.shape == (n, h, a):
+        if (self.warm_start and not plain and self._prev_mean is not None
+                and self._prev_mean.shape == (n, h, a)):
             mean[:, :-1] = self._prev_mean[:, 1:]
         std = torch.full((n, h, a), self.init_std, device=device)
-        record_m, self._record_m = self._record_m, None
         kept: list[dict[str, torch.Tensor]] = []
         fast = callable(getattr(self.env, "imagine", None))
         obs0 = tensordict.get(self.obs_key) if fast else None
@@ -344,15 +383,15 @@ class CEMPlanner(_TorchRLCEMPlanner):
         live = self._live_steps(tensordict, n, h, device)
         # steps past every start state's episode end are not rolled out (recording keeps all H)
         h_roll = h if live is None or record_m is not None else max(1, int(live.sum(-1).max()))
-        carry = self._shifted_elites(n, h, a, mean, std) if self.keep_elites > 0 else None
+        carry = self._shifted_elites(n, h, a, mean, std) if keep_elites > 0 else None
         best_ret = best_act = None
         with torch.no_grad():
-            for it, (k_fresh, e) in enumerate(self.population_sizes):
-                noise = self._noise(n, k_fresh, h, a, device)
+            for it, (k_fresh, e) in enumerate(schedule):
+                noise = self._noise(n, k_fresh, h, a, device, white=plain)
                 actions = torch.clamp(mean.unsqueeze(1) + std.unsqueeze(1) * noise, self._low, self._high)
                 if carry is not None:
                     actions = torch.cat([actions, carry], 1)
-                if self.return_best and it == self.optim_steps - 1:  # iCEM: the mean joins the last population
+                if return_best and it == self.optim_steps - 1:  # iCEM: the mean joins the last population
                     actions = torch.cat([actions, torch.clamp(mean, self._low, self._high).unsqueeze(1)], 1)
                 self.model_steps += n * actions.shape[1] * h_roll
                 with self._precision():
@@ -367,7 +406,7 @@ class CEMPlanner(_TorchRLCEMPlanner):
                 top = returns.topk(e, dim=1)
                 elite_idx = top.indices
                 elites = actions.gather(1, elite_idx[..., None, None].expand(n, e, h, a))
-                if self.return_best:
+                if return_best:
                     if best_ret is None:
                         best_ret, best_act = top.values[:, 0], elites[:, 0]
                     else:
@@ -381,8 +420,8 @@ class CEMPlanner(_TorchRLCEMPlanner):
                     new_std = self.momentum * std + (1 - self.momentum) * new_std
                 mean = new_mean
                 std = new_std.clamp_min(self.min_std)
-                if self.keep_elites > 0:
-                    carry = elites[:, : max(1, round_half_up(self.keep_elites * e))]
+                if keep_elites > 0:
+                    carry = elites[:, : max(1, round_half_up(keep_elites * e))]
                 if record_m is not None:
                     kept.append(
                         keep_items(
@@ -403,10 +442,11 @@ class CEMPlanner(_TorchRLCEMPlanner):
         if self.warm_start:
             self._prev_mean = mean.detach().clone()
         if self.keep_elites > 0:
-            self._prev_elites = carry.detach().clone()
+            # after a plain recorded call the next call starts from the warm-started mean alone
+            self._prev_elites = None if plain else carry.detach().clone()
         if record_m is not None:
             self._candidates = self._assemble(kept, tensordict, batch, obs0)
-        if self.return_best:
+        if return_best:
             return best_act.reshape(*batch, h, a)
         return mean.reshape(*batch, h, a)
 
@@ -416,9 +456,9 @@ class CEMPlanner(_TorchRLCEMPlanner):
         return self.plan(tensordict)[..., 0, :]
 
     # ------------------------------------------------------------------ internals
-    def _noise(self, n: int, k: int, h: int, a: int, device) -> torch.Tensor:
+    def _noise(self, n: int, k: int, h: int, a: int, device, white: bool = False) -> torch.Tensor:
         """``[n, k, H, A]`` standard noise: white, or coloured along ``H`` with ``noise_beta``."""
-        if self.noise_beta == 0:
+        if white or self.noise_beta == 0:
             return torch.randn((n, k, h, a), generator=self.generator, device=device)
         return coloured_noise(
             (n, k, a, h), self.noise_beta, generator=self.generator, device=device

@@ -17,3 +17,7 @@ keep_elites: 0.3        # elites carried into the next iteration and, shifted, i
 population_decay: 1.25
 min_population: null    # 2 x elites
 return_best: true       # execute the best sequence seen (the mean joins the last iteration)
+# the calls at t_keep (the query candidates) are plain CEM calls of the paper's population: a reward learned
+# from iCEM's few, carried candidates failed in the loop (0 % at 18 rollouts on tuning seed 0; docs/results)
+record_population: 200
+record_elites: 20

@@ -87,6 +87,12 @@ def run_record(res: dict, run_dir: Path, budget_path: tuple[str, str], queries_k
     """
     hist = {int(h["episode"]): h for h in res["history"] if "eval/success_rate" in h}
     cfg = res.get("config") or {}
+    other = {}  # eval.compare_rnd_bonus: the other planning objective's success, on the same starts
+    for tag in ("no_rnd_bonus", "rnd_bonus"):
+        got = {str(e): float(h[f"eval/{tag}/success_rate"]) for e, h in sorted(hist.items())
+               if f"eval/{tag}/success_rate" in h}
+        if got:
+            other[f"success_{tag}"] = got
     return {
         "seed": int(res["seed"]),
         "eval_seed": cfg.get("eval", {}).get("seed"),
@@ -100,6 +106,8 @@ def run_record(res: dict, run_dir: Path, budget_path: tuple[str, str], queries_k
         "success": {str(e): float(h["eval/success_rate"]) for e, h in sorted(hist.items())},
         "env_steps": {str(e): int(env_steps_before + h["budget/env_steps"]) for e, h in sorted(hist.items())},
         "queries": {str(e): int(h[queries_key]) for e, h in sorted(hist.items()) if queries_key in h},
+        "eval_rnd_bonus": (cfg.get("eval") or {}).get("rnd_bonus", True),
+        **other,
     }
 
 

@@ -172,6 +172,8 @@ def validate_mop_rl(cfg: DictConfig) -> None:
             f"eval.episodes must be a list of ints >= 0, got {eps!r}")
     check_int(cfg, "eval.num_rollouts", 1)
     check_int(cfg, "eval.seed", 0)
+    check_bool(cfg, "eval.rnd_bonus", default=True)
+    check_bool(cfg, "eval.compare_rnd_bonus", default=False)
 
 
 def validate_collector(cfg: DictConfig) -> None:

@@ -281,3 +281,15 @@ def test_evaluation_reports_progress_once_per_step():
     seen: list[int] = []
     evaluate_policy(make_env, RandomPolicy(make_env().action_spec.expand(3, 2)), 3, 4, progress=seen.append)
     assert seen == [1, 2, 3, 4]
+
+
+def test_evaluation_with_and_without_the_rnd_bonus(tmp_path):
+    """``eval.compare_rnd_bonus`` evaluates both objectives on the same starts; a dominant bonus changes the
+    plans; a bad value is refused up front."""
+    res = _run(_cfg(tmp_path, "eval.rnd_bonus=false", "eval.compare_rnd_bonus=true", "reward.rnd.weight=1000"))
+    last = res["history"][-1]
+    for k in ("success_rate", "return"):
+        assert f"eval/{k}" in last and f"eval/rnd_bonus/{k}" in last
+    assert last["eval/return"] != last["eval/rnd_bonus/return"]
+    with pytest.raises(F.ConfigError, match="eval.rnd_bonus"):
+        F.validate_mop_rl(_cfg(tmp_path / "bad", "eval.rnd_bonus=3"))

@@ -436,11 +436,14 @@ class MoPRL(ResumableLoop):
     # ------------------------------------------------------------ evaluation
     @torch.no_grad()
     def evaluate(self, num_rollouts: int = 16, seed: int = 10_000,
-                 progress: Callable[[int], None] | None = None) -> dict[str, float]:
+                 progress: Callable[[int], None] | None = None, rnd_bonus: bool = True) -> dict[str, float]:
         """Plans ``num_rollouts`` real episodes as one batch and scores them.
 
         ``progress`` is called with the number of steps done after each step
         (the ``num_rollouts`` episodes step together, ``episode_length`` steps in all).
+        ``rnd_bonus=False`` plans on the reward ensemble's mean alone (the
+        model env's ``rnd_weight`` is 0 during the evaluation): the exploration
+        bonus serves the queries, not the person who wants the task done.
 
         The eval envs are seeded ``seed, seed + 1, ...`` so every evaluation
         sees the same starts. Success uses ``success_fn``; the true return is
@@ -461,11 +464,17 @@ class MoPRL(ResumableLoop):
         planned = getattr(self.planner, "model_steps", None)
         if train_gen is not None:
             self.planner.generator = torch.Generator(device=train_gen.device).manual_seed(seed)
+        world_model = getattr(getattr(self.planner, "env", None), "world_model", None)
+        bonus = getattr(world_model, "rnd_weight", None)
+        if not rnd_bonus and bonus is not None:
+            world_model.rnd_weight = 0.0
         try:
             with torch.random.fork_rng(devices=[]):
                 out, td = evaluate_policy(self.make_env, self.planner, num_rollouts, self.episode_length, seed,
                                           self.success_fn, progress=progress)
         finally:
+            if bonus is not None:
+                world_model.rnd_weight = bonus
             if train_gen is not None:
                 self.planner.generator = train_gen
             if planned is not None:

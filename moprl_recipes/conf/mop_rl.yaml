@@ -52,6 +52,8 @@ eval:
   num_rollouts: 16
   seed: 10000
   at_start: false
+  rnd_bonus: true           # plan the evaluation rollouts on reward mean + λ·RND (the training objective); false: the reward alone
+  compare_rnd_bonus: false  # also evaluate with the other objective, logged as eval/no_rnd_bonus/* (or eval/rnd_bonus/*)
 
 progress: true              # tqdm bars
 

@@ -170,7 +170,15 @@ def run(cfg: DictConfig) -> dict[str, Any]:
         t0 = time.perf_counter()
         with _bar(cfg.progress, total=T, desc=f"evaluate ({cfg.eval.num_rollouts} rollouts)", unit="step",
                   leave=False) as bar:
-            ev = algo.evaluate(cfg.eval.num_rollouts, seed=cfg.eval.seed, progress=lambda k: bar.update(k - bar.n))
+            bonus = bool(cfg.eval.get("rnd_bonus", True))
+            ev = algo.evaluate(cfg.eval.num_rollouts, seed=cfg.eval.seed, progress=lambda k: bar.update(k - bar.n),
+                               rnd_bonus=bonus)
+        if cfg.eval.get("compare_rnd_bonus", False):  # the other objective, on the same starts
+            with _bar(cfg.progress, total=T, desc="evaluate, other objective", unit="step", leave=False) as bar:
+                other = algo.evaluate(cfg.eval.num_rollouts, seed=cfg.eval.seed,
+                                      progress=lambda k: bar.update(k - bar.n), rnd_bonus=not bonus)
+            tag = "no_rnd_bonus" if bonus else "rnd_bonus"
+            ev.update({f"eval/{tag}/{k.split('/', 1)[1]}": v for k, v in other.items() if k.startswith("eval/")})
         ev["time/eval_s"] = time.perf_counter() - t0
         ev.update(algo.counters())
         ev["episode"] = algo.episode

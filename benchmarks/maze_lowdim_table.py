@@ -375,14 +375,38 @@ def collect_tuning(run_dirs: list[Path], record: Callable[[dict, Path], dict]) -
 
 def split_means(table: dict, method: str, split: str) -> tuple[dict[str, float], list[int]]:
     """Per checkpoint, the mean success over the row's seeds of ``split`` (held-out: the reported attempts)."""
-    row = table["rows"][method]
-    if split == "heldout":
-        runs = [a["result"] for a in rio.reported_attempts(row.get("heldout")).values()]
-    else:
-        runs = row["tuning"]["runs"]
+    runs = split_runs(table, method, split)
     cks = sorted({int(c) for r in runs for c in r["success"]})
     means = {str(c): statistics.mean(r["success"][str(c)] for r in runs if str(c) in r["success"]) for c in cks}
     return means, [r["seed"] for r in runs]
+
+
+DEMO_METHOD = "MoP-RL (w/ 2 demos)"
+
+
+def split_runs(table: dict, method: str, split: str) -> list[dict]:
+    """The row's per-seed records of ``split`` (held-out: the reported attempts)."""
+    row = table["rows"].get(method) or {}
+    if split == "heldout":
+        return [a["result"] for a in rio.reported_attempts(row.get("heldout")).values()]
+    return (row.get("tuning") or {}).get("runs", [])
+
+
+def extras(table: dict, method: str, split: str) -> str:
+    """`` env_steps=...`` (the mean real env steps at checkpoint 18, or the row's first) and, beside the
+    no-demo row, the demo row's `` demo_success_10=...`` on the same split (where it has one)."""
+    runs = split_runs(table, method, split)
+    cks = sorted({int(c) for r in runs for c in r.get("env_steps", {})})
+    out = ""
+    if cks:
+        ck = str(18 if 18 in cks else cks[0])
+        steps = [r["env_steps"][ck] for r in runs if ck in r.get("env_steps", {})]
+        out += f" env_steps={statistics.mean(steps):.0f}" + ("" if ck == "18" else f" env_steps_at={ck}")
+    if method != DEMO_METHOD:
+        demo = [r["success"]["10"] for r in split_runs(table, DEMO_METHOD, split) if "10" in r["success"]]
+        if demo:
+            out += f" demo_success_10={statistics.mean(demo):.3f}"
+    return out
 
 
 def print_final(table: dict, method: str, split: str, line: Callable[[str, dict], str] = final_line) -> None:
@@ -390,7 +414,8 @@ def print_final(table: dict, method: str, split: str, line: Callable[[str, dict]
     if not seeds:
         print(f"no finished {split} seed for {method} yet")
         return
-    print(f"{line(method, means)} split={split} seeds={','.join(map(str, seeds))}")
+    more = extras(table, method, split) if line is final_line else ""
+    print(f"{line(method, means)}{more} split={split} seeds={','.join(map(str, seeds))}")
 
 
 def print_seed(record: dict, checkpoints: list[int], prefix: str = "success") -> None:

@@ -381,9 +381,6 @@ def split_means(table: dict, method: str, split: str) -> tuple[dict[str, float],
     return means, [r["seed"] for r in runs]
 
 
-DEMO_METHOD = "MoP-RL (w/ 2 demos)"
-
-
 def split_runs(table: dict, method: str, split: str) -> list[dict]:
     """The row's per-seed records of ``split`` (held-out: the reported attempts)."""
     row = table["rows"].get(method) or {}
@@ -393,8 +390,8 @@ def split_runs(table: dict, method: str, split: str) -> list[dict]:
 
 
 def extras(table: dict, method: str, split: str) -> str:
-    """`` env_steps=...`` (the mean real env steps at checkpoint 18, or the row's first) and, beside the
-    no-demo row, the demo row's `` demo_success_10=...`` on the same split (where it has one)."""
+    """`` env_steps=...`` (the mean real env steps at checkpoint 18, or the row's first) and, beside a
+    no-demo row (``w/o demos`` in its name), its demo row's (``w/ 2 demos``) `` demo_success_10=...`` on the same split (where it has one)."""
     runs = split_runs(table, method, split)
     cks = sorted({int(c) for r in runs for c in r.get("env_steps", {})})
     out = ""
@@ -402,8 +399,9 @@ def extras(table: dict, method: str, split: str) -> str:
         ck = str(18 if 18 in cks else cks[0])
         steps = [r["env_steps"][ck] for r in runs if ck in r.get("env_steps", {})]
         out += f" env_steps={statistics.mean(steps):.0f}" + ("" if ck == "18" else f" env_steps_at={ck}")
-    if method != DEMO_METHOD:
-        demo = [r["success"]["10"] for r in split_runs(table, DEMO_METHOD, split) if "10" in r["success"]]
+    demo_method = method.replace("w/o demos", "w/ 2 demos")
+    if demo_method != method:
+        demo = [r["success"]["10"] for r in split_runs(table, demo_method, split) if "10" in r["success"]]
         if demo:
             out += f" demo_success_10={statistics.mean(demo):.3f}"
     return out

@@ -4,7 +4,7 @@ defaults:
   - demos: none
   - dynamics: mlp
   - reward: ensemble
-  - planner: cem
+  - planner: icem      # iCEM options, with plain-CEM query candidates at t_keep (planner=cem: the paper's CEM everywhere)
   - query: info_gain
   - labeler: synthetic
   - collector: single
@@ -52,7 +52,7 @@ eval:
   num_rollouts: 16
   seed: 10000
   at_start: false
-  rnd_bonus: true           # plan the evaluation rollouts on reward mean + λ·RND (the training objective); false: the reward alone
+  rnd_bonus: false          # plan the evaluation rollouts on the reward alone (what the person wants done); true: reward mean + λ·RND, the training objective
   compare_rnd_bonus: false  # also evaluate with the other objective, logged as eval/no_rnd_bonus/* (or eval/rnd_bonus/*)
 
 progress: true              # tqdm bars

@@ -4,6 +4,7 @@
 # merged after them); command-line overrides still win.
 defaults:
   - override /exploration: rnd_sac
+  - override /planner: cem   # measured with plain CEM (issue #25 owns these budgets); planner=icem still wins
   - _self_
 
 domain:

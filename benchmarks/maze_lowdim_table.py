@@ -42,7 +42,6 @@ import statistics
 import sys
 import time
 from collections.abc import Callable
-from decimal import ROUND_HALF_UP, Decimal
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -50,6 +49,17 @@ if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
 from benchmarks import results_io as rio  # noqa: E402
+from benchmarks.maze_lowdim_sections import (  # noqa: E402
+    PLOT_NAME,
+    extras,
+    objective_section,
+    plot_env_steps,
+    plot_section,
+    split_runs,
+    table_header,
+    table_rows,
+)
+from benchmarks.maze_lowdim_sections import _pct, _spread  # noqa: E402,F401  (maze_labelers uses them from here)
 
 RESULTS_JSON = ROOT / "docs" / "results" / "maze_lowdim.json"
 RESULTS_MD = ROOT / "docs" / "results" / "maze_lowdim.md"
@@ -64,7 +74,6 @@ PAPER = {
     "MoP-RL (w/ 2 demos)": {18: 1.0, 24: 1.0, 30: 1.0},
     "PEBBLE": {50: 0.063, 100: 0.813, 200: 1.0},
 }
-ENV_STEPS = {"mop_rl": "exploration + training", "pebble": "unsupervised + training"}
 
 
 def empty_table() -> dict:
@@ -121,52 +130,6 @@ def tuning_set(records: list[dict], checkpoints: list[int], command: str, settin
 
 
 # ------------------------------------------------------------------------------------------- the page
-
-
-def _pct(x: float) -> str:
-    """A rate in % to one decimal, halves rounded up (13/16 -> 81.3, as the paper writes it)."""
-    return str(Decimal(repr(100 * x)).quantize(Decimal("0.1"), rounding=ROUND_HALF_UP))
-
-
-def _spread(values: list) -> str:
-    vals = sorted({int(v) for v in values if v is not None})
-    if not vals:
-        return "–"
-    return f"{vals[0]:,}" if len(vals) == 1 else f"{vals[0]:,}–{vals[-1]:,}"
-
-
-def table_header() -> list[str]:
-    return ["| method | training rollouts | queries asked | success: mean ± std | 95 % bootstrap interval | "
-            "per seed | paper | real env steps | seeds |",
-            "|---|---|---|---|---|---|---|---|---|"]
-
-
-def table_rows(method: str, row: dict, result: dict, runs: list[dict], paper: dict, stats: dict) -> list[str]:
-    """Lines of one row's split (``runs``: one record per seed; ``result``: the split's record, for the
-    fields runs made before a field existed lack)."""
-    cks = sorted({int(c) for r in runs for c in r["success"]})
-    out = []
-    for ck in cks:
-        have = [r for r in runs if str(ck) in r["success"]]
-        vals = [r["success"][str(ck)] for r in have]
-        s = rio.summarize(vals, stats["resamples"], stats["seed"])
-        mean_std = f"{_pct(s['mean'])} %" if s["std"] is None else f"{_pct(s['mean'])} ± {_pct(s['std'])} %"
-        ci = "– (one seed)" if s["ci95"] is None else f"[{_pct(s['ci95'][0])}, {_pct(s['ci95'][1])}] %"
-        steps = [r.get("env_steps", {}).get(str(ck)) for r in have]
-        if all(v is None for v in steps):
-            steps = [result.get("env_steps", {}).get(str(ck))]
-        queries = [r.get("queries", {}).get(str(ck)) for r in have]
-        if all(q is None for q in queries):  # runs that did not record it: the config's schedule, or the budget
-            per, budget = result.get("queries_per_episode"), result.get("queries_budget")
-            queries_cell = (f"{min(budget, per * ck)} (schedule)" if per is not None else f"≤ {budget} (budget)")
-        else:
-            queries_cell = _spread(queries)
-        p = paper.get(str(ck))
-        label = f"{ck} (pre-training only)" if ck == 0 else str(ck)
-        out.append(f"| {method} | {label} | {queries_cell} | {mean_std} | {ci} | "
-                   f"{' / '.join(_pct(v) for v in vals)} | {'–' if p is None else f'{_pct(p)} %'} | "
-                   f"{_spread(steps)} ({ENV_STEPS[row['kind']]}) | {', '.join(str(r['seed']) for r in have)} |")
-    return out
 
 
 def _duration(s: float | None) -> str:
@@ -240,6 +203,8 @@ def render(table: dict, analysis: str | None = None) -> str:
                 lines.append(f"    - seed {a['seed']}, attempt {a['attempt']}: `{a.get('command')}`; "
                              f"{rio.provenance_text({**a, 'date': a.get('started')})}.{err}")
         lines.append("")
+    lines += objective_section(table)
+    lines += plot_section(table)
     lines += ["## Tuning seeds (not held out)", ""]
     tuned = {m: r for m, r in rows.items() if r.get("tuning")}
     for title, names in (("", [m for m in tuned if m in paper]),
@@ -273,6 +238,7 @@ def read_analysis() -> str | None:
 
 def write_page(table: dict) -> None:
     RESULTS_MD.write_text(render(table, read_analysis()))
+    plot_env_steps(table, RESULTS_MD.parent / PLOT_NAME)
 
 
 # ------------------------------------------------------------------------------------------- running and collecting
@@ -379,32 +345,6 @@ def split_means(table: dict, method: str, split: str) -> tuple[dict[str, float],
     cks = sorted({int(c) for r in runs for c in r["success"]})
     means = {str(c): statistics.mean(r["success"][str(c)] for r in runs if str(c) in r["success"]) for c in cks}
     return means, [r["seed"] for r in runs]
-
-
-def split_runs(table: dict, method: str, split: str) -> list[dict]:
-    """The row's per-seed records of ``split`` (held-out: the reported attempts)."""
-    row = table["rows"].get(method) or {}
-    if split == "heldout":
-        return [a["result"] for a in rio.reported_attempts(row.get("heldout")).values()]
-    return (row.get("tuning") or {}).get("runs", [])
-
-
-def extras(table: dict, method: str, split: str) -> str:
-    """`` env_steps=...`` (the mean real env steps at checkpoint 18, or the row's first) and, beside a
-    no-demo row (``w/o demos`` in its name), its demo row's (``w/ 2 demos``) `` demo_success_10=...`` on the same split (where it has one)."""
-    runs = split_runs(table, method, split)
-    cks = sorted({int(c) for r in runs for c in r.get("env_steps", {})})
-    out = ""
-    if cks:
-        ck = str(18 if 18 in cks else cks[0])
-        steps = [r["env_steps"][ck] for r in runs if ck in r.get("env_steps", {})]
-        out += f" env_steps={statistics.mean(steps):.0f}" + ("" if ck == "18" else f" env_steps_at={ck}")
-    demo_method = method.replace("w/o demos", "w/ 2 demos")
-    if demo_method != method:
-        demo = [r["success"]["10"] for r in split_runs(table, demo_method, split) if "10" in r["success"]]
-        if demo:
-            out += f" demo_success_10={statistics.mean(demo):.3f}"
-    return out
 
 
 def print_final(table: dict, method: str, split: str, line: Callable[[str, dict], str] = final_line) -> None:

@@ -27,6 +27,7 @@ PAGES = {
     "itch_hopper": ("state_domains", ("itch_hopper", "itch_budget")),
     "itch_budget": ("itch_budget", ("itch_budget", "itch_hopper")),
     "pendulum_preferences": ("pendulum_preferences", ("pendulum_preferences",)),
+    "maze_labelers": ("maze_labelers", ("maze_labelers",)),
 }
 
 #: Figures an analysis may state that its pages do not show, each with why.
@@ -36,6 +37,7 @@ WHITELIST = {
     "itch_hopper": {"0.9", "0.8"},  # the goals for the itch score and the Hopper backflip rate
     "itch_budget": set(),
     "pendulum_preferences": set(),
+    "maze_labelers": set(),
 }
 
 NUMBER = re.compile(r"(?<![\w.])\d[\d,]*(?:\.\d+)?")

@@ -4,7 +4,6 @@
 # merged after them); command-line overrides still win, e.g. `exploration=random`.
 defaults:
   - override /exploration: rnd_sac
-  - override /planner: cem   # measured with plain CEM (issue #25 owns these budgets); planner=icem still wins
   - _self_
 
 domain:
@@ -43,6 +42,16 @@ planner:                    # authors: 5 / 200 / 20, horizon = the whole remaini
   iterations: 5
   population: 200
   elites: 20
+  # plain CEM (the recipe's default planner=icem options off): these budgets were measured with it (#25).
+  # Written out rather than `override /planner: cem`, which the PEBBLE recipe (no planner group) can't take
+  warm_start: false
+  noise_beta: 0.0
+  keep_elites: 0.0
+  population_decay: 1.0
+  min_population: null
+  return_best: false
+  record_population: null
+  record_elites: null
 
 query:                      # authors: 10 candidate pairs, 10 queries per episode. Ours: 45 pairs, so that
   pool_size: 45             # the information gain picks (measured to help on the tuning seeds; not on a committed page)

@@ -140,7 +140,8 @@ def objective_section(table: dict) -> list[str]:
             headline = {bool(r.get("eval_rnd_bonus", True)) for r in runs}
             head = "with the bonus" if headline == {True} else "without" if headline == {False} else "mixed"
             for ck, (with_b, without) in pairs.items():
-                body.append(f"| {m} | {split} ({seeds}) | {ck} | {_pct(statistics.mean(with_b))} % "
+                name = "held-out" if split == "heldout" else split
+                body.append(f"| {m} | {name} ({seeds}) | {ck} | {_pct(statistics.mean(with_b))} % "
                             f"({' / '.join(_pct(v) for v in with_b)}) | {_pct(statistics.mean(without))} % "
                             f"({' / '.join(_pct(v) for v in without)}) | {head} |")
     if not body:

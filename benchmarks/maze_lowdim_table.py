@@ -132,6 +132,12 @@ def tuning_set(records: list[dict], checkpoints: list[int], command: str, settin
 # ------------------------------------------------------------------------------------------- the page
 
 
+def paper_of(paper: dict, method: str) -> dict:
+    """The paper's figures for a row: its own name, or the Table I row it is a variant of
+    (``"MoP-RL (w/o demos, iCEM)"`` -> ``"MoP-RL (w/o demos)"``)."""
+    return paper.get(method) or paper.get(re.sub(r", [^()]*\)$", ")", method), {})
+
+
 def _duration(s: float | None) -> str:
     return "–" if s is None else f"{s:.0f} s"
 
@@ -168,7 +174,7 @@ def render(table: dict, analysis: str | None = None) -> str:
         lines += table_header()
         for m, rep in reported.items():
             if rep:
-                lines += table_rows(m, rows[m], {}, [a["result"] for a in rep.values()], paper.get(m, {}), stats)
+                lines += table_rows(m, rows[m], {}, [a["result"] for a in rep.values()], paper_of(paper, m), stats)
         lines.append("")
     else:
         lines += ["No held-out seed has finished yet.", ""]
@@ -216,7 +222,7 @@ def render(table: dict, analysis: str | None = None) -> str:
         lines += table_header()
         for m in names:
             t = tuned[m]["tuning"]
-            lines += table_rows(m, tuned[m], t, t["runs"], paper.get(m, {}), stats)
+            lines += table_rows(m, tuned[m], t, t["runs"], paper_of(paper, m), stats)
         lines.append("")
     if tuned:
         lines += ["### Provenance of the tuning rows", ""]

@@ -33,7 +33,13 @@ from torchrl.envs import EnvBase
 from torchrl.modules.planners import CEMPlanner as _TorchRLCEMPlanner
 
 from moprl import keys
-from moprl.planning.icem import check_icem_options, coloured_noise, population_schedule, round_half_up
+from moprl.planning.icem import (
+    check_icem_options,
+    check_record_sizes,
+    coloured_noise,
+    population_schedule,
+    round_half_up,
+)
 from moprl.planning.recording import assemble_items, keep_items
 from moprl.planning.rollout import rollout_sequences
 
@@ -149,13 +155,9 @@ class CEMPlanner(_TorchRLCEMPlanner):
             ``2 <= min_population <= num_candidates``; ``None`` means
             ``min(2 * top_k, num_candidates)`` (iCEM's floor).
         return_best: execute the best sequence seen instead of the final mean.
-        record_population: with ``record_elites``, a recorded call (after
-            :meth:`record_next_call`) is a plain CEM call of this population
-            and these elites in every iteration, from the centre of the bounds,
-            with white noise and no carried elites, and executes its final
-            mean, whatever the iCEM options: the query candidates are the
-            paper's, while the other calls plan cheaply. ``None``: recorded
-            calls plan like the others.
+        record_population: with ``record_elites``, a recorded call is plain CEM of
+            these sizes (centre start, white noise, no carry, final mean), whatever
+            the iCEM options, so query candidates are the paper's. ``None``: off.
         record_elites: the elites of such a recorded call.
 
     Examples:
@@ -237,17 +239,7 @@ class CEMPlanner(_TorchRLCEMPlanner):
         check_icem_options(
             num_candidates, noise_beta, keep_elites, population_decay, min_population, return_best
         )
-        if (record_population is None) != (record_elites is None):
-            raise ValueError("record_population and record_elites go together (both None or both set)")
-        if record_population is not None and (
-            isinstance(record_population, bool) or not isinstance(record_population, int) or record_population < 2
-        ):
-            raise ValueError(f"record_population must be None or an int >= 2, got {record_population!r}")
-        if record_elites is not None and (
-            isinstance(record_elites, bool) or not isinstance(record_elites, int)
-            or not 2 <= record_elites <= record_population
-        ):
-            raise ValueError(f"record_elites must be an int in [2, record_population], got {record_elites!r}")
+        check_record_sizes(record_population, record_elites)
         super().__init__(
             env,
             planning_horizon=planning_horizon,

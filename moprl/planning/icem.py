@@ -23,7 +23,7 @@ from collections.abc import Sequence
 
 import torch
 
-__all__ = ["check_icem_options", "coloured_noise", "population_schedule", "round_half_up"]
+__all__ = ["check_icem_options", "check_record_sizes", "coloured_noise", "population_schedule", "round_half_up"]
 
 
 def round_half_up(x: float) -> int:
@@ -191,3 +191,27 @@ def check_icem_options(
         )
     if not isinstance(return_best, bool):
         raise ValueError(f"return_best must be a bool, got {return_best!r}")
+
+
+def check_record_sizes(record_population: int | None, record_elites: int | None) -> None:
+    """Raises a ValueError unless the plain-CEM sizes of recorded calls are both ``None`` or valid.
+
+    Examples:
+        >>> check_record_sizes(200, 20)
+        >>> check_record_sizes(200, None)
+        Traceback (most recent call last):
+        ...
+        ValueError: record_population and record_elites go together (both None or both set)
+    """
+
+    def is_int(x) -> bool:
+        return isinstance(x, int) and not isinstance(x, bool)
+
+    if (record_population is None) != (record_elites is None):
+        raise ValueError("record_population and record_elites go together (both None or both set)")
+    if record_population is None:
+        return
+    if not is_int(record_population) or record_population < 2:
+        raise ValueError(f"record_population must be None or an int >= 2, got {record_population!r}")
+    if not is_int(record_elites) or not 2 <= record_elites <= record_population:
+        raise ValueError(f"record_elites must be an int in [2, record_population], got {record_elites!r}")

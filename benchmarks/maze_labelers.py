@@ -54,6 +54,7 @@ if str(ROOT) not in sys.path:
 
 from benchmarks import maze_lowdim_table as tbl  # noqa: E402
 from benchmarks import results_io as rio  # noqa: E402
+from benchmarks.maze_lowdim_sections import _pct, _spread  # noqa: E402
 
 RESULTS_JSON = ROOT / "docs" / "results" / "maze_labelers.json"
 RESULTS_MD = ROOT / "docs" / "results" / "maze_labelers.md"
@@ -234,14 +235,14 @@ def table_lines(rows: dict, runs_of, stats: dict) -> list[str]:
             s = rio.summarize(vals, stats["resamples"], stats["seed"])
             if teacher == "perfect":
                 perfect[ck] = s["mean"]
-            mean_std = f"{tbl._pct(s['mean'])}" + ("" if s["std"] is None else f" ± {tbl._pct(s['std'])}") + " %"
-            ci = "– (one seed)" if s["ci95"] is None else f"[{tbl._pct(s['ci95'][0])}, {tbl._pct(s['ci95'][1])}] %"
-            gap = "–" if teacher == "perfect" or ck not in perfect else tbl._pct(s["mean"] - perfect[ck])
+            mean_std = f"{_pct(s['mean'])}" + ("" if s["std"] is None else f" ± {_pct(s['std'])}") + " %"
+            ci = "– (one seed)" if s["ci95"] is None else f"[{_pct(s['ci95'][0])}, {_pct(s['ci95'][1])}] %"
+            gap = "–" if teacher == "perfect" or ck not in perfect else _pct(s["mean"] - perfect[ck])
             lines.append(
-                f"| {teacher} | {ck} | {mean_std} | {ci} | {' / '.join(tbl._pct(v) for v in vals)} | {gap} | "
-                f"{tbl._spread([r.get('queries', {}).get(str(ck)) for r in have])} | "
+                f"| {teacher} | {ck} | {mean_std} | {ci} | {' / '.join(_pct(v) for v in vals)} | {gap} | "
+                f"{_spread([r.get('queries', {}).get(str(ck)) for r in have])} | "
                 f"{_cell([r.get('labels', {}).get(str(ck)) for r in have], str)} | "
-                f"{_cell([r.get('skipped_fraction', {}).get(str(ck)) for r in have], lambda v: tbl._pct(v) + ' %')} | "
+                f"{_cell([r.get('skipped_fraction', {}).get(str(ck)) for r in have], lambda v: _pct(v) + ' %')} | "
                 f"{', '.join(str(r['seed']) for r in have)} |")
     return lines
 
@@ -289,9 +290,9 @@ def render(table: dict, analysis: str | None = None) -> str:
         q = cal["abs_diff_quantiles"]
         lines += [f"From the {cal['num_pairs']} pairs asked in `{cal['run_dir']}` (seed {cal['seed']}): "
                   f"|ΔR| quantiles 10 / 50 / 90 % = {q['0.1']:.4g} / {q['0.5']:.4g} / {q['0.9']:.4g}. "
-                  f"`labeler.beta={cal['beta']}` gives {tbl._pct(cal['agreement'])} % expected agreement with the "
-                  f"perfect labeler on them (target {tbl._pct(cal['target_agreement'])} %); "
-                  f"`labeler.threshold={cal['threshold']}` skips {tbl._pct(cal['skipped_fraction'])} % of them. "
+                  f"`labeler.beta={cal['beta']}` gives {_pct(cal['agreement'])} % expected agreement with the "
+                  f"perfect labeler on them (target {_pct(cal['target_agreement'])} %); "
+                  f"`labeler.threshold={cal['threshold']}` skips {_pct(cal['skipped_fraction'])} % of them. "
                   f"{rio.provenance_text(cal.get('provenance'))}.", ""]
     lines += ["## Held-out seeds (frozen config)", ""]
     held = {t: r for t, r in rows.items() if rio.reported_attempts(r.get("heldout"))}

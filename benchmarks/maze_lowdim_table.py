@@ -59,7 +59,6 @@ from benchmarks.maze_lowdim_sections import (  # noqa: E402
     table_header,
     table_rows,
 )
-from benchmarks.maze_lowdim_sections import _pct, _spread  # noqa: E402,F401  (maze_labelers uses them from here)
 
 RESULTS_JSON = ROOT / "docs" / "results" / "maze_lowdim.json"
 RESULTS_MD = ROOT / "docs" / "results" / "maze_lowdim.md"

@@ -464,17 +464,17 @@ class MoPRL(ResumableLoop):
         planned = getattr(self.planner, "model_steps", None)
         if train_gen is not None:
             self.planner.generator = torch.Generator(device=train_gen.device).manual_seed(seed)
-        world_model = getattr(getattr(self.planner, "env", None), "world_model", None)
-        bonus = getattr(world_model, "rnd_weight", None)
+        model_env = getattr(self.planner, "env", None)
+        bonus = getattr(model_env, "rnd_weight", None)  # LearnedModelEnv.rnd_weight (λ)
         if not rnd_bonus and bonus is not None:
-            world_model.rnd_weight = 0.0
+            model_env.rnd_weight = 0.0
         try:
             with torch.random.fork_rng(devices=[]):
                 out, td = evaluate_policy(self.make_env, self.planner, num_rollouts, self.episode_length, seed,
                                           self.success_fn, progress=progress)
         finally:
             if bonus is not None:
-                world_model.rnd_weight = bonus
+                model_env.rnd_weight = bonus
             if train_gen is not None:
                 self.planner.generator = train_gen
             if planned is not None:

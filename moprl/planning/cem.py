@@ -271,8 +271,6 @@ class CEMPlanner(_TorchRLCEMPlanner):
         self.population_sizes = population_schedule(
             num_candidates, top_k, optim_steps, self.population_decay, min_population
         )
-        self.record_population = record_population
-        self.record_elites = record_elites
         #: the schedule of a recorded call with ``record_population`` (plain CEM), else ``None``
         self.record_sizes = (
             None if record_population is None else [(record_population, record_elites)] * optim_steps

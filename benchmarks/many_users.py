@@ -57,7 +57,7 @@ VARIANTS = ("scratch", "shared")
 def _users() -> dict[str, tuple[float, float]]:
     from moprl.domains.maze import MAZE_USERS
 
-    return {k: tuple(v) for k, v in MAZE_USERS.items()}
+    return {k: tuple(v["goal"]) for k, v in MAZE_USERS.items()}
 
 
 def run_dir_of(out: Path, variant: str, user: str, seed: int, attempt: int) -> Path:

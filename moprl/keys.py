@@ -116,4 +116,13 @@ PLAN_TIME = "plan_time_s"
 #: writes under ``NEXT_REWARD``: for logging and evaluation only, never read by training code.
 TRUE_REWARD = "true_reward"
 NEXT_TRUE_REWARD = (NEXT, TRUE_REWARD)
+# --- the sequence reward (moprl.models.sequence_reward) ----------------------------
+#: The episode-start marker (bool ``[*B, 1]``), as torchrl's ``InitTracker`` writes it (its literal name):
+#: recurrent states reset to zero where it is True.
+IS_INIT = "is_init"
+#: The sequence reward's LSTM hidden and cell states, ``[*B, E, num_layers, hidden]``, carried step to step.
+REWARD_STATE_H = "reward_state_h"
+REWARD_STATE_C = "reward_state_c"
+NEXT_REWARD_STATE_H = (NEXT, REWARD_STATE_H)
+NEXT_REWARD_STATE_C = (NEXT, REWARD_STATE_C)
 __all__ = [name for name in dir() if name.isupper()]  # again, with the keys appended above

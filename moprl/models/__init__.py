@@ -12,6 +12,8 @@ from moprl.models.dynamics import DynamicsModel
 from moprl.models.normalizer import Normalizer
 from moprl.models.reward import RewardEnsemble
 from moprl.models.rnd import RNDBonus
+from moprl.models.sequence_reward import SequenceRewardEnsemble
 from moprl.models.training import DynamicsTrainer
 
 __all__ = ["DynamicsModel", "DynamicsTrainer", "Normalizer", "RNDBonus", "RewardEnsemble"]
+__all__ += ["SequenceRewardEnsemble"]

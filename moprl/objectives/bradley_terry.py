@@ -32,8 +32,17 @@ from torchrl.objectives import LossModule
 
 from moprl import keys
 from moprl.models.reward import RewardEnsemble
+from moprl.models.sequence_reward import SequenceRewardEnsemble
 
 __all__ = ["BradleyTerryLoss"]
+
+#: The reward models the loss trains: per-step member rewards ``members(obs, action)`` ``[..., H, E]``.
+_REWARD_MODELS = (RewardEnsemble, SequenceRewardEnsemble)
+
+
+def _obs_shape(reward_model: RewardEnsemble | SequenceRewardEnsemble) -> tuple[int, ...]:
+    """The shape of one step's observation: ``(obs_dim,)``, or a sequence reward's ``obs_shape`` (frames)."""
+    return tuple(getattr(reward_model, "obs_shape", (reward_model.obs_dim,)))
 
 
 class BradleyTerryLoss(LossModule):
@@ -66,7 +75,9 @@ class BradleyTerryLoss(LossModule):
     * ``num_pairs`` (detached): the number of unmasked pairs.
 
     Args:
-        reward_model: the reward ensemble.
+        reward_model: the reward ensemble: a :class:`~moprl.models.RewardEnsemble`, or a
+            :class:`~moprl.models.SequenceRewardEnsemble` (whose observations may be frames
+            ``[B, 2, H, C, H', W']``).
         l2_penalty: weight of ``loss_l2`` (>= 0).
         per_member_batches: read a leading member dim (see above).
 
@@ -105,11 +116,16 @@ class BradleyTerryLoss(LossModule):
     _loss_mask_key = None
 
     def __init__(
-        self, reward_model: RewardEnsemble, l2_penalty: float = 0.0, per_member_batches: bool = False
+        self,
+        reward_model: RewardEnsemble | SequenceRewardEnsemble,
+        l2_penalty: float = 0.0,
+        per_member_batches: bool = False,
     ) -> None:
         super().__init__()
-        if not isinstance(reward_model, RewardEnsemble):
-            raise ValueError(f"reward_model must be a RewardEnsemble, got {type(reward_model).__name__}")
+        if not isinstance(reward_model, _REWARD_MODELS):
+            raise ValueError(
+                f"reward_model must be a RewardEnsemble or SequenceRewardEnsemble, got {type(reward_model).__name__}"
+            )
         if not l2_penalty >= 0:
             raise ValueError(f"l2_penalty must be >= 0, got {l2_penalty}")
         self.reward_model = reward_model
@@ -150,8 +166,10 @@ class BradleyTerryLoss(LossModule):
         obs = td.get(self.tensor_keys.obs, None)
         if obs is None:
             raise KeyError(f"BradleyTerryLoss needs key {self.tensor_keys.obs!r} in the pairs tensordict")
-        expected = "[E, B, 2, H, obs_dim]" if self.per_member_batches else "[B, 2, H, obs_dim]"
-        if obs.ndim != lead + 3 or obs.shape[lead] != 2:
+        obs_ndim = len(_obs_shape(self.reward_model))
+        step = "obs_dim" if obs_ndim == 1 else "*obs_shape"
+        expected = f"[E, B, 2, H, {step}]" if self.per_member_batches else f"[B, 2, H, {step}]"
+        if obs.ndim != lead + 2 + obs_ndim or obs.shape[lead] != 2:
             raise ValueError(f"{self.tensor_keys.obs!r} must be shaped {expected}, got {tuple(obs.shape)}")
         if self.per_member_batches and obs.shape[0] != num_members:
             raise ValueError(

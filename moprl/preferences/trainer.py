@@ -1,4 +1,9 @@
-"""Training of a :class:`~moprl.models.RewardEnsemble` from labelled preference pairs.
+"""Training of a :class:`~moprl.models.RewardEnsemble` (or a sequence reward) from labelled preference pairs.
+
+A :class:`~moprl.models.SequenceRewardEnsemble` trains here unchanged: it has
+the same ``members`` / ``members_each`` contract (per-step member rewards of
+whole segments); only the observation's shape (``obs_shape``, frames
+``[N, 2, H, C, H', W']`` kept in uint8) differs.
 
 Examples:
     >>> import torch
@@ -28,7 +33,8 @@ from tensordict import TensorDict, TensorDictBase
 from moprl.models.dynamics import check_positive_int
 from moprl.models.normalizer import check_finite_rows
 from moprl.models.reward import RewardEnsemble
-from moprl.objectives.bradley_terry import BradleyTerryLoss
+from moprl.models.sequence_reward import SequenceRewardEnsemble
+from moprl.objectives.bradley_terry import _REWARD_MODELS, BradleyTerryLoss, _obs_shape
 
 __all__ = ["RewardTrainer"]
 
@@ -65,7 +71,7 @@ class RewardTrainer:
 
     def __init__(
         self,
-        reward_model: RewardEnsemble,
+        reward_model: RewardEnsemble | SequenceRewardEnsemble,
         lr: float = 2e-4,
         batch_size: int = 10,
         epochs: int = 50,
@@ -74,8 +80,10 @@ class RewardTrainer:
         holdout_fraction: float = 0.0,
         generator: torch.Generator | None = None,
     ) -> None:
-        if not isinstance(reward_model, RewardEnsemble):
-            raise ValueError(f"reward_model must be a RewardEnsemble, got {type(reward_model).__name__}")
+        if not isinstance(reward_model, _REWARD_MODELS):
+            raise ValueError(
+                f"reward_model must be a RewardEnsemble or SequenceRewardEnsemble, got {type(reward_model).__name__}"
+            )
         if not lr > 0:
             raise ValueError(f"lr must be > 0, got {lr}")
         check_positive_int(batch_size, "batch_size")
@@ -113,12 +121,14 @@ class RewardTrainer:
         obs = pairs.get(k.obs, None)
         if obs is None:
             raise KeyError(f"the pairs have no key {k.obs!r}")
-        if obs.ndim != 4 or obs.shape[1] != 2 or obs.shape[-1] != self.reward_model.obs_dim:
+        obs_shape = _obs_shape(self.reward_model)
+        if obs.ndim != 3 + len(obs_shape) or obs.shape[1] != 2 or tuple(obs.shape[3:]) != obs_shape:
             raise ValueError(
-                f"{k.obs!r} must be shaped [N, 2, H, {self.reward_model.obs_dim}], got {tuple(obs.shape)}"
+                f"{k.obs!r} must be shaped [N, 2, H, {', '.join(map(str, obs_shape))}], got {tuple(obs.shape)}"
             )
         n, horizon = obs.shape[0], obs.shape[2]
-        out = {"obs": obs.float()}
+        # uint8 frames stay uint8 (the model scales them): no float copy of the whole data set
+        out = {"obs": obs if len(obs_shape) > 1 and obs.dtype == torch.uint8 else obs.float()}
         if self.reward_model.uses_action:
             action = pairs.get(k.action, None)
             if action is None:
@@ -150,7 +160,8 @@ class RewardTrainer:
         """Train every member on its own bootstrap resample of ``pairs``.
 
         Args:
-            pairs: ``N`` pairs: obs ``[N, 2, H, obs_dim]`` (+ action), label
+            pairs: ``N`` pairs: obs ``[N, 2, H, obs_dim]`` (``[N, 2, H, *obs_shape]`` for a
+                sequence reward) (+ action), label
                 ``[N]`` in {0, 0.5, 1}, mask ``[N]`` bool. The tensordict's
                 batch may be ``[N]`` or ``[N, 2, H]``.
 

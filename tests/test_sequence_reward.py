@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import copy
+
 import pytest
 import torch
 from tensordict import TensorDict
@@ -124,7 +126,7 @@ def test_bt_loss_trains_each_member_on_its_own_batch():
                        keys.PREF_MASK: torch.ones(2, 6, dtype=torch.bool)}, [2, 6])
     out = BradleyTerryLoss(reward, l2_penalty=0.1, per_member_batches=True)(each)
     (out["loss_bt"] + out["loss_l2"]).backward()
-    assert all(p.grad is not None for p in reward.lstms.parameters())
+    assert all(p.grad is not None for p in (p for m in reward.nets for p in m.lstm.parameters()))
     # member 1 on the flipped pairs: members_each equals members on each member's own input
     obs = each[keys.OBS]
     assert torch.allclose(reward.members_each(obs)[1], reward.members(obs[1])[..., 1])
@@ -260,6 +262,12 @@ def test_save_load_round_trip(tmp_path):
     frames.save(tmp_path / "f.pt")
     x = torch.randint(0, 256, (2, 3, 1, 8, 8), dtype=torch.uint8)
     assert torch.equal(SequenceRewardEnsemble.load(tmp_path / "f.pt").members(x), frames.members(x))
+    # a deep copy (as collectors and EnsembleModule make) runs on its own weights, through its own LSTMModules
+    twin = copy.deepcopy(reward)
+    assert twin.nets[0]._module[0].lstm is twin.nets[0].lstm is not reward.nets[0].lstm
+    with torch.no_grad():
+        twin.nets[0].lstm.weight_hh_l0.add_(1.0)
+    assert not torch.allclose(twin.members(obs, act)[..., 0], reward.members(obs, act)[..., 0])
     RewardEnsemble(2, num_cells=4, depth=1).save(tmp_path / "other.pt")
     with pytest.raises(ValueError, match="not a SequenceRewardEnsemble"):
         SequenceRewardEnsemble.load(tmp_path / "other.pt")

@@ -27,10 +27,10 @@ Two ways to run it, both through the members' ``LSTMModule``:
 Per the key convention the reward of step ``t`` reads ``OBS[t]``, the state
 reached after ``ACTION[t]``.
 
-The members' ``LSTMModule`` wrappers are kept out of the module tree (their
-``nn.LSTM`` weights are registered here), so
-:func:`torchrl.modules.utils.get_primers_from_module` finds one primer (this
-ensemble's, with the stacked state) and not one per member with internal keys.
+The members (:class:`~moprl.models.sequence_member.SequenceRewardMember`)
+hide their ``LSTMModule`` wrappers from the module tree, so
+:func:`torchrl.modules.utils.get_primers_from_module` finds one primer: this
+ensemble's, with the stacked state.
 
 Examples:
     >>> import torch
@@ -49,13 +49,13 @@ from collections.abc import Sequence
 from typing import Any
 
 import torch
-from tensordict import TensorDict, TensorDictBase
+from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from tensordict.utils import NestedKey
 from torch import nn
 from torchrl.data import Unbounded
 from torchrl.envs.transforms import TensorDictPrimer
-from torchrl.modules import LSTMModule, recurrent_mode, set_recurrent_mode
+from torchrl.modules import recurrent_mode
 
 from moprl import keys
 from moprl.models.dynamics import (
@@ -66,42 +66,9 @@ from moprl.models.dynamics import (
     save_model_checkpoint,
 )
 from moprl.models.normalizer import Normalizer, check_features
+from moprl.models.sequence_member import SequenceRewardMember, check_obs_shape
 
 __all__ = ["SequenceRewardEnsemble"]
-
-# the keys of the private tensordict each member's LSTMModule runs on (never seen outside this file)
-_FEAT, _OUT = "features", "lstm_out"
-
-
-def _obs_shape(obs_shape: int | Sequence[int]) -> tuple[int, ...]:
-    if isinstance(obs_shape, int) and not isinstance(obs_shape, bool):
-        return (check_positive_int(obs_shape, "obs_shape"),)
-    shape = tuple(obs_shape)
-    if len(shape) != 3:
-        raise ValueError(f"obs_shape must be an int (vector features) or (C, H, W) (frames), got {obs_shape!r}")
-    for n, v in zip(("C", "H", "W"), shape):
-        check_positive_int(v, f"obs_shape's {n}")
-    return shape
-
-
-def _conv_encoder(shape: tuple[int, ...], channels: Sequence[int], out: int, act: type[nn.Module]) -> nn.Module:
-    """3x3 stride-2 convolutions (each halves H and W), then a linear layer to ``out`` features."""
-    layers: list[nn.Module] = []
-    c_in = shape[0]
-    for c in channels:
-        layers += [nn.Conv2d(c_in, c, 3, stride=2, padding=1), act()]
-        c_in = c
-    layers.append(nn.Flatten())
-    with torch.no_grad():
-        flat = nn.Sequential(*layers)(torch.zeros(1, *shape)).shape[-1]
-    return nn.Sequential(*layers, nn.Linear(flat, out), act())
-
-
-def _mlp_encoder(in_features: int, num_cells: int, depth: int, act: type[nn.Module]) -> nn.Module:
-    layers: list[nn.Module] = []
-    for i in range(depth):
-        layers += [nn.Linear(in_features if i == 0 else num_cells, num_cells), act()]
-    return nn.Sequential(*layers)
 
 
 class SequenceRewardEnsemble(TensorDictModuleBase):
@@ -179,7 +146,7 @@ class SequenceRewardEnsemble(TensorDictModuleBase):
         is_init_key: NestedKey = keys.IS_INIT,
     ) -> None:
         super().__init__()
-        shape = _obs_shape(obs_shape)
+        shape = check_obs_shape(obs_shape)
         if action_dim is not None:
             check_positive_int(action_dim, "action_dim")
         for v, n in ((num_members, "num_members"), (hidden_size, "hidden_size"), (num_layers, "num_layers"),
@@ -227,32 +194,14 @@ class SequenceRewardEnsemble(TensorDictModuleBase):
         self.is_init_key = is_init_key
         self.in_keys = [obs_key] + ([action_key] if action_dim is not None else []) + [*state_keys, is_init_key]
         self.out_keys = [out_key, members_key, *next_state_keys]
-        # vector features are z-scored (identity until fitted); frames are scaled in _encode
+        # vector features are z-scored (identity until fitted); frames are scaled by the members
         self.input_normalizer = Normalizer(shape[0] + (action_dim or 0), constant_std=1.0) if not self.is_frames \
             else None
-        act = activation
-        encoders, lstms, heads, wrappers = [], [], [], []
-        for _ in range(num_members):
-            if self.is_frames:
-                frame_enc = _conv_encoder(shape, conv_channels, num_cells, act)
-                enc = nn.ModuleDict({"frames": frame_enc})
-                if action_dim is not None:
-                    enc["joint"] = _mlp_encoder(num_cells + action_dim, num_cells, 1, act)
-            else:
-                enc = nn.ModuleDict({"joint": _mlp_encoder(shape[0] + (action_dim or 0), num_cells, depth, act)})
-            wrapper = LSTMModule(
-                input_size=num_cells, hidden_size=hidden_size, num_layers=num_layers,
-                in_keys=[_FEAT, *state_keys], out_keys=[_OUT, *next_state_keys],
-            )
-            encoders.append(enc)
-            lstms.append(wrapper.lstm)
-            heads.append(nn.Linear(hidden_size, 1))
-            wrappers.append(wrapper)
-        self.encoders = nn.ModuleList(encoders)
-        self.lstms = nn.ModuleList(lstms)
-        self.heads = nn.ModuleList(heads)
-        # the LSTMModule wrappers share self.lstms' weights; a plain tuple keeps them out of the module tree
-        self._lstm_modules = tuple(wrappers)
+        self.nets = nn.ModuleList(
+            SequenceRewardMember(shape, action_dim, hidden_size, num_layers, num_cells, depth, conv_channels,
+                                 activation)
+            for _ in range(num_members)
+        )
 
     @property
     def uses_action(self) -> bool:
@@ -291,22 +240,12 @@ class SequenceRewardEnsemble(TensorDictModuleBase):
                 f"{self.obs_key!r} batch shape {tuple(lead)}"
             )
 
-    def _features(self, obs: torch.Tensor, action: torch.Tensor | None) -> torch.Tensor:
-        """The normalised vector inputs ``[..., obs_dim (+ action_dim)]`` (vector observations only)."""
-        x = obs if action is None else torch.cat([obs, action.to(obs.dtype)], -1)
-        return self.input_normalizer.normalize(x)
-
     def _encode(self, m: int, obs: torch.Tensor, action: torch.Tensor | None) -> torch.Tensor:
         """Member ``m``'s LSTM inputs ``[..., num_cells]`` for checked ``obs`` ``[..., *obs_shape]``."""
-        enc = self.encoders[m]
-        if not self.is_frames:
-            return enc["joint"](self._features(obs, action))
-        lead = obs.shape[:-3]
-        x = obs.float() / 255.0 if obs.dtype == torch.uint8 else obs.float()
-        f = enc["frames"](x.reshape(-1, *self.obs_shape)).reshape(*lead, -1)
-        if action is not None:
-            f = enc["joint"](torch.cat([f, action.to(f.dtype)], -1))
-        return f
+        if self.is_frames:
+            return self.nets[m].encode(obs, action)
+        x = obs if action is None else torch.cat([obs, action.to(obs.dtype)], -1)
+        return self.nets[m].encode(self.input_normalizer.normalize(x))  # obs and action z-scored jointly
 
     @torch.no_grad()
     def fit_input_normalizer(self, obs: torch.Tensor, action: torch.Tensor | None = None) -> None:
@@ -328,26 +267,6 @@ class SequenceRewardEnsemble(TensorDictModuleBase):
         self.input_normalizer.fit(x.float())
 
     # ------------------------------------------------------- the members
-    def _member_sequence(
-        self, m: int, x: torch.Tensor, is_init: torch.Tensor, h0: torch.Tensor | None, c0: torch.Tensor | None
-    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """Member ``m`` on ``x`` ``[N, T, num_cells]``: rewards ``[N, T]`` and the final state ``[N, L, hidden]``."""
-        n, t = x.shape[:2]
-        zeros = x.new_zeros(n, t, self.num_layers, self.hidden_size)
-        h, c = zeros, zeros.clone()
-        if h0 is not None:
-            keep = (~is_init[:, 0]).to(x.dtype)[:, None, None]  # step 0 resets too, as in step mode
-            h, c = h.clone(), c.clone()
-            h[:, 0], c[:, 0] = h0 * keep, c0 * keep
-        td = TensorDict(
-            {_FEAT: x, self.state_keys[0]: h, self.state_keys[1]: c, keys.IS_INIT: is_init.unsqueeze(-1)},
-            batch_size=[n, t],
-        )
-        with set_recurrent_mode(True):
-            td = self._lstm_modules[m](td)
-        r = self.heads[m](td.get(_OUT)).squeeze(-1)
-        return r, td.get(self.next_state_keys[0])[:, -1], td.get(self.next_state_keys[1])[:, -1]
-
     def _sequence(
         self,
         obs: torch.Tensor,
@@ -377,12 +296,13 @@ class SequenceRewardEnsemble(TensorDictModuleBase):
             o = obs[m] if each else obs
             a = None if action is None else (action[m] if each else action)
             i = init[m] if each else init
-            x = self._encode(m, o, a).reshape(-1, t, self.lstms[m].input_size)
+            x = self._encode(m, o, a)
+            x = x.reshape(-1, t, x.shape[-1])
             h0 = c0 = None
             if state is not None:
                 h0 = state[0][..., m, :, :].reshape(-1, self.num_layers, self.hidden_size)
                 c0 = state[1][..., m, :, :].reshape(-1, self.num_layers, self.hidden_size)
-            r, h, c = self._member_sequence(m, x, i.reshape(-1, t), h0, c0)
+            r, h, c = self.nets[m].sequence(x, i.reshape(-1, t), h0, c0)
             rewards.append(r.reshape(*batch, t))
             hs.append(h.reshape(*batch, self.num_layers, self.hidden_size))
             cs.append(c.reshape(*batch, self.num_layers, self.hidden_size))
@@ -443,7 +363,7 @@ class SequenceRewardEnsemble(TensorDictModuleBase):
             return None
         if h is None or c is None:
             raise KeyError(f"SequenceRewardEnsemble found only one of its state keys {list(self.state_keys)}")
-        for k, v in zip(self.state_keys, (h, c)):
+        for k, v in zip(self.state_keys, (h, c), strict=True):
             if tuple(v.shape) != (*lead, *self.state_shape):
                 raise ValueError(f"{k!r} must be shaped {[*lead, *self.state_shape]}, got {tuple(v.shape)}")
         return h, c
@@ -486,19 +406,13 @@ class SequenceRewardEnsemble(TensorDictModuleBase):
             init = is_init.reshape(n, 1)
         rewards, hs, cs = [], [], []
         for m in range(self.num_members):
-            x = self._encode(m, obs, action).reshape(n, -1)
-            if state is None:
-                h = x.new_zeros(n, self.num_layers, self.hidden_size)
-                c = h.clone()
-            else:
-                h = state[0][..., m, :, :].reshape(n, self.num_layers, self.hidden_size)
-                c = state[1][..., m, :, :].reshape(n, self.num_layers, self.hidden_size)
-            td = TensorDict({_FEAT: x, self.state_keys[0]: h, self.state_keys[1]: c, keys.IS_INIT: init}, [n])
-            with set_recurrent_mode(False):
-                td = self._lstm_modules[m](td)
-            rewards.append(self.heads[m](td.get(_OUT)).squeeze(-1))
-            hs.append(td.get(self.next_state_keys[0]))
-            cs.append(td.get(self.next_state_keys[1]))
+            h = c = None
+            if state is not None:
+                h, c = (s[..., m, :, :].reshape(n, self.num_layers, self.hidden_size) for s in state)
+            r, h, c = self.nets[m].step(self._encode(m, obs, action).reshape(n, -1), h, c, init)
+            rewards.append(r)
+            hs.append(h)
+            cs.append(c)
         r = torch.stack(rewards, -1).reshape(*lead, self.num_members)
         shape = (*lead, *self.state_shape)
         return r, torch.stack(hs, -3).reshape(shape), torch.stack(cs, -3).reshape(shape)
@@ -516,11 +430,8 @@ class SequenceRewardEnsemble(TensorDictModuleBase):
             >>> reward.make_tensordict_primer().primers[keys.REWARD_STATE_H].shape
             torch.Size([2, 1, 8])
         """
-        member = self._lstm_modules[0].make_tensordict_primer().primers
-        specs = {
-            k: Unbounded(shape=(self.num_members, *member[k].shape), dtype=member[k].dtype)
-            for k in self.state_keys
-        }
+        one = self.nets[0].state_spec()
+        specs = {k: Unbounded(shape=(self.num_members, *one.shape), dtype=one.dtype) for k in self.state_keys}
         return TensorDictPrimer(specs, expand_specs=True)
 
     # ----------------------------------------------------------- save/load

@@ -86,6 +86,8 @@ PREF_INDEX = "pair_index"
 TRUE_RETURN = "true_return"
 #: The γ-weighted return the synthetic labeler judged by, ``[N, 2]``: audit record only, like ``TRUE_RETURN``.
 PERCEIVED_RETURN = "perceived_return"
+#: The fraction of a trajectory's frames in which the image labeler found the agent, ``[N, 2]``: audit record only.
+AGENT_FOUND = "agent_found"
 INFO_GAIN = "info_gain"
 #: Each D-REX trajectory's noise level ε (-1 for a demonstration).
 DREX_NOISE = "drex_noise"
@@ -125,4 +127,10 @@ REWARD_STATE_H = "reward_state_h"
 REWARD_STATE_C = "reward_state_c"
 NEXT_REWARD_STATE_H = (NEXT, REWARD_STATE_H)
 NEXT_REWARD_STATE_C = (NEXT, REWARD_STATE_C)
+# --- the video model (moprl.models.latent, moprl.envs.latent_model_env) ------------
+#: The RSSM latent ``[belief | state]``, float ``[*B, belief_dim + state_dim]``: the state of
+#: :class:`~moprl.envs.latent_model_env.LatentModelEnv` (its observation) and of its planner candidates' states.
+#: Decoded candidate frames go under ``PIXELS`` (uint8 ``[..., H, 1, S, S]``).
+LATENT = "latent"
+NEXT_LATENT = (NEXT, LATENT)
 __all__ = [name for name in dir() if name.isupper()]  # again, with the keys appended above

@@ -116,8 +116,8 @@ function drawItch(box, v) {
   };
 }
 
-function drawMujoco(box, v, query, side) {
-  // MuJoCo frames of the predicted states, one PNG strip per trajectory, played as an animation
+function drawStrip(box, v, query, side) {
+  // the domain's frames of a trajectory, one PNG strip per trajectory, played as an animation
   const canvas = document.createElement("canvas"); box.appendChild(canvas);
   const ctx = canvas.getContext("2d"), img = new Image(), n = v.steps;
   img.onload = () => { canvas.width = img.width / n; canvas.height = img.height; canvas.dataset.loaded = "1"; frame(0); };
@@ -125,9 +125,23 @@ function drawMujoco(box, v, query, side) {
   const frame = (t) => {
     if (!img.complete || !img.width) return;
     const k = Math.min(t, n - 1), w = img.width / n;
+    ctx.imageSmoothingEnabled = false;  // frames scaled up by the server keep their pixels
     ctx.drawImage(img, k * w, 0, w, img.height, 0, 0, w, img.height);
     if (k === 0 && v.startIncluded) { ctx.fillStyle = "#2ca02c"; ctx.fillRect(4, 4, 60, 18); ctx.fillStyle = "#fff"; ctx.fillText("start", 10, 17); }
   };
+  return frame;
+}
+
+function drawFrames(box, v, query, side) {
+  // image domains (Maze-Image): the frames are the trajectory, nothing is drawn over them
+  const frame = drawStrip(box, v, query, side);
+  caption(box, `${v.steps - (v.startIncluded ? 1 : 0)} imagined frames; ${v.caption || ""}`);
+  return frame;
+}
+
+function drawMujoco(box, v, query, side) {
+  // MuJoCo frames of the predicted states, played as an animation, with the torso's angle and height
+  const frame = drawStrip(box, v, query, side);
   const plot = linePlot(box, [{ values: v.torso_angle }, { values: v.height, cls: "b" }],
                         { name: "torso", title: "torso angle (black, rad), height (blue, m)", start: v.startIncluded });
   return (t) => { frame(t); plot(t); };
@@ -146,6 +160,7 @@ function drawSide(query, side) {
   const v = Object.assign({ startIncluded: query.start_included }, query[side]);
   if (v.view === "maze") return drawMaze(box, v);
   if (v.view === "itch") return drawItch(box, v);
+  if (v.view === "frames" && query.frames) return drawFrames(box, v, query, side);
   if (v.view === "mujoco" && query.frames) return drawMujoco(box, v, query, side);
   if (v.view === "mujoco") return linePlot(box, [{ values: v.torso_angle }, { values: v.height, cls: "b" }], { name: "torso", title: "torso angle, height" });
   return drawStates(box, v);

@@ -247,6 +247,27 @@ def test_primer_adds_the_state_specs_and_the_rollout_matches_sequence_mode():
         assert torch.allclose(rollout[keys.REWARD_MEMBERS], reward.members(rollout[keys.OBS]), atol=1e-5)
 
 
+def test_latent_model_env_carries_the_state_step_by_step():
+    """In the video model's latent env, the stepped rewards equal the sequence mode on the reached latents."""
+    from torchrl.data import Bounded
+
+    from moprl.envs.latent_model_env import LatentModelEnv
+    from moprl.models.latent import LatentVideoModel
+
+    torch.manual_seed(0)
+    model = LatentVideoModel(2, frame_size=16, channels=4, belief_dim=8, state_dim=4, hidden_dim=8)
+    reward = small(12, num_members=2, obs_key=keys.LATENT, out_key=keys.REWARD)
+    env = LatentModelEnv(model, reward, Bounded(-1.0, 1.0, shape=(2,)), num_members=2)
+    with torch.no_grad():
+        td = env.reset(TensorDict({keys.LATENT: torch.randn(3, 12)}, [3]))
+        assert td[keys.REWARD_STATE_H].shape == (3, *reward.state_shape)
+        rollout = env.rollout(5, tensordict=td, auto_reset=False)
+        reached = rollout[keys.NEXT, keys.LATENT]
+        assert torch.allclose(rollout[keys.NEXT, keys.REWARD_MEMBERS], reward.members(reached), atol=1e-5)
+        latents, _, members = env.imagine(torch.randn(3, 12), torch.rand(3, 4, 5, 2) * 2 - 1)
+        assert torch.allclose(members, reward.members(latents), atol=1e-5)
+
+
 # ------------------------------------------------------------------ save/load
 def test_save_load_round_trip(tmp_path):
     torch.manual_seed(0)

@@ -49,6 +49,7 @@ nav:
       - Domains: components/domains.md
       - Environments: components/envs.md
       - Learned models: components/models.md
+      - Video model (Maze-Image): components/video_model.md
       - Sequence reward (Maze-Image): components/sequence_reward.md
       - Planning: components/planning.md
       - Collectors: components/collectors.md

@@ -124,7 +124,7 @@ def test_rssm_beats_copy_last_frame_on_a_moving_dot():
     frames, actions, _ = dot_video(64, 12, 16, torch.Generator().manual_seed(0))
     model = LatentVideoModel(2, frame_size=16, channels=8, belief_dim=32, state_dim=8, hidden_dim=32,
                              free_nats=1.0, kl_weight=0.1)
-    model.fit(frames, actions, epochs=30, batch_size=8, lr=2e-3, generator=torch.Generator().manual_seed(1))
+    model.fit(frames, actions, epochs=50, batch_size=8, lr=2e-3, generator=torch.Generator().manual_seed(1))
     test_frames, test_actions, path = dot_video(32, 12, 16, torch.Generator().manual_seed(5))
     pred = model.predict(test_frames, test_actions, context=2)  # 10 frames open loop
     truth, copy = test_frames[:, 2:], test_frames[:, 1:2].expand(-1, 10, -1, -1, -1)

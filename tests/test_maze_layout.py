@@ -58,6 +58,25 @@ def test_the_paper_layouts_cost_is_todays_bit_for_bit(dtype):
     assert torch.equal(lay.cost(batched), _todays_maze_cost(batched))
 
 
+@pytest.mark.parametrize("goal", [tuple(u["goal"]) for u in MAZE_USERS.values()] + [(0.3, -0.3)])
+@pytest.mark.parametrize("walls", [None, [(0.1, -0.2, 0.0)]])
+def test_the_envs_per_step_cost_is_the_tensor_cost_bit_for_bit(goal, walls):
+    # the env's reward (python floats, one position a step) must be the float64 tensor cost exactly: no
+    # tolerance, on the room borders and either side of them, for every user and another layout
+    from moprl.envs.ground_truth import maze_path_cost_xy
+
+    gates = MAZE_GATES if walls is None else maze_gates(walls)
+    g = torch.Generator().manual_seed(1)
+    states = torch.cat([_grid(torch.float64), (torch.rand(3000, 2, generator=g, dtype=torch.float64) - 0.5) * 0.7])
+    expected = maze_path_cost(states, gates, goal)
+    got = torch.tensor([maze_path_cost_xy(x, y, gates, goal) for x, y in states.tolist()], dtype=torch.float64)
+    assert torch.equal(got, expected)
+    env = MazeEnv(stepping="coarse", goal=goal, **({} if walls is None else {"walls": walls}))
+    td = env.rollout(3)
+    torch.testing.assert_close(td["next", "reward"].squeeze(-1).double(),
+                               -maze_path_cost(td["next", "observation"].double(), gates, goal), rtol=0, atol=1e-6)
+
+
 def test_the_paper_waypoints_and_offsets_are_derived_from_its_walls_and_goal():
     lay = MazeLayout()
     assert lay.gates == MAZE_GATES == (MAZE_W1, MAZE_W2) == maze_gates(lay.walls)

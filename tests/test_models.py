@@ -440,6 +440,26 @@ class TestCollectRandom:
         buf2, _ = collect_random(ContinuousActionVecMockEnv, num_trajectories=3, max_steps=4, seed=0)
         torch.testing.assert_close(buf2[:][keys.ACTION], data[keys.ACTION])
 
+    def test_the_actions_are_the_action_specs_uniform_draws_in_order(self):
+        # the random policy draws from the leaf action spec (no composite tensordict a step): the same
+        # numbers, in the same order, as the composite spec's draws under the same seed
+        from moprl.envs import MazeEnv
+        from moprl.pretrain.exploration import collect_random
+
+        from torchrl.collectors import Collector
+        from torchrl.envs.utils import RandomPolicy
+
+        buf, steps = collect_random(lambda: MazeEnv(stepping="coarse", horizon=5), num_trajectories=3, seed=7)
+        env = MazeEnv(stepping="coarse", horizon=5)
+        env.set_seed(7)
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(7)
+            ref = Collector(env, RandomPolicy(env.full_action_spec), frames_per_batch=5, total_frames=steps)
+            expected = torch.cat([b[keys.ACTION] for b in ref])
+            ref.shutdown()
+        assert steps == 15 and torch.equal(buf[:][keys.ACTION], expected)
+        assert torch.equal(buf[:][keys.NEXT_OBS], torch.cat([expected[:0], buf[:][keys.NEXT_OBS]]))
+
     def test_validation(self):
         from moprl.pretrain.exploration import collect_random
 

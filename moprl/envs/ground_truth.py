@@ -21,6 +21,7 @@ Examples:
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Sequence
 
@@ -170,6 +171,41 @@ def maze_path_cost(states: torch.Tensor, gates: Sequence[Sequence[float]] = MAZE
     cost = pieces[-1]
     for room in range(len(gates) - 1, -1, -1):
         cost = torch.where(x < gates[room][0], pieces[room], cost)
+    return cost
+
+
+@functools.lru_cache(maxsize=64)
+def _room_paths(gates: tuple[tuple[float, float], ...], goal: tuple[float, float]
+                ) -> tuple[tuple[tuple[float, float], tuple[float, ...]], ...]:
+    """Per room: the path's first point and its segments' costs (for :func:`maze_path_cost_xy`)."""
+    out = []
+    for room in range(len(gates) + 1):
+        path = maze_path(room, gates, goal)
+        out.append((path[0], tuple(_segment_cost(a, b) for a, b in zip(path, path[1:], strict=False))))
+    return tuple(out)
+
+
+def maze_path_cost_xy(x: float, y: float, gates: Sequence[Sequence[float]] = MAZE_GATES,
+                      goal: Sequence[float] = MAZE_GOAL) -> float:
+    """:func:`maze_path_cost` of one position, in python floats (the env's per-step reward).
+
+    The same float64 operations in the same order as :func:`maze_path_cost` on a float64
+    tensor, so the two agree bit for bit (tested), at a small fraction of the cost of a dozen
+    tiny tensor operations per step.
+
+    Examples:
+        >>> maze_path_cost_xy(0.25, 0.25, MAZE_GATES, (0.25, 0.25))
+        0.0
+        >>> maze_path_cost_xy(-0.2, 0.0) == float(maze_path_cost(torch.tensor([-0.2, 0.0], dtype=torch.float64)))
+        True
+    """
+    gates_t, goal_t = _check_gates(gates, goal)
+    x, y = float(x), float(y)
+    (px, py), segments = _room_paths(gates_t, goal_t)[maze_room(x, gates_t)]
+    dx, dy = x - px, y - py
+    cost = dx * dx + 2 * (dy * dy)
+    for seg in segments:
+        cost = cost + seg
     return cost
 
 

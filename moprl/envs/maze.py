@@ -50,7 +50,7 @@ from moprl.envs.ground_truth import (
     MAZE_SUCCESS_DIST,
     MAZE_WALLS,
     maze_gates,
-    maze_path_cost,
+    maze_path_cost_xy,
     maze_success,
 )
 from moprl.envs.specs import time_limit_done_spec
@@ -235,7 +235,8 @@ class MazeTask(base.Task):
         return {"position": physics.position()}
 
     def get_reward(self, physics: MazePhysics) -> float:
-        return float(-maze_path_cost(torch.as_tensor(physics.position()), self.gates, self.goal))
+        x, y = physics.position()
+        return -maze_path_cost_xy(x, y, self.gates, self.goal)
 
 
 def make_dm_env(

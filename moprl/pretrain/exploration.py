@@ -69,6 +69,19 @@ def _open_env(
     return env_obj, made_here, horizon
 
 
+def _random_policy(env: EnvBase) -> RandomPolicy:
+    """TorchRL's :class:`RandomPolicy` over the env's actions.
+
+    With a single action key it draws from that leaf spec: the same uniform draws in the
+    same order as from the composite ``full_action_spec``, without the tensordict the
+    composite builds each step (a third of a random maze step's time).
+    """
+    keys_ = list(env.full_action_spec.keys(True, True))
+    if len(keys_) == 1:
+        return RandomPolicy(env.full_action_spec[keys_[0]], action_key=keys_[0])
+    return RandomPolicy(env.full_action_spec)
+
+
 def collect_random(
     env: EnvBase | Callable[[], EnvBase],
     num_trajectories: int,
@@ -124,7 +137,7 @@ def collect_random(
             torch.manual_seed(seed)
         collector = Collector(
             env_obj,
-            RandomPolicy(env_obj.full_action_spec),
+            _random_policy(env_obj),
             frames_per_batch=frames_per_batch,
             total_frames=-1,
             max_frames_per_traj=max_steps,

@@ -28,8 +28,7 @@ What a person sees on the labeling page is the frames themselves
 pixels, so the page shows exactly what the model predicted), animated side by
 side (the page's ``"frames"`` view).
 
-Measured (coarse stepping, 16 episodes from the starts of ``make_env(seed=123)``;
-``/root/runs/image_domain/demo_measure.py``): the reference controller (gain 10)
+Measured for #24 (coarse stepping, 16 episodes from the starts of ``make_env(seed=123)``): the reference controller (gain 10)
 reaches the goal 16/16; the demonstrator 13/16 with gain 5 and no noise, 9/16
 with gain 5 and noise std 0.05, 15/16 with gain 10 and noise std 0.05, 4/16
 with gain 5 and noise std 0.1, 1/16 with noise std 0.3, and 0/16 with the
@@ -39,7 +38,7 @@ controller reaches it only 4/16 (the corner's contacts throw the agent back),
 hence the reachable corner as its last waypoint. On 200 random pairs of
 10-step random-action trajectories from random starts, the image labeler on
 the frames agreed with the same rule on the true positions on 200/200 and with
-the env's path cost on 90 % (``/root/runs/image_domain/agree.py``).
+the env's path cost on 90 % (seed 100; ``tests/test_maze_image.py`` holds a smaller version).
 
 Examples:
     >>> import torch

@@ -299,8 +299,8 @@ class LatentVideoModel(nn.Module):
             epochs: passes over the ``N`` sequences, in shuffled batches.
             batch_size: sequences per gradient step.
             lr: Adam's learning rate.
-            chunk_len: train on a random window of this many frames of each
-                sequence (``None``: the whole sequence).
+            chunk_len: train on a random window of this many frames (one
+                offset per batch; ``None``: the whole sequences).
             grad_clip: the gradient-norm clip.
             generator: shuffles, picks windows and draws the latents' noise.
         """

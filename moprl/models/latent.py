@@ -232,6 +232,7 @@ class LatentVideoModel(nn.Module):
         embed = self.encoder(_to_float(frames.reshape(n * t, 1, self.frame_size, self.frame_size)))
         embed = embed.reshape(n, t, -1)
         belief = embed.new_zeros(n, self.belief_dim)
+        state = embed.new_zeros(n, self.state_dim)  # replaced by the first posterior sample
         prior_mean = embed.new_zeros(n, self.state_dim)
         prior_std = embed.new_ones(n, self.state_dim)
         latents, stats = [], []

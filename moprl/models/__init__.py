@@ -9,6 +9,7 @@ Examples:
 from __future__ import annotations
 
 from moprl.models.dynamics import DynamicsModel
+from moprl.models.latent import LatentVideoModel, decode_candidates
 from moprl.models.normalizer import Normalizer
 from moprl.models.reward import RewardEnsemble
 from moprl.models.rnd import RNDBonus
@@ -16,4 +17,4 @@ from moprl.models.sequence_reward import SequenceRewardEnsemble
 from moprl.models.training import DynamicsTrainer
 
 __all__ = ["DynamicsModel", "DynamicsTrainer", "Normalizer", "RNDBonus", "RewardEnsemble"]
-__all__ += ["SequenceRewardEnsemble"]
+__all__ += ["LatentVideoModel", "SequenceRewardEnsemble", "decode_candidates"]

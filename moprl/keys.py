@@ -133,4 +133,8 @@ NEXT_REWARD_STATE_C = (NEXT, REWARD_STATE_C)
 #: Decoded candidate frames go under ``PIXELS`` (uint8 ``[..., H, 1, S, S]``).
 LATENT = "latent"
 NEXT_LATENT = (NEXT, LATENT)
+#: :class:`~moprl.planning.LatentFilter`'s carried state in a real env: the posterior latent of the previous frame
+#: at the root, of this frame under ``NEXT`` (declared and zeroed at reset by its ``TensorDictPrimer``).
+FILTER_LATENT = "filter_latent"
+NEXT_FILTER_LATENT = (NEXT, FILTER_LATENT)
 __all__ = [name for name in dir() if name.isupper()]  # again, with the keys appended above

@@ -1,4 +1,4 @@
-"""Planners over learned models.
+"""Planners over learned models, and acting from frames through a latent filter.
 
 Examples:
     >>> from moprl.planning import CEMPlanner
@@ -10,5 +10,6 @@ Examples:
 from __future__ import annotations
 
 from moprl.planning.cem import CEMPlanner
+from moprl.planning.latent_filter import FilteredPlanner, LatentFilter
 
-__all__ = ["CEMPlanner"]
+__all__ = ["CEMPlanner", "FilteredPlanner", "LatentFilter"]

@@ -253,9 +253,10 @@ class LatentVideoModel(nn.Module):
         lead, t = frames.shape[:-4], frames.shape[-4]
         if t > 1 and actions is None:
             raise ValueError(f"{what}: {t} frames need at least {t - 1} actions")
-        if actions is not None:
-            actions = self._check_actions(actions, lead, t - 1, what).reshape(-1, t - 1, self.action_dim)
-        return lead, frames.reshape(-1, *frames.shape[-4:]), actions
+        flat = frames.reshape(-1, *frames.shape[-4:])
+        if actions is not None:  # an explicit count: with one frame (t - 1 = 0) the -1 would be ambiguous
+            actions = self._check_actions(actions, lead, t - 1, what).reshape(flat.shape[0], t - 1, self.action_dim)
+        return lead, flat, actions
 
     def loss(
         self, frames: torch.Tensor, actions: torch.Tensor | None = None, *, generator: torch.Generator | None = None

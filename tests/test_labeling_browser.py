@@ -19,6 +19,7 @@ from pathlib import Path
 
 import pytest
 import torch
+from tensordict import TensorDict
 
 from moprl import keys
 from moprl.preferences.dataset import PreferenceDataset
@@ -232,3 +233,67 @@ def test_a_scripted_person_in_the_browser_gives_the_synthetic_run(tmp_path, chro
     assert res["browser_labels"] == 5 and not res["ground_truth_leaks"], res["ground_truth_leaks"]
     assert res["episodes_with_queries"] == 3 and res["stall_s_per_episode"] < 1.0
     assert 0 < res["label_latency_ms_p50"] < 1000
+
+
+def _image_maze_pairs(n: int, horizon: int = 4) -> TensorDict:
+    """Maze-Image pairs as the loop hands them over: rendered frames of an agent moving right or down."""
+    from moprl.domains import make_domain
+
+    env = make_domain("maze_image").make_env(seed=0)
+    try:
+        def frame(x: float, y: float) -> torch.Tensor:
+            return env.reset(TensorDict({keys.STATE: torch.tensor([x, y])}, []))[keys.OBS]
+
+        paths = [[(-0.25 + 0.04 * t, 0.1 * i) for t in range(horizon)] for i in range(n)], \
+                [[(-0.2, 0.2 - 0.1 * i - 0.04 * t) for t in range(horizon)] for i in range(n)]
+        obs = torch.stack([torch.stack([torch.stack([frame(x, y) for x, y in paths[side][i]]) for side in (0, 1)])
+                           for i in range(n)])  # [n, 2, H, 1, 64, 64] uint8
+    finally:
+        env.close()
+    return TensorDict({
+        keys.OBS: obs,
+        keys.ACTION: torch.zeros(n, 2, horizon, 2),
+        keys.START_OBS: obs[:, :, :1].expand(obs.shape).clone(),
+        keys.REWARD_HAT: torch.zeros(n, 2, horizon),
+        keys.MODEL_RETURN: torch.zeros(n, 2),
+        keys.INFO_GAIN: torch.arange(n, dtype=torch.float32),
+        keys.QUERY_ID: torch.stack([torch.zeros(n, dtype=torch.long), torch.arange(n)], -1),
+    }, [n])
+
+
+def _canvas_sum(pg, side: str) -> int:
+    """The sum of the red channel of the side's frame canvas (0 until the strip is drawn)."""
+    return pg.evaluate(f"""() => {{
+        const c = document.querySelector('#{side} canvas'); if (!c || !c.width) return 0;
+        const d = c.getContext('2d').getImageData(0, 0, c.width, c.height).data; let s = 0;
+        for (let i = 0; i < d.length; i += 4) s += d[i] * (i % 997 + 1); return s; }}""")
+
+
+def test_a_person_sees_the_predicted_frames_animated_and_the_click_is_stored(tmp_path, page):
+    from moprl.domains import make_domain
+    from moprl.labeling import LabelingServer, QueryQueue, QueryRenderer
+
+    pairs = _image_maze_pairs(2)
+    queue = QueryQueue(tmp_path / "labeling", PreferenceDataset(tmp_path / "preferences"), run="img")
+    queue.submit(pairs)
+    renderer = QueryRenderer(make_domain("maze_image"), frame_size=128)
+    with LabelingServer(queue, renderer, port=0, token=TOKEN) as server:
+        _start_labeling(page, server.url)
+        assert _current(page) == "img-e0-q0"
+        page.wait_for_selector("#left canvas[data-loaded='1']", timeout=15_000)
+        page.wait_for_selector("#right canvas[data-loaded='1']", timeout=15_000)
+        assert page.evaluate("document.querySelector('#left canvas').width") == 128
+        # the strip plays: the drawn frame changes while the page animates, on both sides
+        seen = {"left": set(), "right": set()}
+        deadline = time.monotonic() + 10
+        while time.monotonic() < deadline and min(len(v) for v in seen.values()) < 2:
+            for side in seen:
+                seen[side].add(_canvas_sum(page, side))
+            page.wait_for_timeout(100)
+        assert all(len(v) >= 2 and 0 not in v for v in seen.values()), seen
+        assert "imagined frames" in page.inner_text("#left")
+        assert [_answer(page, how) for how in ("click:right", "click:left")] == ["img-e0-q0", "img-e0-q1"]
+    renderer.close()
+    stored = PreferenceDataset(tmp_path / "preferences").as_tensordict()
+    assert stored[keys.PREF_LABEL].tolist() == [0.0, 1.0]
+    assert torch.equal(stored[keys.OBS], pairs[keys.OBS]) and stored[keys.OBS].dtype == torch.uint8

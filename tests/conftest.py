@@ -31,6 +31,16 @@ def load_benchmark():
     return load
 
 
+@pytest.fixture(scope="module")
+def one_thread():
+    """One intra-op thread for a module's tests (``pytestmark = pytest.mark.usefixtures("one_thread")``):
+    tiny nets run faster without them on the CI machine's 2 shared cores."""
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
 @pytest.fixture(autouse=True)
 def _runs_outside_the_checkout(tmp_path, monkeypatch):
     """Default run folders and worlds (``runs_root``) go under the test's tmp_path, never into the checkout."""

@@ -9,13 +9,8 @@ from tensordict import TensorDict
 from moprl import keys
 from moprl.pretrain.bc import BCEnsemble, train_bc
 
-
-@pytest.fixture(autouse=True, scope="module")
-def _one_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+#: tiny nets run faster without intra-op threads on the 2 shared cores
+pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 def make_demos(k: int = 4, t: int = 15, seed: int = 0) -> TensorDict:

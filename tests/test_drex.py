@@ -28,13 +28,8 @@ from moprl.pretrain.drex import (
 )
 from moprl.testing import make_toy_model_env
 
-
-@pytest.fixture(autouse=True, scope="module")
-def _one_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+#: tiny nets run faster without intra-op threads on the 2 shared cores
+pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 class ConstantPolicy(torch.nn.Module):

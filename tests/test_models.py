@@ -14,14 +14,8 @@ from moprl.models import DynamicsModel, DynamicsTrainer, Normalizer, RewardEnsem
 from moprl.models.normalizer import check_finite_rows
 from moprl.models.reward import stack_frames
 
-
-@pytest.fixture(autouse=True, scope="module")
-def _one_thread():
-    # the CI machine has 2 shared cores: tiny nets run faster without intra-op threads
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+#: tiny nets run faster without intra-op threads on the 2 shared cores
+pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 def linear_transitions(n: int, seed: int = 0) -> TensorDict:
@@ -443,11 +437,11 @@ class TestCollectRandom:
     def test_the_actions_are_the_action_specs_uniform_draws_in_order(self):
         # the random policy draws from the leaf action spec (no composite tensordict a step): the same
         # numbers, in the same order, as the composite spec's draws under the same seed
-        from moprl.envs import MazeEnv
-        from moprl.pretrain.exploration import collect_random
-
         from torchrl.collectors import Collector
         from torchrl.envs.utils import RandomPolicy
+
+        from moprl.envs import MazeEnv
+        from moprl.pretrain.exploration import collect_random
 
         buf, steps = collect_random(lambda: MazeEnv(stepping="coarse", horizon=5), num_trajectories=3, seed=7)
         env = MazeEnv(stepping="coarse", horizon=5)

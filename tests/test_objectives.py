@@ -13,13 +13,8 @@ from moprl import keys
 from moprl.models import DynamicsModel, RewardEnsemble
 from moprl.objectives import BradleyTerryLoss, DynamicsLoss
 
-
-@pytest.fixture(autouse=True, scope="module")
-def _one_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+#: tiny nets run faster without intra-op threads on the 2 shared cores
+pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 class FixedReward(RewardEnsemble):

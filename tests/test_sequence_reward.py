@@ -20,13 +20,8 @@ from moprl.objectives import BradleyTerryLoss
 from moprl.preferences.query import QuerySelector
 from moprl.preferences.trainer import RewardTrainer
 
-
-@pytest.fixture(autouse=True, scope="module")
-def _one_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+#: tiny nets run faster without intra-op threads on the 2 shared cores
+pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 def small(obs_shape=2, **kw) -> SequenceRewardEnsemble:

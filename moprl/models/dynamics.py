@@ -21,7 +21,6 @@ Examples:
 from __future__ import annotations
 
 import os
-from collections.abc import Sequence
 from typing import Any, Literal
 
 import torch
@@ -32,30 +31,17 @@ from torch import nn
 from torchrl.modules import MLP
 
 from moprl import keys
-from moprl.models.normalizer import Normalizer, atomic_save, check_features
+from moprl.models.checkpointing import (  # noqa: F401 (re-exported: older imports)
+    ConfigCheckpoint,
+    _activation_from_name,
+    _activation_name,
+    _as_key,
+    read_model_checkpoint,
+    save_model_checkpoint,
+)
+from moprl.models.normalizer import Normalizer, check_features
 
 __all__ = ["DynamicsModel", "MLPEnsemble", "check_positive_int"]
-
-_CHECKPOINT_FORMAT = 1
-
-
-def _activation_name(activation: type[nn.Module]) -> str:
-    """The name under which ``torch.nn`` exports ``activation`` (for checkpoints)."""
-    name = getattr(activation, "__name__", None)
-    if name is None or getattr(nn, name, None) is not activation:
-        raise ValueError(
-            f"activation must be a class exported by torch.nn (e.g. nn.SiLU), got {activation!r}"
-        )
-    return name
-
-
-def _activation_from_name(name: str) -> type[nn.Module]:
-    """Inverse of :func:`_activation_name`."""
-    act = getattr(nn, name, None)
-    if not (isinstance(act, type) and issubclass(act, nn.Module)):
-        raise ValueError(f"unknown torch.nn activation {name!r} in checkpoint")
-    return act
-
 
 def check_positive_int(value: Any, name: str) -> int:
     """Validate a positive integer argument; the error names it.
@@ -134,7 +120,7 @@ class MLPEnsemble(nn.Module):
         return torch.stack([m(xk) for m, xk in zip(self.members, x.unbind(0), strict=True)], 0)
 
 
-class DynamicsModel(TensorDictModuleBase):
+class DynamicsModel(ConfigCheckpoint, TensorDictModuleBase):
     """Learned dynamics ``s' = s + Δ(s, a)`` with z-scored inputs and targets.
 
     ``forward(td)`` reads ``obs_key`` ``[..., obs_dim]`` and ``action_key``
@@ -322,15 +308,6 @@ class DynamicsModel(TensorDictModuleBase):
         return tensordict
 
     # ----------------------------------------------------------- save/load
-    @property
-    def config(self) -> dict[str, Any]:
-        """The constructor arguments (plain values), as saved in checkpoints."""
-        return dict(self._config)
-
-    def save(self, path: str | os.PathLike) -> None:
-        """Save the config, weights and normaliser statistics atomically (temp file + ``os.replace``)."""
-        save_model_checkpoint(self, path)
-
     @classmethod
     def load(cls, path: str | os.PathLike) -> DynamicsModel:
         """Rebuild a model saved by :meth:`save` (``torch.load(..., weights_only=True)``)."""
@@ -340,38 +317,3 @@ class DynamicsModel(TensorDictModuleBase):
         return model
 
 
-def _as_key(key: str | Sequence[str]) -> NestedKey:
-    return key if isinstance(key, str) else tuple(key)
-
-
-def save_model_checkpoint(module: nn.Module, path: str | os.PathLike, **extra: Any) -> None:
-    """Saves ``module.config`` and ``module.state_dict()`` (plus ``extra``) atomically."""
-    atomic_save(
-        {
-            "format": _CHECKPOINT_FORMAT,
-            "class": type(module).__name__,
-            "config": module.config,
-            "state_dict": module.state_dict(),
-            **extra,
-        },
-        path,
-    )
-
-
-def read_model_checkpoint(
-    cls: type, path: str | os.PathLike, key_args: Sequence[str]
-) -> tuple[dict[str, Any], dict[str, Any]]:
-    """Loads a :func:`save_model_checkpoint` file (``weights_only=True``) for ``cls``.
-
-    Returns:
-        ``(constructor kwargs, raw checkpoint)``: the activation is turned back
-        into its ``torch.nn`` class and the ``key_args`` into tensordict keys.
-    """
-    ckpt = torch.load(path, weights_only=True, map_location="cpu")
-    if ckpt.get("class") != cls.__name__:
-        raise ValueError(f"{path} holds a {ckpt.get('class')!r}, not a {cls.__name__}")
-    cfg = dict(ckpt["config"])
-    cfg["activation"] = _activation_from_name(cfg["activation"])
-    for k in key_args:
-        cfg[k] = _as_key(cfg[k])
-    return cfg, ckpt

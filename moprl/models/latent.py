@@ -55,7 +55,6 @@ Examples:
 from __future__ import annotations
 
 import os
-from typing import Any
 
 import torch
 from tensordict import NestedKey, TensorDictBase
@@ -64,7 +63,7 @@ from torchrl.data import Unbounded
 from torchrl.modules.models.model_based import ObsDecoder, ObsEncoder, RSSMPosterior, RSSMPrior
 
 from moprl import keys
-from moprl.models.dynamics import save_model_checkpoint
+from moprl.models.checkpointing import ConfigCheckpoint
 
 __all__ = ["LatentVideoModel", "decode_candidates"]
 
@@ -77,7 +76,7 @@ def _to_float(frames: torch.Tensor) -> torch.Tensor:
     return frames.float() / 255.0 - 0.5
 
 
-class LatentVideoModel(nn.Module):
+class LatentVideoModel(ConfigCheckpoint, nn.Module):
     """A recurrent state-space video model (RSSM) on grayscale frames, from TorchRL's parts.
 
     Frames are uint8 ``[..., T, 1, S, S]`` and actions ``[..., T, A]`` (or
@@ -174,11 +173,6 @@ class LatentVideoModel(nn.Module):
     def latent_dim(self) -> int:
         """The size of the flat latent ``[belief | state]``."""
         return self.belief_dim + self.state_dim
-
-    @property
-    def config(self) -> dict[str, Any]:
-        """The constructor arguments (plain values), as saved in checkpoints."""
-        return dict(self._config)
 
     def split(self, latent: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """``(belief, state)`` of a flat latent ``[..., belief_dim + state_dim]``."""
@@ -404,10 +398,6 @@ class LatentVideoModel(nn.Module):
         return self.decode(self.imagine(start, actions[..., context - 1:, :], generator=generator, sample=sample))
 
     # ------------------------------------------------------------------ save/load
-    def save(self, path: str | os.PathLike) -> None:
-        """Saves the config and weights atomically (moprl's model checkpoint format)."""
-        save_model_checkpoint(self, path)
-
     @classmethod
     def load(cls, path: str | os.PathLike) -> LatentVideoModel:
         """Rebuilds a model saved by :meth:`save` (``torch.load(..., weights_only=True)``)."""

@@ -35,7 +35,6 @@ Examples:
 from __future__ import annotations
 
 import os
-from typing import Any
 
 import torch
 from tensordict import TensorDictBase
@@ -44,13 +43,8 @@ from tensordict.utils import NestedKey
 from torch import nn
 
 from moprl import keys
-from moprl.models.dynamics import (
-    MLPEnsemble,
-    _activation_name,
-    check_positive_int,
-    read_model_checkpoint,
-    save_model_checkpoint,
-)
+from moprl.models.checkpointing import ConfigCheckpoint, _activation_name, read_model_checkpoint
+from moprl.models.dynamics import MLPEnsemble, check_positive_int
 from moprl.models.normalizer import Normalizer, check_features
 
 __all__ = ["RewardEnsemble", "stack_frames"]
@@ -85,7 +79,7 @@ def stack_frames(x: torch.Tensor, k: int) -> torch.Tensor:
     return windows.transpose(-1, -2).reshape(*x.shape[:-1], k * x.shape[-1])
 
 
-class RewardEnsemble(TensorDictModuleBase):
+class RewardEnsemble(ConfigCheckpoint, TensorDictModuleBase):
     """An ensemble of learned per-step rewards.
 
     ``forward(td)`` reads ``obs_key`` ``[..., obs_dim]`` (and ``action_key``
@@ -290,15 +284,6 @@ class RewardEnsemble(TensorDictModuleBase):
         return self.returns(*self._read(tensordict))
 
     # ----------------------------------------------------------- save/load
-    @property
-    def config(self) -> dict[str, Any]:
-        """The constructor arguments (plain values), as saved in checkpoints."""
-        return dict(self._config)
-
-    def save(self, path: str | os.PathLike) -> None:
-        """Save config and weights atomically (temp file + ``os.replace``)."""
-        save_model_checkpoint(self, path)
-
     @classmethod
     def load(cls, path: str | os.PathLike) -> RewardEnsemble:
         """Rebuild a model saved by :meth:`save` (``torch.load(..., weights_only=True)``)."""

@@ -43,12 +43,8 @@ from torchrl.modules import MLP
 from torchrl.objectives import RNDLoss
 
 from moprl import keys
-from moprl.models.dynamics import (
-    _activation_name,
-    check_positive_int,
-    read_model_checkpoint,
-    save_model_checkpoint,
-)
+from moprl.models.checkpointing import _activation_name, read_model_checkpoint, save_model_checkpoint
+from moprl.models.dynamics import check_positive_int
 from moprl.models.normalizer import check_features, check_finite_rows
 
 __all__ = ["RNDBonus"]

@@ -46,7 +46,6 @@ from __future__ import annotations
 
 import os
 from collections.abc import Sequence
-from typing import Any
 
 import torch
 from tensordict import TensorDictBase
@@ -58,20 +57,15 @@ from torchrl.envs.transforms import TensorDictPrimer
 from torchrl.modules import recurrent_mode
 
 from moprl import keys
-from moprl.models.dynamics import (
-    _activation_name,
-    _as_key,
-    check_positive_int,
-    read_model_checkpoint,
-    save_model_checkpoint,
-)
+from moprl.models.checkpointing import ConfigCheckpoint, _activation_name, _as_key, read_model_checkpoint
+from moprl.models.dynamics import check_positive_int
 from moprl.models.normalizer import Normalizer, check_features
 from moprl.models.sequence_member import SequenceRewardMember, check_obs_shape
 
 __all__ = ["SequenceRewardEnsemble"]
 
 
-class SequenceRewardEnsemble(TensorDictModuleBase):
+class SequenceRewardEnsemble(ConfigCheckpoint, TensorDictModuleBase):
     """An ensemble of LSTM rewards over observation sequences, run as a sequence or step by step.
 
     ``forward(td)`` in step mode reads ``obs_key`` ``[*B, *obs_shape]`` (and
@@ -435,15 +429,6 @@ class SequenceRewardEnsemble(TensorDictModuleBase):
         return TensorDictPrimer(specs, expand_specs=True)
 
     # ----------------------------------------------------------- save/load
-    @property
-    def config(self) -> dict[str, Any]:
-        """The constructor arguments (plain values), as saved in checkpoints."""
-        return dict(self._config)
-
-    def save(self, path: str | os.PathLike) -> None:
-        """Save config and weights atomically (temp file + ``os.replace``)."""
-        save_model_checkpoint(self, path)
-
     @classmethod
     def load(cls, path: str | os.PathLike) -> SequenceRewardEnsemble:
         """Rebuild a model saved by :meth:`save` (``torch.load(..., weights_only=True)``).

@@ -40,7 +40,7 @@ from typing import Any
 import torch
 
 from moprl.algorithms.checkpoint import CheckpointDir
-from moprl.models.dynamics import _activation_from_name
+from moprl.models.checkpointing import _activation_from_name
 from moprl.models.reward import RewardEnsemble
 
 __all__ = ["checkpoint_architecture", "load_run_reward", "read_run_state"]

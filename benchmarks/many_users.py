@@ -160,6 +160,39 @@ def final_line(table: dict) -> str:
             f"scratch_success={mean('scratch_success')} env_steps_per_extra_user={mean('env_steps_per_extra_user')}")
 
 
+#: the issue's goals: every user's shared-world success, and what an extra user may spend
+GOAL_SUCCESS = 0.9
+GOAL_EXTRA_STEPS = 600
+
+
+def goals(table: dict) -> dict:
+    """The issue's three goals, checked on the summary: ``{name: (met, detail)}`` (``met`` ``None``: no data)."""
+    summ = (table.get("summary") or {}).get("users", {})
+    users = [u for u in table.get("users", {}) if u in summ]
+    if not users:
+        return {}
+    short = [u for u in users if (summ[u]["shared"]["success"].get("mean") or 0.0) < GOAL_SUCCESS]
+    noisy = [u for u in users if summ[u].get("within_noise") is False
+             and summ[u]["shared"]["success"]["mean"] < summ[u]["scratch"]["success"]["mean"]]
+    steps = [r["env_steps"] for rec in table.get("seeds", {}).values() for r in rec.get("shared", {}).values()]
+    most = max(steps) if steps else None
+    return {
+        "success": (not short, "every user" if not short else "short: users " + ", ".join(short)),
+        "within_noise": (not noisy, "every user" if not noisy else "worse than from scratch: users " + ", ".join(noisy)),
+        "extra_user_steps": (None if most is None else most <= GOAL_EXTRA_STEPS,
+                             "no extra user's run" if most is None else f"at most {most:,} per extra user's run"),
+    }
+
+
+def goal_lines(table: dict) -> list[str]:
+    """The goals as page lines."""
+    names = {"success": f"every user's shared-world success ≥ {100 * GOAL_SUCCESS:.0f} % (mean over the seeds)",
+             "within_noise": "shared world within noise of (or better than) from scratch",
+             "extra_user_steps": f"an extra user spends ≤ {GOAL_EXTRA_STEPS} real env steps"}
+    word = {True: "**met**", False: "**not met**", None: "not measured"}
+    return [f"- {names[k]}: {word[met]} ({detail})." for k, (met, detail) in goals(table).items()]
+
+
 def _pct(summ: dict) -> str:
     if summ.get("mean") is None:
         return "–"
@@ -207,6 +240,11 @@ def render(table: dict, analysis: str | None = None) -> str:
                 r = rec.get(v, {}).get(u)
                 cells.append("–" if r is None else f"{100 * r['success']:.1f} %; {r['env_steps']:,}")
         lines.append(f"| {s} | " + " | ".join(cells) + " |")
+    lines += ["", "## Goals", "", *goal_lines(table), "", "## Attempts", "",
+              "Every invocation on a held-out seed is logged here, finished or not.", "",
+              "| seed | attempt | status | started | ended |", "|---|---|---|---|---|"]
+    for a in table.get("attempts", []):
+        lines.append(f"| {a['seed']} | {a['attempt']} | {a['status']} | {a.get('started', '–')} | {a.get('ended', '–')} |")
     lines += ["", f"Final line: `{final_line(table)}`", ""]
     text = "\n".join(lines)
     if analysis:

@@ -13,8 +13,10 @@ A world folder holds:
   parameters minus the user's, :attr:`moprl.domains.Domain.user_params`),
   the real env's observation and action specs, the exploration env steps,
   the hash and settings of the config that made it, the fit's metrics;
-* ``dynamics.pt``: the :class:`~moprl.models.DynamicsModel` (weights and
-  normaliser; read with ``weights_only=True``);
+* ``dynamics.pt``: the dynamics, a :class:`~moprl.models.DynamicsModel`
+  (weights and normaliser) or, on frames, a
+  :class:`~moprl.models.LatentVideoModel` (``world.json`` names the class;
+  read with ``weights_only=True``);
 * ``exploration_buffer/``: the exploration transitions (TorchRL's
   ``ReplayBuffer.dumps``).
 
@@ -64,12 +66,16 @@ from torchrl.envs import EnvBase
 
 from moprl.files import fsync_dir
 from moprl.models.dynamics import DynamicsModel
+from moprl.models.latent import LatentVideoModel
 
-__all__ = ["WORLD_FORMAT", "World", "WorldMismatchError", "describe_specs", "load_world", "save_world",
+__all__ = ["DYNAMICS_CLASSES", "WORLD_FORMAT", "World", "WorldMismatchError", "describe_specs", "load_world", "save_world",
            "world_params"]
 
 #: the version of the ``world.json`` layout
 WORLD_FORMAT = 1
+
+#: the dynamics classes a world may hold, by the name ``world.json`` records (absent: ``DynamicsModel``)
+DYNAMICS_CLASSES: dict[str, type] = {"DynamicsModel": DynamicsModel, "LatentVideoModel": LatentVideoModel}
 
 
 class WorldMismatchError(ValueError):
@@ -124,7 +130,8 @@ class World:
 
     Attributes:
         path: the world folder.
-        dynamics: this load's own copy of the dynamics model (in eval mode).
+        dynamics: this load's own copy of the dynamics model (in eval mode): a
+            :class:`~moprl.models.DynamicsModel` or a :class:`~moprl.models.LatentVideoModel`.
         domain: the domain's registry name.
         domain_params: the domain's world parameters.
         specs: :func:`describe_specs` of the env the world was made with.
@@ -135,7 +142,7 @@ class World:
     """
 
     path: Path
-    dynamics: DynamicsModel
+    dynamics: DynamicsModel | LatentVideoModel
     domain: str
     domain_params: dict[str, Any]
     specs: dict[str, Any]
@@ -187,14 +194,14 @@ def _brief(leaf: dict | None) -> str:
     return f"{leaf['class']}{tuple(leaf['shape'])} {leaf['dtype']}{bounds}"
 
 
-def save_world(folder: str | os.PathLike, dynamics: DynamicsModel, transitions: ReplayBuffer, *, env: EnvBase,
+def save_world(folder: str | os.PathLike, dynamics: DynamicsModel | LatentVideoModel, transitions: ReplayBuffer, *, env: EnvBase,
                domain: Any, env_steps: int, config_hash: str, config: dict[str, Any] | None = None,
                metrics: dict[str, float] | None = None) -> Path:
     """Writes a world folder atomically and returns its path.
 
     Args:
         folder: the world folder (must not exist yet, or hold a complete world, which is kept).
-        dynamics: the fitted dynamics model.
+        dynamics: the fitted dynamics model (a class in :data:`DYNAMICS_CLASSES`).
         transitions: the exploration data it was fitted on.
         env: the real env (its specs are recorded).
         domain: the :class:`~moprl.domains.Domain` it models.
@@ -207,13 +214,16 @@ def save_world(folder: str | os.PathLike, dynamics: DynamicsModel, transitions: 
         The world folder. If another process completed the same folder first, that world is kept
         and this one discarded.
     """
+    name = type(dynamics).__name__
+    if DYNAMICS_CLASSES.get(name) is not type(dynamics):
+        raise TypeError(f"a world holds one of {sorted(DYNAMICS_CLASSES)}, got {name}")
     folder = Path(folder).absolute()
     folder.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(dir=folder.parent, prefix=f".tmp-{folder.name}-"))
     try:
         transitions.dumps(tmp / "exploration_buffer")
         dynamics.save(tmp / "dynamics.pt")
-        meta = {"format": WORLD_FORMAT, "domain": domain.name, "domain_params": world_params(domain),
+        meta = {"format": WORLD_FORMAT, "dynamics_class": name, "domain": domain.name, "domain_params": world_params(domain),
                 "specs": describe_specs(env), "env_steps": int(env_steps), "hash": config_hash,
                 "config": config or {}, "metrics": {k: float(v) for k, v in (metrics or {}).items()}}
         (tmp / "world.json").write_text(json.dumps(meta, indent=2, sort_keys=True, default=_plain))
@@ -249,7 +259,11 @@ def load_world(folder: str | os.PathLike, *, env: EnvBase | None = None, domain:
     if meta.get("format") != WORLD_FORMAT:
         raise WorldMismatchError(f"the world in {folder} has format {meta.get('format')!r}; "
                                  f"this moprl reads format {WORLD_FORMAT}")
-    dynamics = DynamicsModel.load(folder / "dynamics.pt")
+    cls = DYNAMICS_CLASSES.get(meta.get("dynamics_class", "DynamicsModel"))
+    if cls is None:
+        raise WorldMismatchError(f"the world in {folder} holds a {meta['dynamics_class']!r}; this moprl reads "
+                                 f"{sorted(DYNAMICS_CLASSES)}")
+    dynamics = cls.load(folder / "dynamics.pt")
     dynamics.eval()
     world = World(path=folder, dynamics=dynamics, domain=meta["domain"], domain_params=meta["domain_params"],
                   specs=meta["specs"], env_steps=int(meta["env_steps"]), config_hash=meta["hash"],

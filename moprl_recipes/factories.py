@@ -13,6 +13,7 @@ from typing import Any
 
 import torch
 from omegaconf import DictConfig, OmegaConf
+from tensordict.utils import NestedKey
 from torch import nn
 from torchrl.data import LazyMemmapStorage, LazyTensorStorage, TensorDictReplayBuffer
 
@@ -118,15 +119,25 @@ def validate_mop_rl(cfg: DictConfig) -> None:
         require(len(levels) >= 2 and all(0.0 <= float(e) <= 1.0 for e in levels),
                 f"demos.noise_levels must be >= 2 values in [0, 1], got {levels}")
     check_int(cfg, "exploration.num_trajectories", 1)
-    for p in ("dynamics.num_cells", "dynamics.depth", "dynamics.ensemble_size", "dynamics.epochs",
-              "dynamics.batch_size", "dynamics.patience"):
-        check_int(cfg, p, 1)
-    check_choice(cfg, "dynamics.activation", ACTIVATIONS)
-    check_choice(cfg, "dynamics.propagation", {"mean", "random"})
-    check_num(cfg, "dynamics.lr", 0.0, strict=True)
-    check_num(cfg, "dynamics.weight_decay")
-    check_num(cfg, "dynamics.val_fraction", 0.0, strict=True)
-    require(cfg.dynamics.val_fraction < 1, "dynamics.val_fraction must be < 1")
+    from moprl_recipes.latent_world import is_latent, validate_latent
+
+    validate_latent(cfg)
+    if is_latent(cfg):  # the video model (conf/dynamics/latent_video.yaml)
+        for p in ("frame_size", "channels", "belief_dim", "state_dim", "hidden_dim", "epochs", "batch_size"):
+            check_int(cfg, f"dynamics.{p}", 1)
+        for p in ("lr", "min_std"):
+            check_num(cfg, f"dynamics.{p}", 0.0, strict=True)
+        check_int(cfg, "reward.hidden_size", 1)
+    else:
+        for p in ("dynamics.num_cells", "dynamics.depth", "dynamics.ensemble_size", "dynamics.epochs",
+                  "dynamics.batch_size", "dynamics.patience"):
+            check_int(cfg, p, 1)
+        check_choice(cfg, "dynamics.activation", ACTIVATIONS)
+        check_choice(cfg, "dynamics.propagation", {"mean", "random"})
+        check_num(cfg, "dynamics.lr", 0.0, strict=True)
+        check_num(cfg, "dynamics.weight_decay")
+        check_num(cfg, "dynamics.val_fraction", 0.0, strict=True)
+        require(cfg.dynamics.val_fraction < 1, "dynamics.val_fraction must be < 1")
     for p in ("reward.num_members", "reward.num_cells", "reward.depth", "reward.batch_size", "reward.epochs"):
         check_int(cfg, p, 1)
     check_choice(cfg, "reward.activation", ACTIVATIONS)
@@ -386,11 +397,13 @@ def make_planner(cfg: DictConfig, model_env, generator: torch.Generator):
 
 
 # --------------------------------------------------------------- preferences
-def make_query_selector(cfg: DictConfig, reward, generator: torch.Generator):
+def make_query_selector(cfg: DictConfig, reward, generator: torch.Generator, obs_key: NestedKey = keys.OBS):
+    """The query selector of ``cfg.query``; ``obs_key``: what the reward reads in the candidates."""
     from moprl.preferences.query import QuerySelector
 
     return QuerySelector(
         reward,
+        obs_key=obs_key,
         strategy=cfg.query.strategy,
         pool_size=cfg.query.pool_size,
         num_queries=max(1, cfg.train.queries_per_episode),

@@ -29,6 +29,7 @@ from moprl.domains import get_domain
 from moprl.pretrain.exploration import collect_random
 from moprl.world import World, WorldMismatchError, load_world, save_world
 from moprl_recipes import factories as F
+from moprl_recipes import latent_world as LW
 from moprl_recipes import state_domains as SD
 from moprl_recipes.run_identity import WORLD_KEYS, subset_hash
 
@@ -187,15 +188,25 @@ def _make(cfg: DictConfig, folder: Path, make_env, transitions, gen, logger, dom
         del buffer
     finally:
         shutil.rmtree(scratch, ignore_errors=True)
-    dynamics = F.make_dynamics(cfg)
-    with _bar(cfg.progress, total=cfg.dynamics.epochs, desc="fit dynamics", unit="epoch") as bar:
-        def progress(epoch: int, m: dict) -> None:
-            bar.update(1)
-            bar.set_postfix(val=f"{m.get('val/loss', float('nan')):.4f}")
+    t0 = time.perf_counter()
+    if LW.is_latent(cfg):  # a video model, fitted on the exploration's frame sequences
+        dynamics = LW.make_video_model(cfg)
+        with _bar(cfg.progress, total=cfg.dynamics.epochs, desc="fit video model", unit="epoch") as bar:
+            def on_epoch(epoch: int, loss: float) -> None:
+                bar.update(1)
+                bar.set_postfix(loss=f"{loss:.3f}")
 
-        trainer = F.make_dynamics_trainer(cfg, dynamics, gen, progress=progress)
-        t0 = time.perf_counter()
-        metrics = trainer.train(transitions)
+            metrics = LW.fit_video_model(cfg, dynamics, transitions[: len(transitions)], gen, progress=on_epoch)
+    else:
+        dynamics = F.make_dynamics(cfg)
+        with _bar(cfg.progress, total=cfg.dynamics.epochs, desc="fit dynamics", unit="epoch") as bar:
+            def progress(epoch: int, m: dict) -> None:
+                bar.update(1)
+                bar.set_postfix(val=f"{m.get('val/loss', float('nan')):.4f}")
+
+            trainer = F.make_dynamics_trainer(cfg, dynamics, gen, progress=progress)
+            t0 = time.perf_counter()
+            metrics = trainer.train(transitions)
     metrics["time/dynamics_fit_s"] = time.perf_counter() - t0
     metrics["budget/exploration_env_steps"] = env_steps
     metrics["time/exploration_s"] = t_explore

@@ -38,7 +38,7 @@ from collections.abc import Callable, Sequence
 from typing import Any
 
 import torch
-from tensordict import TensorDictBase
+from tensordict import NestedKey, TensorDictBase
 from torchrl.data import ReplayBuffer
 from torchrl.envs import EnvBase
 
@@ -102,6 +102,8 @@ class MoPRL(ResumableLoop):
             keep the ``drex`` pairs in every refit.
         rnd_update_every: update the RND bonus every this many episodes.
         rnd_update_steps: gradient steps per RND update.
+        rnd_obs_key: what the RND bonus is refitted on, from each episode's real steps (default the next
+            observations; on frames, the filter's latents, ``keys.LATENT``).
         checkpoint_dir: where checkpoints go (``None``: no checkpoints).
         generator: the generator for ``t_keep`` (seed it).
         success_fn: maps an eval rollout ``[B, T]`` to per-rollout success
@@ -163,6 +165,7 @@ class MoPRL(ResumableLoop):
         refit_sources: Sequence[str] | None = None,
         rnd_update_every: int = 1,
         rnd_update_steps: int = 50,
+        rnd_obs_key: NestedKey = keys.NEXT_OBS,
         checkpoint_dir: str | os.PathLike | None = None,
         generator: torch.Generator | None = None,
         success_fn: SuccessFn | None = None,
@@ -230,6 +233,7 @@ class MoPRL(ResumableLoop):
         self._pairs_at_last_fit = -1
         self.rnd_update_every = rnd_update_every
         self.rnd_update_steps = rnd_update_steps
+        self.rnd_obs_key = rnd_obs_key
         self.checkpoints = CheckpointDir(checkpoint_dir) if checkpoint_dir is not None else None
         self.generator = generator if generator is not None else torch.Generator()
         self.success_fn = success_fn
@@ -379,7 +383,8 @@ class MoPRL(ResumableLoop):
                 metrics[f"dynamics/{k}"] = float(v)
             self.dynamics.eval()
         if self.rnd is not None and self.episode % self.rnd_update_every == 0 and self.rnd_update_steps:
-            visited = batch.get(keys.NEXT_OBS).reshape(-1, *batch.get(keys.NEXT_OBS).shape[batch.ndim:])
+            seen = batch.get(self.rnd_obs_key)
+            visited = seen.reshape(-1, *seen.shape[batch.ndim:])
             for k, v in self.rnd.update(visited, num_steps=self.rnd_update_steps).items():
                 metrics[f"rnd/{k}"] = float(v)
             self.rnd.eval()

@@ -275,6 +275,29 @@ class FilteredPlanner(TensorDictSequential):
         """The planner."""
         return self.module[1]
 
+    @property
+    def env(self):
+        """The planner's model env (``MoPRL.evaluate`` switches its RND weight off there)."""
+        return getattr(self.planner, "env", None)
+
+    @property
+    def generator(self) -> torch.Generator | None:
+        """The planner's generator (the collectors and the evaluation set it per episode)."""
+        return getattr(self.planner, "generator", None)
+
+    @generator.setter
+    def generator(self, value: torch.Generator | None) -> None:
+        self.planner.generator = value
+
+    @property
+    def model_steps(self) -> int:
+        """The planner's count of imagined steps."""
+        return self.planner.model_steps
+
+    @model_steps.setter
+    def model_steps(self, value: int) -> None:
+        self.planner.model_steps = value
+
     def register_collector(self, collector) -> None:
         """A no-op (as :meth:`moprl.planning.CEMPlanner.register_collector`), so the policy stays picklable."""
         return None

@@ -30,6 +30,7 @@ from moprl import keys
 from moprl.algorithms import MoPRL
 from moprl.preferences.audit import AuditLog
 from moprl_recipes import factories as F
+from moprl_recipes import latent_world as LW
 from moprl_recipes import plots
 from moprl_recipes.common import (
     cli,
@@ -105,12 +106,23 @@ def run(cfg: DictConfig) -> dict[str, Any]:
     seed_everything(cfg.seed * 1000 + 999)
 
     probe_env = make_env(seed=cfg.seed)
-    reward = F.make_reward(cfg)
-    F.fit_reward_inputs(cfg, reward, transitions[: len(transitions)])  # z-scored on the exploration data
-    rnd = F.make_rnd(cfg)
-    model_env = F.make_model_env(cfg, dynamics, reward, rnd, probe_env.action_spec_unbatched)
+    latent = LW.is_latent(cfg)
+    if latent:  # frames: plan on the video model's latents, filtered from the real frames (latent_world.py)
+        parts = LW.make_latent_parts(cfg, dynamics, probe_env.action_spec_unbatched, gens)
+        reward, rnd, model_env, planner = (parts[k] for k in ("reward", "rnd", "model_env", "planner"))
+        make_env = LW.filtered_env(make_env, parts["latent_filter"])
+        reward_obs_key, rnd_obs_key = keys.LATENT, keys.LATENT
+    else:
+        reward = F.make_reward(cfg)
+        F.fit_reward_inputs(cfg, reward, transitions[: len(transitions)])  # z-scored on the exploration data
+        rnd = F.make_rnd(cfg)
+        model_env = F.make_model_env(cfg, dynamics, reward, rnd, probe_env.action_spec_unbatched)
+        planner = F.make_planner(cfg, model_env, gens["planner"])
+        reward_obs_key, rnd_obs_key = keys.OBS, keys.NEXT_OBS
     probe_env.close()
-    planner = F.make_planner(cfg, model_env, gens["planner"])
+    reward_trainer = F.make_reward_trainer(cfg, reward, gens["reward"])
+    if latent:
+        reward_trainer.set_keys(obs=reward_obs_key)
     dataset = F.make_dataset(run_dir, cfg.planner.horizon)
     labeler = F.make_labeler(cfg, gens["labeler"], run_dir=run_dir, dataset=dataset)
     in_refit = cfg.demos.num == 0 or OmegaConf.select(cfg, "demos.in_refit", default=False)
@@ -118,8 +130,8 @@ def run(cfg: DictConfig) -> dict[str, Any]:
         make_env,
         planner,
         reward,
-        F.make_reward_trainer(cfg, reward, gens["reward"]),
-        F.make_query_selector(cfg, reward, gens["query"]),
+        reward_trainer,
+        F.make_query_selector(cfg, reward, gens["query"], obs_key=reward_obs_key),
         labeler,
         dataset,
         candidates,
@@ -139,6 +151,7 @@ def run(cfg: DictConfig) -> dict[str, Any]:
         refit_sources=None if in_refit else (labeler.source,),
         rnd_update_every=cfg.train.rnd_update_every,
         rnd_update_steps=cfg.train.rnd_update_steps,
+        rnd_obs_key=rnd_obs_key,
         checkpoint_dir=run_dir / "checkpoints",
         generator=gens["t_keep"],
         success_fn=domain.success_fn,
@@ -159,7 +172,9 @@ def run(cfg: DictConfig) -> dict[str, Any]:
         history = [h for h in history if h["episode"] <= algo.episode]
     else:
         if rnd is not None:  # fit the bonus to the exploration data before the first episode
-            rnd.update(transitions[: len(transitions)].get(keys.NEXT_OBS), num_steps=cfg.train.rnd_update_steps)
+            seen = (LW.exploration_latents(dynamics, transitions[: len(transitions)], T) if latent
+                    else transitions[: len(transitions)].get(keys.NEXT_OBS))
+            rnd.update(seen, num_steps=cfg.train.rnd_update_steps)
             rnd.eval()
         if cfg.demos.num > 0 and algo.dataset.counts().get("drex", 0) == 0:
             drex_metrics = pretrain_with_demos(cfg, domain, make_env, algo, model_env, gens["reward"])

@@ -9,7 +9,7 @@
 # (the maze_lowdim demo settings, gain 5 and noise 1.0, 0/16: the corner goal needs a steady hand).
 name: maze_image
 obs_dim: null           # frames, not a vector: see obs_shape
-obs_shape: [1, 64, 64]
+obs_shape: [1, "${..env.image_size}", "${..env.image_size}"]   # [1, S, S] uint8
 action_dim: 2
 episode_length: ${.env.horizon}
 env:

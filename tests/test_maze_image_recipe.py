@@ -85,18 +85,23 @@ def _state(run_dir):
     return CheckpointDir(run_dir / "checkpoints").load_latest()[0]
 
 
+def _assert_same_learning(a_dir, b_dir) -> None:
+    """The two runs' learnt reward, video model and RND, and their labelled pairs, are bit for bit equal."""
+    a, b = _state(a_dir), _state(b_dir)
+    for part in ("reward_model", "dynamics", "rnd"):
+        for name, tensor in a[part].items():
+            assert torch.equal(tensor, b[part][name]), f"{part}.{name} differs"
+    la, lb = (PreferenceDataset(d / "preferences").as_tensordict() for d in (a_dir, b_dir))
+    assert torch.equal(la[keys.PREF_LABEL], lb[keys.PREF_LABEL]) and torch.equal(la[keys.OBS], lb[keys.OBS])
+
+
 def test_a_run_stopped_after_one_episode_and_resumed_equals_the_uninterrupted_run(first, tmp_path):
     run_dir, res = first
     part = tmp_path / "resumed"
     _run(_cfg(part, "train.num_episodes=1"))
     resumed = _run(_cfg(part))  # the same command with the full budget: resumes from episode 1
     assert resumed["episodes"] == 2 and resumed["env_steps_training"] == res["env_steps_training"]
-    a, b = _state(run_dir), _state(part)
-    for name in ("reward_model", "dynamics", "rnd"):
-        for k, v in a[name].items():
-            assert torch.equal(v, b[name][k]), f"{name}.{k} differs"
-    la, lb = (PreferenceDataset(d / "preferences").as_tensordict() for d in (run_dir, part))
-    assert torch.equal(la[keys.PREF_LABEL], lb[keys.PREF_LABEL]) and torch.equal(la[keys.OBS], lb[keys.OBS])
+    _assert_same_learning(run_dir, part)
     assert resumed["eval/success_rate"] == res["eval/success_rate"]
 
 
@@ -137,9 +142,4 @@ def test_the_env_reward_does_not_leak_into_the_image_path(first, tmp_path, monke
     monkeypatch.setattr(DOMAINS["maze_image"], "env_cls", _ZeroRewardMaze)
     zero = tmp_path / "zero"
     _run(_cfg(zero))
-    a, b = _state(run_dir), _state(zero)
-    for part in ("reward_model", "dynamics", "rnd"):
-        for name, tensor in a[part].items():
-            assert torch.equal(tensor, b[part][name]), f"{part}.{name} differs"
-    la, lb = (PreferenceDataset(d / "preferences").as_tensordict() for d in (run_dir, zero))
-    assert torch.equal(la[keys.PREF_LABEL], lb[keys.PREF_LABEL]) and torch.equal(la[keys.OBS], lb[keys.OBS])
+    _assert_same_learning(run_dir, zero)

@@ -45,6 +45,7 @@ from torchrl.modules import set_recurrent_mode
 from torchrl.modules.utils import get_primers_from_module
 
 from moprl import keys
+from moprl.envs.model_env import ModelEnvParts
 
 __all__ = ["LatentModelEnv"]
 
@@ -60,7 +61,7 @@ class _LatentWorld(nn.Module):
         self.rnd_weight = float(rnd_weight)
 
 
-class LatentModelEnv(ModelBasedEnvBase):
+class LatentModelEnv(ModelEnvParts, ModelBasedEnvBase):
     """An environment whose state is a video model's latent and whose reward is learned.
 
     One step maps ``(LATENT, ACTION)`` to:
@@ -189,22 +190,6 @@ class LatentModelEnv(ModelBasedEnvBase):
         """The video model."""
         return self.world_model.model
 
-    @property
-    def reward(self) -> TensorDictModuleBase:
-        """The reward module."""
-        return self.world_model.reward
-
-    @property
-    def rnd_weight(self) -> float:
-        """The weight of the RND bonus in the planning reward."""
-        return self.world_model.rnd_weight
-
-    @rnd_weight.setter
-    def rnd_weight(self, value: float) -> None:
-        if value < 0:
-            raise ValueError(f"rnd_weight must be >= 0, got {value}")
-        self.world_model.rnd_weight = float(value)
-
     # ------------------------------------------------------------------ env API
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
         batch_size = tensordict.batch_size if tensordict is not None else self.batch_size
@@ -308,9 +293,3 @@ class LatentModelEnv(ModelBasedEnvBase):
             reward.reshape(*lead, horizon),
             None if members is None else members.reshape(*lead, horizon, self.num_members),
         )
-
-    def _set_seed(self, seed: int | None) -> None:
-        if seed is not None:
-            if self.generator is None:
-                self.generator = torch.Generator(device=self.device)
-            self.generator.manual_seed(seed)

@@ -78,7 +78,39 @@ class _WorldModel(nn.Module):
         return reward, members
 
 
-class LearnedModelEnv(ModelBasedEnvBase):
+class ModelEnvParts:
+    """What both model envs offer over their ``world_model`` (which holds ``reward``, ``rnd`` and
+    ``rnd_weight``): the reward, the RND bonus and its weight λ, and seeding of their ``generator``."""
+
+    @property
+    def reward(self) -> nn.Module:
+        """The reward module (an ensemble, a sequence reward or an oracle)."""
+        return self.world_model.reward
+
+    @property
+    def rnd(self) -> nn.Module | None:
+        """The RND bonus module, if any."""
+        return self.world_model.rnd
+
+    @property
+    def rnd_weight(self) -> float:
+        """The weight λ of the RND bonus in the planning reward."""
+        return self.world_model.rnd_weight
+
+    @rnd_weight.setter
+    def rnd_weight(self, value: float) -> None:
+        if value < 0:
+            raise ValueError(f"rnd_weight must be >= 0, got {value}")
+        self.world_model.rnd_weight = float(value)
+
+    def _set_seed(self, seed: int | None) -> None:
+        if seed is not None:
+            if self.generator is None:
+                self.generator = torch.Generator(device=self.device)
+            self.generator.manual_seed(seed)
+
+
+class LearnedModelEnv(ModelEnvParts, ModelBasedEnvBase):
     """An environment whose transitions and rewards come from learned models.
 
     One step maps ``(OBS, ACTION)`` to the predicted next state, then scores
@@ -197,27 +229,6 @@ class LearnedModelEnv(ModelBasedEnvBase):
         """The dynamics model."""
         return self.world_model.dynamics
 
-    @property
-    def reward(self) -> nn.Module:
-        """The reward model (ensemble or oracle)."""
-        return self.world_model.reward
-
-    @property
-    def rnd(self) -> nn.Module | None:
-        """The RND bonus module, if any."""
-        return self.world_model.rnd
-
-    @property
-    def rnd_weight(self) -> float:
-        """The weight λ of the RND bonus in the planning reward."""
-        return self.world_model.rnd_weight
-
-    @rnd_weight.setter
-    def rnd_weight(self, value: float) -> None:
-        if value < 0:
-            raise ValueError(f"rnd_weight must be >= 0, got {value}")
-        self.world_model.rnd_weight = float(value)
-
     # ------------------------------------------------------------------ env API
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
         if tensordict is not None:
@@ -325,9 +336,3 @@ class LearnedModelEnv(ModelBasedEnvBase):
             reward.reshape(*lead, horizon),
             members.reshape(*lead, horizon, self.num_members),
         )
-
-    def _set_seed(self, seed: int | None) -> None:
-        if seed is not None:
-            if self.generator is None:
-                self.generator = torch.Generator(device=self.device)
-            self.generator.manual_seed(seed)

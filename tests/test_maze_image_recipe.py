@@ -70,6 +70,9 @@ def test_a_tiny_image_run_plans_from_frames_and_asks_about_predicted_frames(firs
     assert pairs[keys.PREF_MASK].any()
     for png in ("learning_curve.png",):
         assert (run_dir / png).stat().st_size > 1000
+    # the frames decoded per episode are the kept candidates' only: t_keep's 3 iterations x m_keep 3 x horizon 4
+    (log,) = run_dir.glob("logs/*/scalars/video/frames_decoded.csv")  # torchrl's CSVLogger: step,value rows
+    assert [float(line.split(",")[1]) for line in log.read_text().split()] == [3 * 3 * 4] * 2
 
 
 def test_a_second_user_reuses_the_image_world_and_explores_nothing(first, tmp_path):

@@ -237,7 +237,10 @@ def run(cfg: DictConfig) -> dict[str, Any]:
         evaluate()  # killed between the checkpoint and its evaluation (an evaluation draws on no training stream)
     with _bar(cfg.progress, total=cfg.train.num_episodes, initial=algo.episode, desc="episodes", unit="ep") as bar:
         while algo.episode < cfg.train.num_episodes:
+            decoded = dynamics.frames_decoded if latent else 0
             m = algo.train_episode()
+            if latent:  # what showing the queries cost: frames decoded this episode (never the population)
+                m["video/frames_decoded"] = float(dynamics.frames_decoded - decoded)
             F.log_metrics(logger, m, algo.episode)
             bar.update(1)
             bar.set_postfix(queries=algo.num_queries)

@@ -31,8 +31,8 @@ from torchrl.envs import EnvBase, TransformedEnv
 from moprl import keys
 from moprl_recipes.checks import ConfigError
 
-__all__ = ["LATENT_KIND", "filtered_env", "fit_video_model", "is_latent", "make_latent_parts", "make_video_model",
-           "sequences", "validate_latent"]
+__all__ = ["LATENT_KIND", "DecodingDataset", "filtered_env", "fit_video_model", "is_latent", "make_latent_parts", "make_video_model",
+           "latent_demos", "sequences", "validate_latent"]
 
 #: ``dynamics.kind`` of the video-model world
 LATENT_KIND = "latent_video"
@@ -69,7 +69,6 @@ def validate_latent(cfg: DictConfig) -> None:
         raise ConfigError("dynamics=latent_video plans on latents: pass reward=sequence (the LSTM reward over "
                           "the latent sequence)")
     unsupported = [msg for bad, msg in (
-        (cfg.demos.num > 0, "demos.num > 0 (model-based D-REX on frames is not wired yet)"),
         (cfg.exploration.method != "random", "exploration.method other than random (RND-SAC on pixels is not wired yet)"),
         (bool(cfg.train.dynamics_update_every), "train.dynamics_update_every (no online refit of the video model)"),
         (OmegaConf.select(cfg, "collector.backend", default="single") != "single",
@@ -131,6 +130,42 @@ def exploration_latents(model, transitions: Any, episode_length: int) -> torch.T
     frames, actions = sequences(transitions, episode_length)
     with torch.no_grad():
         return model.observe(frames, actions).reshape(-1, model.latent_dim)
+
+
+def latent_demos(model, demos: Any) -> Any:
+    """The demos ``[K, T]`` with the filter's latents added (``keys.LATENT`` and ``("next", keys.LATENT)``), in place.
+
+    D-REX on frames runs on latents: behaviour cloning and the ε-noise rollouts in the latent model
+    start from the demos' filtered latents, as the planner starts from the filter's.
+    """
+    frames = torch.cat([demos.get(keys.OBS), demos.get(keys.NEXT_OBS)[:, -1:]], 1)
+    with torch.no_grad():
+        lat = model.observe(frames, demos.get(keys.ACTION).float())
+    demos.set(keys.LATENT, lat[:, :-1])
+    demos.set((keys.NEXT, keys.LATENT), lat[:, 1:])
+    return demos
+
+
+class DecodingDataset:
+    """A preference dataset in front of which pairs that hold only latents get their decoded frames.
+
+    D-REX's ranked pairs come from rollouts in the latent model: before they are stored, their
+    latents are decoded under ``keys.OBS``, so that every stored pair holds what a person would see
+    (the page and the plots read it) beside what the reward reads. Everything else is the dataset's.
+    """
+
+    def __init__(self, dataset: Any, model) -> None:
+        self._dataset = dataset
+        self._model = model
+
+    def append(self, pairs: Any, source: str, labeler_id: str) -> int:
+        if keys.OBS not in pairs.keys():
+            pairs = pairs.clone(False)
+            pairs.set(keys.OBS, self._model.decode(pairs.get(keys.LATENT)))
+        return self._dataset.append(pairs, source=source, labeler_id=labeler_id)
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._dataset, name)
 
 
 # ------------------------------------------------------------------------------------------- the parts

@@ -113,7 +113,6 @@ def test_a_run_stopped_after_one_episode_and_resumed_equals_the_uninterrupted_ru
     (["domain=maze_image", "dynamics=latent_video"], [], "pass reward=sequence"),
     (["dynamics=latent_video", "reward=sequence"], [], "needs a domain that observes frames"),
     (IMAGE, ["dynamics.frame_size=32", *TINY], "dynamics.frame_size=32 but the env renders 16 x 16"),
-    (IMAGE, ["demos=scripted", *TINY], "does not support demos.num > 0"),
     (IMAGE, ["exploration=rnd_sac", *TINY], "exploration.method other than random"),
 ])
 def test_a_frame_run_with_the_wrong_parts_is_refused_up_front(tmp_path, image, extra, message):
@@ -146,3 +145,15 @@ def test_the_env_reward_does_not_leak_into_the_image_path(first, tmp_path, monke
     zero = tmp_path / "zero"
     _run(_cfg(zero))
     _assert_same_learning(run_dir, zero)
+
+
+def test_image_demos_pretrain_the_sequence_reward_on_latents_and_store_decoded_frames(tmp_path):
+    run_dir = tmp_path / "demos"
+    res = _run(_cfg(run_dir, "demos=scripted", "demos.num=2", "demos.gain=10", "demos.noise_std=0.05",
+                    "demos.rollouts_per_level=2", "train.num_episodes=1"))
+    assert res["episodes"] == 1
+    drex = PreferenceDataset(run_dir / "preferences").as_tensordict(sources=["drex"])
+    assert len(drex) > 0
+    assert drex[keys.OBS].dtype == torch.uint8 and drex[keys.OBS].shape[-3:] == (1, 16, 16)
+    assert drex[keys.LATENT].shape[-1] == 16 + 4
+    assert res["num_queries"] == 2  # the D-REX pairs take nothing from the label budget

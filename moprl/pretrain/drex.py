@@ -246,6 +246,7 @@ def ground_truth_pair_accuracy(
     obs_key: NestedKey = keys.OBS,
     action_key: NestedKey = keys.ACTION,
     tie_tol: float = 0.0,
+    truth_key: NestedKey | None = None,
 ) -> float:
     """How often the learned reward orders pairs as the true reward does (evaluation only).
 
@@ -266,6 +267,8 @@ def ground_truth_pair_accuracy(
         obs_key: the observation key.
         action_key: the action key.
         tie_tol: true-return differences at or below this are ties (skipped).
+        truth_key: what ``reward_fn`` reads, if not ``obs_key`` (e.g. the decoded frames ``keys.OBS``
+            beside the latents the reward reads); uint8 frames are passed as they are.
 
     Returns:
         The fraction of non-tied pairs ordered correctly (NaN when none).
@@ -305,7 +308,9 @@ def ground_truth_pair_accuracy(
     finally:
         if was_training:
             reward_model.train()
-    true = reward_fn(obs.float(), None if action is None else action.float()).sum(-1)
+    seen = obs if truth_key is None else pairs.get(truth_key)
+    seen = seen if seen.dtype == torch.uint8 else seen.float()
+    true = reward_fn(seen, None if action is None else action.float()).sum(-1)
     if learned.shape != (obs.shape[0], 2) or true.shape != (obs.shape[0], 2):
         raise ValueError(
             f"returns must be shaped [P, 2]; got learned {tuple(learned.shape)}, true {tuple(true.shape)}"

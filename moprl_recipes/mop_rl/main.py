@@ -60,14 +60,19 @@ def pretrain_with_demos(cfg: DictConfig, domain, make_env, algo: MoPRL, model_en
     demos = collect_demos(make_env, F.make_demonstrator(cfg), d.num, seed=cfg.seed + 2_000_000)
     H = cfg.planner.horizon
     demos = demos[:, :H]  # pairs share the planner's horizon with the online queries
+    latent = LW.is_latent(cfg)  # on frames: D-REX on the filter's latents, the pairs stored with decoded frames
+    key = keys.LATENT if latent else keys.OBS
+    if latent:
+        demos = LW.latent_demos(model_env.model, demos)
     t0 = time.perf_counter()
     metrics = pretrain_reward_drex(
-        algo.reward_trainer, algo.dataset, model_env, None, demos,
-        noise_levels=tuple(d.noise_levels), rollouts_per_level=d.rollouts_per_level, horizon=H,
-        max_pairs=d.max_pairs, generator=gen,
+        algo.reward_trainer, LW.DecodingDataset(algo.dataset, model_env.model) if latent else algo.dataset,
+        model_env, None, demos, noise_levels=tuple(d.noise_levels), rollouts_per_level=d.rollouts_per_level,
+        horizon=H, max_pairs=d.max_pairs, generator=gen, obs_key=key,
     )
     pairs = algo.dataset.as_tensordict(sources=["drex"])
-    metrics["drex/gt_pair_accuracy"] = ground_truth_pair_accuracy(algo.reward_model, pairs, domain.reward_fn)
+    metrics["drex/gt_pair_accuracy"] = ground_truth_pair_accuracy(algo.reward_model, pairs, domain.reward_fn,
+                                                                  obs_key=key, truth_key=keys.OBS)
     metrics["drex/demo_env_steps"] = float(demos.numel())
     metrics["time/drex_s"] = time.perf_counter() - t0
     return metrics

@@ -230,7 +230,7 @@ def render(table: dict, analysis: str | None = None) -> str:
                      f"{_steps(row['shared']['env_steps'])} | {_pct(row['scratch']['success'])} | "
                      f"{_steps(row['scratch']['env_steps'])} | {wn} |")
     lines += ["", "Per seed (success; real env steps):", "",
-              "| seed | " + " | ".join(f"{u} shared | {u} scratch" for u in table.get("users", {})) + " |",
+              "| seed | " + " | ".join(f"{u} {v}" for u in table.get("users", {}) for v in VARIANTS) + " |",
               "|---|" + "---|---|" * len(table.get("users", {}))]
     for s in seeds:
         rec = table["seeds"][s]

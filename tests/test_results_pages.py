@@ -28,6 +28,7 @@ PAGES = {
     "itch_budget": ("itch_budget", ("itch_budget", "itch_hopper")),
     "pendulum_preferences": ("pendulum_preferences", ("pendulum_preferences",)),
     "maze_labelers": ("maze_labelers", ("maze_labelers",)),
+    "many_users": ("many_users", ("many_users",)),
 }
 
 #: Figures an analysis may state that its pages do not show, each with why.
@@ -38,6 +39,7 @@ WHITELIST = {
     "itch_budget": set(),
     "pendulum_preferences": set(),
     "maze_labelers": set(),
+    "many_users": set(),
 }
 
 NUMBER = re.compile(r"(?<![\w.])\d[\d,]*(?:\.\d+)?")

@@ -81,7 +81,7 @@ def render(record: dict) -> str:
     r = record["run"]
     met = r["total_s"] <= record["goal_s"]
     lines = [f"`python benchmarks/main_job_time.py --write` ({rio.provenance_text(record.get('provenance'))}; "
-             f"{r['cpu_count']} cores, 1-minute load {r['load_before'][0]:.2f} before the run). "
+             f"1-minute load {r['load_before'][0]:.2f} before the run). "
              f"`{r['command']}` (seed {r['seed']}, config `{r['config_hash']}`) in fresh run and worlds folders:",
              "", "| phase | seconds | share |", "|---|---|---|"]
     for name, s in r["phases"].items():

@@ -346,7 +346,7 @@ def test_preset_beats_random_actions_closed_loop_on_toy_env():
 # ------------------------------------------------------------------------ generated docs sections
 
 
-@pytest.mark.parametrize("script", ["planner_speed", "ensemble_speed"])
+@pytest.mark.parametrize("script", ["planner_speed", "ensemble_speed", "main_job_time"])
 def test_docs_sections_are_what_the_benchmark_writes_from_its_committed_json(load_benchmark, script):
     import json
 

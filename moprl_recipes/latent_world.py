@@ -114,13 +114,8 @@ def fit_video_model(cfg: DictConfig, model, transitions: Any, gen: torch.Generat
     d = cfg.dynamics
     frames, actions = sequences(transitions, int(cfg.domain.episode_length))
     chunk = OmegaConf.select(cfg, "dynamics.chunk_len", default=None)
-    losses = []
-    for epoch in range(int(d.epochs)):
-        losses += model.fit(frames, actions, epochs=1, batch_size=int(d.batch_size), lr=float(d.lr),
-                            chunk_len=None if chunk is None else int(chunk), generator=gen)
-        if progress is not None:
-            progress(epoch + 1, losses[-1])
-    model.eval()
+    losses = model.fit(frames, actions, epochs=int(d.epochs), batch_size=int(d.batch_size), lr=float(d.lr),
+                       chunk_len=None if chunk is None else int(chunk), generator=gen, progress=progress)
     return {"train/loss": losses[-1], "train/loss_first_epoch": losses[0], "epochs": float(len(losses)),
             "sequences": float(frames.shape[0])}
 

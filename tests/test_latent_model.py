@@ -101,9 +101,12 @@ def test_shapes_and_bad_input():
 def test_fit_lowers_the_loss():
     frames, actions, _ = dot_video(16, 6, 16, torch.Generator().manual_seed(0))
     model = LatentVideoModel(2, frame_size=16, channels=4, belief_dim=16, state_dim=4, hidden_dim=16, kl_weight=0.1)
-    history = model.fit(frames, actions, epochs=6, batch_size=8, lr=3e-3, generator=torch.Generator().manual_seed(1))
+    seen = []
+    history = model.fit(frames, actions, epochs=6, batch_size=8, lr=3e-3, generator=torch.Generator().manual_seed(1),
+                        progress=lambda epoch, loss: seen.append((epoch, loss)))
     assert len(history) == 6 and all(map(lambda x: x == x, history))
     assert history[-1] < 0.6 * history[0], history
+    assert seen == list(enumerate(history, 1))  # one report per epoch, from the one optimiser's run
 
 
 def test_sampling_follows_the_generator():

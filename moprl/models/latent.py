@@ -55,6 +55,7 @@ Examples:
 from __future__ import annotations
 
 import os
+from collections.abc import Callable
 
 import torch
 from tensordict import NestedKey, TensorDictBase
@@ -285,6 +286,7 @@ class LatentVideoModel(ConfigCheckpoint, nn.Module):
         chunk_len: int | None = None,
         grad_clip: float = 100.0,
         generator: torch.Generator | None = None,
+        progress: Callable[[int, float], None] | None = None,
     ) -> list[float]:
         """Trains the model on frame sequences with Adam; returns the mean loss of each epoch.
 
@@ -299,6 +301,8 @@ class LatentVideoModel(ConfigCheckpoint, nn.Module):
                 offset per batch; ``None``: the whole sequences).
             grad_clip: the gradient-norm clip.
             generator: shuffles, picks windows and draws the latents' noise.
+            progress: called as ``progress(epoch, mean_loss)`` after each epoch (one optimiser
+                throughout, so a caller that reports progress keeps Adam's state).
         """
         self._check_frames(frames)
         if frames.ndim != 5:
@@ -329,6 +333,8 @@ class LatentVideoModel(ConfigCheckpoint, nn.Module):
                 total += float(loss.detach())
                 batches += 1
             history.append(total / batches)
+            if progress is not None:
+                progress(len(history), history[-1])
         self.eval()
         return history
 

@@ -45,6 +45,7 @@ if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
 from benchmarks import results_io as rio  # noqa: E402
+from benchmarks.maze_lowdim_sections import _pct as pct  # noqa: E402  (Table I's rounding: half up)
 
 RESULTS_JSON = ROOT / "docs" / "results" / "many_users.json"
 RESULTS_MD = ROOT / "docs" / "results" / "many_users.md"
@@ -197,7 +198,7 @@ def _pct(summ: dict) -> str:
     if summ.get("mean") is None:
         return "–"
     ci = summ.get("ci95")
-    return f"{100 * summ['mean']:.1f} %" + ("" if ci is None else f" [{100 * ci[0]:.1f}, {100 * ci[1]:.1f}]")
+    return f"{pct(summ['mean'])} %" + ("" if ci is None else f" [{pct(ci[0])}, {pct(ci[1])}]")
 
 
 def _steps(summ: dict) -> str:
@@ -239,7 +240,7 @@ def render(table: dict, analysis: str | None = None) -> str:
         for u in table.get("users", {}):
             for v in VARIANTS:
                 r = rec.get(v, {}).get(u)
-                cells.append("–" if r is None else f"{100 * r['success']:.1f} %; {r['env_steps']:,}")
+                cells.append("–" if r is None else f"{pct(r['success'])} %; {r['env_steps']:,}")
         lines.append(f"| {s} | " + " | ".join(cells) + " |")
     lines += ["", "## Goals", "", *goal_lines(table), "", "## Attempts", "",
               "Every invocation on a held-out seed is logged here, finished or not.", "",

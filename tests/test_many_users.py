@@ -57,7 +57,7 @@ def test_the_goals_are_met_only_when_every_user_reaches_them(mu):
     assert "**not met** (short: users A)" in page and "| 101 | 1 | finished |" in page
     # the per-seed columns are labelled in the order their cells are written
     assert "| seed | A scratch | A shared | B scratch |" in page
-    assert "| 100 | 100.0 %; 30,540 | 56.2 %; 900 |" in page
+    assert "| 100 | 100.0 %; 30,540 | 56.3 %; 900 |" in page  # rounded half up, as on Table I
 
 
 def test_a_held_out_seed_with_results_is_refused_before_anything_runs(mu, tmp_path, monkeypatch):

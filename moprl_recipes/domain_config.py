@@ -105,12 +105,19 @@ def make_seeded_env(make: Callable[..., EnvBase], seed: int | None = None, count
     """
     parts = ([EpisodeSeed(seed)] if seed is not None else []) + (
         [StepCounter(step_count_key=keys.STEP_COUNT)] if count_steps else [])
-    env = make(seed=seed, **kwargs)
-    if parts and isinstance(env, TransformedEnv):  # e.g. Hopper: extend its transforms rather than nest envs
-        for part in parts:
-            env.append_transform(part)
+    return with_transforms(make(seed=seed, **kwargs), *parts)
+
+
+def with_transforms(env: EnvBase, *transforms) -> EnvBase:
+    """``env`` with ``transforms`` appended: to its own transforms if it is a ``TransformedEnv`` (e.g.
+    Hopper's, rather than nesting envs), else in a new one; ``env`` itself when there are none."""
+    if not transforms:
         return env
-    return TransformedEnv(env, Compose(*parts)) if parts else env
+    if isinstance(env, TransformedEnv):
+        for t in transforms:
+            env.append_transform(t)
+        return env
+    return TransformedEnv(env, Compose(*transforms))
 
 
 def plans_to_episode_end(cfg: DictConfig) -> bool:

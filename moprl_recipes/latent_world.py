@@ -26,10 +26,11 @@ from typing import Any
 
 import torch
 from omegaconf import DictConfig, OmegaConf
-from torchrl.envs import EnvBase, TransformedEnv
+from torchrl.envs import EnvBase
 
 from moprl import keys
 from moprl_recipes.checks import ConfigError
+from moprl_recipes.domain_config import with_transforms
 
 __all__ = ["LATENT_KIND", "DecodingDataset", "filtered_env", "fit_video_model", "is_latent", "make_latent_parts", "make_video_model",
            "latent_demos", "sequences", "validate_latent"]
@@ -165,12 +166,7 @@ class DecodingDataset:
 
 # ------------------------------------------------------------------------------------------- the parts
 def _transformed(make_env: Callable[..., EnvBase], latent_filter, **kwargs) -> EnvBase:
-    env = make_env(**kwargs)
-    if isinstance(env, TransformedEnv):
-        for t in latent_filter.make_env_transforms():
-            env.append_transform(t)
-        return env
-    return TransformedEnv(env, latent_filter.make_env_transforms())
+    return with_transforms(make_env(**kwargs), *latent_filter.make_env_transforms())
 
 
 def filtered_env(make_env: Callable[..., EnvBase], latent_filter) -> Callable[..., EnvBase]:

@@ -205,7 +205,6 @@ def _make(cfg: DictConfig, folder: Path, make_env, transitions, gen, logger, dom
                 bar.set_postfix(val=f"{m.get('val/loss', float('nan')):.4f}")
 
             trainer = F.make_dynamics_trainer(cfg, dynamics, gen, progress=progress)
-            t0 = time.perf_counter()
             metrics = trainer.train(transitions)
     metrics["time/dynamics_fit_s"] = time.perf_counter() - t0
     metrics["budget/exploration_env_steps"] = env_steps

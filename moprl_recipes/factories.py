@@ -107,6 +107,8 @@ def validate_mop_rl(cfg: DictConfig) -> None:
         check_num(cfg, "exploration.updates_per_step")
         check_num(cfg, "exploration.gamma")
         require(cfg.exploration.gamma <= 1, "exploration.gamma must be <= 1")
+    elif "action_repeat" in cfg.exploration:
+        check_int(cfg, "exploration.action_repeat", 1)
     check_int(cfg, "demos.num", 0)
     if cfg.demos.num:
         check_num(cfg, "demos.noise_std")

@@ -14,6 +14,8 @@ world of another seed, domain or spec is refused before anything is written.
 
 from __future__ import annotations
 
+import functools
+
 import json
 import shutil
 import sys
@@ -172,7 +174,10 @@ def _make(cfg: DictConfig, folder: Path, make_env, transitions, gen, logger, dom
     scratch = Path(tempfile.mkdtemp(dir=folder.parent, prefix=f".scratch-{folder.name}-"))
     try:
         n = cfg.exploration.num_trajectories
-        collect = collect_random if cfg.exploration.method == "random" else SD.make_explorer(cfg)
+        if cfg.exploration.method == "random":
+            collect = functools.partial(collect_random, action_repeat=int(cfg.exploration.get("action_repeat", 1)))
+        else:
+            collect = SD.make_explorer(cfg)
         t_explore = time.perf_counter()
         with _bar(cfg.progress, total=n, desc=f"explore ({cfg.exploration.method})", unit="traj") as bar:
             buffer, env_steps = collect(

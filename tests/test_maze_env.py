@@ -151,6 +151,48 @@ def test_pushing_into_a_wall_stops_at_it():
     assert x < -0.1 - 0.01 - 0.04 + 3e-3  # blocked by the lower part of the left wall
 
 
+def _largest_step(physics_version: int, stepping: str = "coarse", episodes: int = 40) -> float:
+    """The largest one-step move along an axis of the agent under bang-bang and uniform random forces."""
+    env = MazeEnv(seed=0, stepping=stepping, physics_version=physics_version)
+    rng = np.random.default_rng(0)
+    worst = 0.0
+    for ep in range(episodes):
+        td = env.reset()
+        for _ in range(30):
+            a = rng.uniform(-2, 2, 2) if ep % 2 else 2.0 * np.sign(rng.uniform(-1, 1, 2))
+            td[keys.ACTION] = torch.tensor(a, dtype=torch.float32)
+            nxt = env.step(td)["next"]
+            worst = max(worst, float((nxt[keys.OBS] - td[keys.OBS]).abs().max()))
+            td = nxt
+    return worst
+
+
+# In free space the full force moves the agent 0.1246 along an axis in one coarse step.
+FREE_STEP = 0.1246
+
+
+def test_contacts_never_throw_the_agent():
+    # Version 2: an action moves the agent at most a little more than it would in free space
+    # (the settling pushes it out of a wall by at most a few mm first), also out of corners.
+    assert _largest_step(2) < FREE_STEP + 0.02
+
+
+def test_physics_version_1_reproduces_the_corner_throw():
+    # The physics of the results made before the fix: out of a corner the agent could fly 0.3 m or more.
+    assert _largest_step(1) > 0.3
+
+
+def test_pushing_into_a_corner_keeps_the_agent_there():
+    # The goal sits in a corner: a planner pushing into it must find the agent there after every step.
+    env = MazeEnv(seed=0, stepping="coarse")
+    td = env.reset(TensorDict({keys.OBS: torch.tensor([0.2, -0.2])}, []))
+    for step in range(8):
+        td[keys.ACTION] = torch.tensor([2.0, -2.0])
+        td = env.step(td)["next"]
+        if step > 0:  # the first step takes it into the corner
+            assert torch.allclose(td[keys.OBS], torch.tensor([0.26, -0.26]), atol=3e-3), (step, td[keys.OBS])
+
+
 def test_custom_wall_layout_changes_the_physics():
     # Move the left opening to the bottom: the agent pushed right at y = -0.25 passes now.
     env = MazeEnv(walls=((-0.1, -0.3, -0.15), (0.1, 0.03, 0.28)))
@@ -177,6 +219,8 @@ def test_custom_wall_layout_changes_the_physics():
         ({"start_region": (-0.1, -0.2, 0.0, 0.1)}, "start_region"),
         ({"start_region": (0.0, 0.1)}, "start_region"),
         ({"goal": (1.0, 0.0)}, "goal"),
+        ({"physics_version": 3}, "physics_version"),
+        ({"physics_version": True}, "physics_version"),
     ],
 )
 def test_invalid_options_raise_value_error_naming_the_option(kwargs, name):

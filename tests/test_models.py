@@ -454,8 +454,43 @@ class TestCollectRandom:
         assert steps == 15 and torch.equal(buf[:][keys.ACTION], expected)
         assert torch.equal(buf[:][keys.NEXT_OBS], torch.cat([expected[:0], buf[:][keys.NEXT_OBS]]))
 
-    def test_validation(self):
+    def test_action_repeat_holds_each_draw_and_restarts_with_every_trajectory(self):
+        from moprl.envs import MazeEnv
         from moprl.pretrain.exploration import collect_random
+
+        buf, steps = collect_random(lambda: MazeEnv(stepping="coarse", horizon=7), num_trajectories=4, seed=3,
+                                    action_repeat=3)
+        acts = buf[:][keys.ACTION].reshape(4, 7, 2)
+        assert steps == 28
+        for traj in acts:  # holds [0:3], [3:6], [6:7], each a new draw
+            assert torch.equal(traj[0], traj[1]) and torch.equal(traj[0], traj[2])
+            assert torch.equal(traj[3], traj[5]) and not torch.equal(traj[2], traj[3])
+            assert not torch.equal(traj[5], traj[6])
+        assert not torch.equal(acts[0, 6], acts[1, 0])  # a trajectory starts with a new draw
+        again, _ = collect_random(lambda: MazeEnv(stepping="coarse", horizon=7), num_trajectories=4, seed=3,
+                                  action_repeat=3)
+        assert torch.equal(again[:][keys.ACTION], buf[:][keys.ACTION])
+        one, _ = collect_random(lambda: MazeEnv(stepping="coarse", horizon=7), num_trajectories=4, seed=3)
+        assert not torch.equal(one[:][keys.ACTION], buf[:][keys.ACTION])
+
+    def test_held_actions_travel_further_in_the_maze(self):
+        # what the option is for: the same budget of random steps reaches the goal's room more often
+        from moprl.envs import MazeEnv
+        from moprl.pretrain.exploration import collect_random
+
+        share = {}
+        for repeat in (1, 10):
+            buf, _ = collect_random(lambda: MazeEnv(stepping="coarse"), num_trajectories=60, seed=0,
+                                    action_repeat=repeat)
+            share[repeat] = float((buf[:][keys.NEXT_OBS][:, 0] > 0.1).float().mean())
+        assert share[10] > 1.5 * share[1], share
+
+    def test_validation(self):
+        from moprl.pretrain.exploration import HeldRandomPolicy, collect_random
+        from torchrl.data import Bounded
 
         with pytest.raises(ValueError, match="num_trajectories"):
             collect_random(lambda: None, 0)
+        for bad in (0, 1.5, True):
+            with pytest.raises(ValueError, match="repeat"):
+                HeldRandomPolicy(Bounded(-1.0, 1.0, shape=(2,)), repeat=bad)

@@ -54,6 +54,7 @@ from moprl.envs.ground_truth import (
     MAZE_GOAL,
     MAZE_SUCCESS_DIST,
     maze_gates,
+    maze_goal_distance,
     maze_path,
     maze_path_cost,
     maze_room,
@@ -228,6 +229,15 @@ class MazeLowDim(Domain):
     def success(self, rollout: TensorDictBase) -> torch.Tensor:
         """The final true position's RMS distance to the goal is below ``layout.success_distance``."""
         return self.layout.success(rollout.get((keys.NEXT, self.state_key))[..., -1, :])
+
+    def rollout_stats(self, rollout: TensorDictBase) -> dict[str, float]:
+        """``final_distance`` (mean over the batch of the final position's RMS distance to the goal, the
+        success rule's measure), ``final_distance_max`` and ``final_distance_median``: a near miss reads
+        apart from a rollout lost behind a wall."""
+        final = rollout.get((keys.NEXT, self.state_key))[..., -1, :].reshape(-1, 2)
+        d = maze_goal_distance(final, self.layout.goal)
+        return {"final_distance": float(d.mean()), "final_distance_median": float(d.median()),
+                "final_distance_max": float(d.max())}
 
     # ------------------------------------------------------------- scripted policies
     def _waypoints(self) -> tuple[tuple[float, float], ...]:

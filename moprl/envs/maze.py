@@ -70,6 +70,13 @@ AGENT_RADIUS = 0.04
 PAPER_WALLS: tuple[tuple[float, float, float], ...] = MAZE_WALLS
 #: The paper's start region (x_low, x_high, y_low, y_high).
 PAPER_START: tuple[float, float, float, float] = (-0.22, -0.13, -0.25, 0.25)
+#: The physics versions (:class:`MazeEnv`'s ``physics_version``): 1 threw the agent after wall contacts
+#: (docs/domains.md, "The maze's physics"); 2, the default, fixes it. 1 is kept to reproduce earlier results.
+PHYSICS_VERSIONS = (1, 2)
+#: Version 2's bound on the settling substeps that push the agent out of a wall before an action.
+SETTLE_SUBSTEPS = 10
+#: Version 2 settles penetrations deeper than this (m) before applying an action.
+SETTLE_DEPTH = 1e-4
 #: Stepping modes: (number of MuJoCo steps, MuJoCo timestep in seconds).
 STEPPING: dict[str, tuple[int, float]] = {"faithful": (500, 0.002), "coarse": (100, 0.01)}
 
@@ -79,6 +86,7 @@ def maze_mjcf(
     agent_radius: float = AGENT_RADIUS,
     timestep: float = 0.002,
     goal: tuple[float, float] = MAZE_GOAL,
+    physics_version: int = 2,
 ) -> str:
     """The MJCF of the maze.
 
@@ -89,6 +97,8 @@ def maze_mjcf(
         agent_radius: the radius of the cylinder agent.
         timestep: the MuJoCo timestep.
         goal: where the goal marker is drawn (visual only).
+        physics_version: 2, frictionless contacts (``condim="1"``); 1, the earlier pyramidal
+            cones with zero friction (``condim="3"``), whose corner contacts could bounce.
 
     Returns:
         The MJCF document as a string.
@@ -134,7 +144,7 @@ def maze_mjcf(
     <material name="goal" rgba="0.3 0.3 0.3 1"/>
   </asset>
   <default>
-    <geom contype="1" conaffinity="1" friction="0 0 0" condim="3"/>
+    <geom contype="1" conaffinity="1" friction="0 0 0" condim="{3 if physics_version == 1 else 1}"/>
   </default>
   <worldbody>
     <camera name="top" mode="fixed" pos="0 0 1" xyaxes="1 0 0 0 1 0" projection="orthographic"
@@ -171,6 +181,16 @@ class MazePhysics(dm_mujoco.Physics):
             self.data.qpos[:2] = xy
             self.data.qvel[:] = 0.0
 
+    def deepest_penetration(self) -> float:
+        """How deep (m) the agent is inside a wall or an arena bound (0 when it is not)."""
+        agent = self.model.name2id("agent", "geom")
+        depth = 0.0
+        for i in range(self.data.ncon):
+            c = self.data.contact[i]
+            if c.geom1 == agent or c.geom2 == agent:
+                depth = max(depth, -float(c.dist))
+        return depth
+
     def touches_wall(self) -> bool:
         """Whether the agent is in contact with a wall or the arena bounds."""
         agent = self.model.name2id("agent", "geom")
@@ -190,6 +210,9 @@ class MazeTask(base.Task):
         goal: the goal position (the reward's; it does not change the dynamics).
         random: a seed or :class:`numpy.random.RandomState`.
         gates: the walls' pass points of the reward (:func:`maze_gates`; default: the paper's).
+        physics_version: 2 (the default) recomputes the contacts after zeroing the velocities and first
+            settles the agent out of any wall it sank into; 1 (earlier results) did neither, so a
+            contact's stale velocity kicked the agent away, up to 0.4 m in one step.
     """
 
     def __init__(
@@ -199,7 +222,10 @@ class MazeTask(base.Task):
         goal: tuple[float, float] = MAZE_GOAL,
         random: int | np.random.RandomState | None = None,
         gates: Sequence[tuple[float, float]] = MAZE_GATES,
+        physics_version: int = 2,
     ) -> None:
+        _check_physics_version(physics_version)
+        self.physics_version = physics_version
         self.f_max = float(f_max)
         self.start_region = start_region
         self.goal = goal
@@ -226,7 +252,22 @@ class MazeTask(base.Task):
 
     def before_step(self, action: np.ndarray, physics: MazePhysics) -> None:
         physics.data.qvel[:] = 0.0
+        if self.physics_version >= 2:
+            # dm_control's step starts with mj_step2 on the fields mj_step1 computed at the end of the
+            # previous step, when the agent still moved: a contact's reference acceleration from that
+            # velocity would push the agent out at up to 0.25 m/s. Recompute them at rest, and first
+            # let the contacts push the agent out of a wall it sank into, with no force and no speed kept.
+            physics.set_control(np.zeros(2))
+            physics.forward()
+            for _ in range(SETTLE_SUBSTEPS):
+                if physics.deepest_penetration() <= SETTLE_DEPTH:
+                    break
+                physics.step()
+                physics.data.qvel[:] = 0.0
+                physics.forward()
         physics.set_control(np.clip(action, -self.f_max, self.f_max))
+        if self.physics_version >= 2:
+            physics.forward()
 
     def after_step(self, physics: MazePhysics) -> None:
         physics.data.qvel[:] = 0.0
@@ -248,8 +289,9 @@ def make_dm_env(
     agent_radius: float = AGENT_RADIUS,
     horizon: int = 30,
     seed: int | None = None,
+    physics_version: int = 2,
 ) -> control.Environment:
-    """Builds the maze as a :class:`dm_control.rl.control.Environment`.
+    """Builds the maze as a :class:`dm_control.rl.control.Environment` (``physics_version``: :class:`MazeTask`).
 
     Examples:
         >>> env = make_dm_env(seed=0, stepping="coarse")
@@ -258,12 +300,19 @@ def make_dm_env(
         (2,)
     """
     n_sub, dt = STEPPING[stepping]
-    physics = MazePhysics.from_xml_string(maze_mjcf(walls, agent_radius, dt, goal))
-    task = MazeTask(f_max=f_max, start_region=start_region, goal=goal, random=seed, gates=maze_gates(walls))
+    _check_physics_version(physics_version)
+    physics = MazePhysics.from_xml_string(maze_mjcf(walls, agent_radius, dt, goal, physics_version))
+    task = MazeTask(f_max=f_max, start_region=start_region, goal=goal, random=seed, gates=maze_gates(walls),
+                    physics_version=physics_version)
     # The episode's end is handled by MazeEnv (truncation at ``horizon``); dm_control's
     # own time limit would silently reset the physics when a rollout steps past it.
     del horizon
     return control.Environment(physics, task, time_limit=float("inf"), n_sub_steps=n_sub)
+
+
+def _check_physics_version(version: object) -> None:
+    if isinstance(version, bool) or version not in PHYSICS_VERSIONS:
+        raise ValueError(f"physics_version must be one of {PHYSICS_VERSIONS}, got {version!r}")
 
 
 def _check_interval(name: str, lo: float, hi: float, bound: float = ARENA_HALF) -> None:
@@ -302,6 +351,9 @@ class MazeEnv(DMControlTimeLimitEnv):
         goal: the goal (the reward's, the success rule's and the marker's; not the dynamics').
         agent_radius: the cylinder's radius.
         horizon: the episode length.
+        physics_version: 2 (the default), contacts that neither bounce nor kick the agent after a
+            step pressed against a wall; 1, the physics of results made before 2026-12-23, which
+            could throw the agent up to 0.4 m in one step out of a corner (:class:`MazeTask`).
         seed: the seed of the start distribution.
         obs_key: where the observation goes.
         state_key: where the true position goes when ``from_pixels=True``.
@@ -329,6 +381,7 @@ class MazeEnv(DMControlTimeLimitEnv):
         goal: tuple[float, float] = MAZE_GOAL,
         agent_radius: float = AGENT_RADIUS,
         horizon: int = 30,
+        physics_version: int = 2,
         seed: int | None = None,
         obs_key: str = keys.OBS,
         state_key: str = keys.STATE,
@@ -343,6 +396,7 @@ class MazeEnv(DMControlTimeLimitEnv):
             raise ValueError(f"image_size must be an int in [8, 256], got {image_size!r}")
         if not (isinstance(horizon, int) and horizon > 0):
             raise ValueError(f"horizon must be a positive int, got {horizon!r}")
+        _check_physics_version(physics_version)
         if not (0 < agent_radius < 0.1):
             raise ValueError(f"agent_radius must be in (0, 0.1), got {agent_radius!r}")
         walls = tuple(tuple(float(v) for v in w) for w in walls)
@@ -365,11 +419,12 @@ class MazeEnv(DMControlTimeLimitEnv):
         self.from_pixels = from_pixels
         self.image_size = image_size
         self.horizon = horizon
+        self.physics_version = physics_version
         self.goal = tuple(float(g) for g in goal)
         self.obs_key = obs_key
         self.state_key = state_key
         self._dm_env = make_dm_env(
-            f_max, stepping, walls, start_region, self.goal, agent_radius, horizon, seed
+            f_max, stepping, walls, start_region, self.goal, agent_radius, horizon, seed, physics_version
         )
         self._camera = None
         self._make_specs()

@@ -11,11 +11,12 @@ from moprl.pretrain.drex import (
     pretrain_reward_drex,
     rank_drex_pairs,
 )
-from moprl.pretrain.exploration import collect_random
+from moprl.pretrain.exploration import HeldRandomPolicy, collect_random
 
 __all__ = [
     "BCEnsemble",
     "EpsilonGreedy",
+    "HeldRandomPolicy",
     "ScriptedMazeDemonstrator",
     "collect_demos",
     "collect_random",

@@ -199,6 +199,8 @@ def run(cfg: DictConfig) -> dict[str, Any]:
                                       progress=lambda k: bar.update(k - bar.n), rnd_bonus=not bonus)
             tag = "no_rnd_bonus" if bonus else "rnd_bonus"
             ev.update({f"eval/{tag}/{k.split('/', 1)[1]}": v for k, v in other.items() if k.startswith("eval/")})
+        # the domain's own figures of the same rollouts (the maze: the final distance to the goal)
+        ev.update({f"eval/{k}": v for k, v in domain.rollout_stats(algo.last_eval_rollout).items()})
         ev["time/eval_s"] = time.perf_counter() - t0
         ev.update(algo.counters())
         ev["episode"] = algo.episode

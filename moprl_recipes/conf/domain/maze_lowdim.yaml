@@ -15,3 +15,4 @@ env:
   stepping: coarse      # faithful: 500 x 2 ms per step (paper); coarse: 100 x 10 ms, 4.7x faster
   from_pixels: false
   horizon: 30
+  physics_version: 2   # 1: the physics of results made before 2026-12-23 (docs/domains.md)

@@ -15,7 +15,6 @@ world of another seed, domain or spec is refused before anything is written.
 from __future__ import annotations
 
 import functools
-
 import json
 import shutil
 import sys

@@ -486,8 +486,9 @@ class TestCollectRandom:
         assert share[10] > 1.5 * share[1], share
 
     def test_validation(self):
-        from moprl.pretrain.exploration import HeldRandomPolicy, collect_random
         from torchrl.data import Bounded
+
+        from moprl.pretrain.exploration import HeldRandomPolicy, collect_random
 
         with pytest.raises(ValueError, match="num_trajectories"):
             collect_random(lambda: None, 0)

@@ -48,10 +48,15 @@ def _spread(values: list) -> str:
     return f"{vals[0]:,}" if len(vals) == 1 else f"{vals[0]:,}–{vals[-1]:,}"
 
 
+def _physics(runs: list[dict]) -> str:
+    """The maze physics the runs ran on (``MazeEnv.physics_version``; records made before it existed: v1)."""
+    return " / ".join(f"v{v}" for v in sorted({int(r.get("physics_version") or 1) for r in runs}))
+
+
 def table_header() -> list[str]:
     return ["| method | training rollouts | queries asked | success: mean ± std | 95 % bootstrap interval | "
-            "per seed | paper | real env steps | seeds |",
-            "|---|---|---|---|---|---|---|---|---|"]
+            "per seed | paper | real env steps | maze physics | seeds |",
+            "|---|---|---|---|---|---|---|---|---|---|"]
 
 
 def table_rows(method: str, row: dict, result: dict, runs: list[dict], paper: dict, stats: dict) -> list[str]:
@@ -78,7 +83,8 @@ def table_rows(method: str, row: dict, result: dict, runs: list[dict], paper: di
         label = f"{ck} (pre-training only)" if ck == 0 else str(ck)
         out.append(f"| {method} | {label} | {queries_cell} | {mean_std} | {ci} | "
                    f"{' / '.join(_pct(v) for v in vals)} | {'–' if p is None else f'{_pct(p)} %'} | "
-                   f"{_spread(steps)} ({ENV_STEPS[row['kind']]}) | {', '.join(str(r['seed']) for r in have)} |")
+                   f"{_spread(steps)} ({ENV_STEPS[row['kind']]}) | {_physics(have)} | "
+                   f"{', '.join(str(r['seed']) for r in have)} |")
     return out
 
 

@@ -65,6 +65,10 @@ def test_a_world_refuses_another_domain_parameter_spec_or_format_and_names_what_
         load_world(folder, env=strong.make_env(seed=0))
     with pytest.raises(WorldMismatchError, match=r"domain \(world 'maze_lowdim', here 'itch'\)"):
         load_world(folder, domain=make_domain("itch"))
+    # a world made on the maze's old physics serves no run on the fixed one (and the other way round)
+    old = make_domain("maze_lowdim", stepping="coarse", horizon=6, physics_version=1)
+    with pytest.raises(WorldMismatchError, match=r"domain parameter physics_version \(world 2, here 1\)"):
+        load_world(folder, domain=old)
     meta = json.loads((folder / "world.json").read_text())
     meta["format"] = 99
     (folder / "world.json").write_text(json.dumps(meta))

@@ -73,8 +73,8 @@ class HeldRandomPolicy(RandomPolicy):
     """TorchRL's :class:`RandomPolicy`, holding each draw for ``repeat`` steps (sticky random actions).
 
     Uniform random actions make a random walk that stays near the start; holding each for a few
-    steps lets the same number of steps travel further (on Maze-LowDim, ``repeat=10`` puts 2.5 times
-    as many exploration states in the goal's room and 6 times as many near the goal as ``repeat=1``).
+    steps lets the same number of steps travel further (on Maze-LowDim, ``repeat=10`` puts more than
+    one and a half times as many exploration states in the goal's room as ``repeat=1``).
     :meth:`reset` starts a new hold (``collect_random`` calls it at every trajectory's start).
     ``repeat=1`` draws exactly as :class:`RandomPolicy` does.
 

@@ -263,10 +263,16 @@ def frozen_text(frozen: dict[str, dict]) -> str:
 def render(table: dict, analysis: str | None = None) -> str:
     """The page, from the results file alone (and the dated analysis, appended as it is)."""
     about, split, stats, cal, rows = table["about"], table["split"], table["stats"], table["calibration"], table["rows"]
+    name = table.get("file", RESULTS_JSON.name)  # an earlier config's page keeps its own results file
     lines = [
-        "# Maze-LowDim: imperfect labelers",
+        "# Maze-LowDim: imperfect labelers" + (f" ({table['superseded']['frozen']} config)" if table.get("superseded") else ""),
         "",
-        f"Written by `{SCRIPT}` from [`maze_labelers.json`](maze_labelers.json), committed beside this page: every "
+    ]
+    if table.get("superseded"):
+        sup = table["superseded"]
+        lines += [f"**Superseded.** {sup['why']} The current page is [{sup['by']}]({sup['by']}).", ""]
+    lines += [
+        f"Written by `{SCRIPT}` from [`{name}`]({name}), committed beside this page: every "
         f"figure below is in that file. Task: {about['task']}. Success is the share of {about['eval_rollouts']} "
         f"evaluation rollouts on the true MuJoCo env in which {about['success']}. Goal: {about['goal']}. "
         "A seed's teachers share its world (the random exploration and the dynamics fit, made by the first run "

@@ -28,6 +28,7 @@ PAGES = {
     "itch_budget": ("itch_budget", ("itch_budget", "itch_hopper")),
     "pendulum_preferences": ("pendulum_preferences", ("pendulum_preferences",)),
     "maze_labelers": ("maze_labelers", ("maze_labelers",)),
+    "maze_labelers_2026-12-17": ("maze_labelers", ("maze_labelers_2026-12-17",)),
     "many_users": ("many_users", ("many_users",)),
 }
 
@@ -39,6 +40,7 @@ WHITELIST = {
     "itch_budget": set(),
     "pendulum_preferences": set(),
     "maze_labelers": set(),
+    "maze_labelers_2026-12-17": set(),
     "many_users": set(),
 }
 

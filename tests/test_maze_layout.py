@@ -250,9 +250,9 @@ def test_a_user_is_an_optional_key_that_leaves_the_default_runs_hash_alone():
 
     cfg = _compose()
     assert "user" not in cfg.domain and "goal" not in cfg.domain.env
-    # the domain group's keys and values hashed before this change (commit 4c8e056); the whole default
-    # config then hashed to 9d7a774861, a figure that other groups' changes move
-    assert subset_hash(cfg, ("domain.",))[0] == "8d73d1b008"
+    # the domain group's keys and values hashed before this change (commit 4c8e056: 8d73d1b008, a figure
+    # that only a change of the domain group moves; env.physics_version 2 moved it on 2026-12-23)
+    assert subset_hash(cfg, ("domain.",))[0] == "8d03439686"
     assert make_cfg_domain(cfg).layout.goal == GOALS["A"]
     for name, goal in GOALS.items():
         user_cfg = _compose(f"+domain.user={name}")

@@ -180,7 +180,8 @@ def test_sigkill_mid_training_resumes_without_losing_labels(tmp_path):
 def test_online_dynamics_refit_fits_the_training_transitions_better(tmp_path):
     # train.dynamics_update_every=1 refits the model on exploration + training transitions after every
     # episode: the final model (in the checkpoint) predicts the real training steps better than the
-    # exploration fit (dynamics.pt) does, and off (the default) the checkpoint keeps the exploration fit
+    # exploration fit (dynamics.pt) does, and off (0; Maze-LowDim's default is 1) the checkpoint keeps the
+    # exploration fit
     from moprl.algorithms.checkpoint import CheckpointDir
     from moprl.models import DynamicsModel
     from moprl_recipes.evaluation_tools import trained_dynamics
@@ -207,7 +208,7 @@ def test_online_dynamics_refit_fits_the_training_transitions_better(tmp_path):
     assert more["episodes"] == 4
     after = _learned_state(tmp_path / "on")["dynamics"]
     assert any(not torch.equal(after[k], v) for k, v in state["dynamics"].items())
-    res_off = _run(_cfg(tmp_path / "off", "eval.num_rollouts=1"))
+    res_off = _run(_cfg(tmp_path / "off", "train.dynamics_update_every=0", "eval.num_rollouts=1"))
     kept = _learned_state(tmp_path / "off")["dynamics"]
     assert _learned_state(tmp_path / "off")["dynamics_trainer"] is None
     for name, tensor in DynamicsModel.load(Path(res_off["world"]) / "dynamics.pt").state_dict().items():

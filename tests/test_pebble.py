@@ -232,7 +232,7 @@ def test_training_never_sees_the_env_reward():
 def test_min_reward_epochs_holds_off_the_accuracy_stop():
     algo = _tiny_pebble(MazeEnv)
     algo.max_reward_epochs = 40
-    algo.reward_accuracy_stop = 0.0  # any accuracy stops it at the first allowed epoch
+    algo.reward_accuracy_stop = -1.0  # any accuracy, 0 included, stops it at the first allowed epoch
     for _ in range(5):  # through the unsupervised phase and the first feedback session
         algo.train_episode()
     first = algo.learn_reward()["reward/epochs"]

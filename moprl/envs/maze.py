@@ -53,6 +53,7 @@ from moprl.envs.ground_truth import (
     maze_path_cost_xy,
     maze_success,
 )
+from moprl.envs.maze_controller import MazeWaypointController  # noqa: F401 (its home before it moved)
 from moprl.envs.specs import time_limit_done_spec
 
 # Headless rendering: dm_control reads MUJOCO_GL when it is first imported.
@@ -71,7 +72,7 @@ PAPER_WALLS: tuple[tuple[float, float, float], ...] = MAZE_WALLS
 #: The paper's start region (x_low, x_high, y_low, y_high).
 PAPER_START: tuple[float, float, float, float] = (-0.22, -0.13, -0.25, 0.25)
 #: The physics versions (:class:`MazeEnv`'s ``physics_version``): 1 threw the agent after wall contacts
-#: (docs/domains.md, "The maze's physics"); 2, the default, fixes it. 1 is kept to reproduce earlier results.
+#: (docs/components/envs.md, "The maze's physics"); 2, the default, fixes it. 1 is kept to reproduce earlier results.
 PHYSICS_VERSIONS = (1, 2)
 #: Version 2's bound on the settling substeps that push the agent out of a wall before an action.
 SETTLE_SUBSTEPS = 10
@@ -485,70 +486,3 @@ class MazeEnv(DMControlTimeLimitEnv):
     def success(self, final_positions: torch.Tensor) -> torch.Tensor:
         """The success rule applied to final positions ``[..., 2]``."""
         return maze_success(final_positions, self.goal, MAZE_SUCCESS_DIST)
-
-
-class MazeWaypointController(torch.nn.Module):
-    """A hand-coded reference controller: a P-controller through the wall openings.
-
-    It steers towards the first waypoint until it reaches the waypoint's x, then
-    the second, then the goal, with ``action = clip(gain * (target - position),
-    ±f_max)``. A waypoint is passed rightwards if the next one lies right of it (reached
-    past ``x - tol``), else leftwards (past ``x + tol``): a path may lead back. It is
-    the domain's reference expert (``benchmarks/maze_reference.py``) and the
-    base of the scripted demonstrator. It reads the true position, so it is not
-    a learning component.
-
-    Args:
-        gain: the proportional gain.
-        f_max: the action bound.
-        waypoints: the targets, in order, the goal last; the default passes the paper's openings.
-        tol: a waypoint counts as reached once the agent is within ``tol`` of its x.
-        obs_key: the position key.
-        action_key: where the action is written.
-
-    Examples:
-        >>> import torch
-        >>> from tensordict import TensorDict
-        >>> ctrl = MazeWaypointController()
-        >>> td = ctrl(TensorDict({"observation": torch.tensor([[-0.2, 0.0]])}, [1]))
-        >>> [[round(v, 4) for v in row] for row in td["action"].tolist()]
-        [[0.5, -1.25]]
-    """
-
-    def __init__(
-        self,
-        gain: float = 10.0,
-        f_max: float = 2.0,
-        waypoints: Sequence[tuple[float, float]] = ((-0.15, -0.125), (0.15, 0.125), MAZE_GOAL),
-        tol: float = 0.02,
-        obs_key: str = keys.OBS,
-        action_key: str = keys.ACTION,
-    ) -> None:
-        super().__init__()
-        self.tol = float(tol)
-        if gain <= 0 or f_max <= 0:
-            raise ValueError(f"gain and f_max must be positive, got gain={gain}, f_max={f_max}")
-        self.gain = float(gain)
-        self.f_max = float(f_max)
-        wp = torch.tensor(waypoints, dtype=torch.float32)
-        if wp.ndim != 2 or wp.shape[0] < 1 or wp.shape[1] != 2:
-            raise ValueError(f"waypoints must be one or more (x, y) points, the goal last, got {waypoints!r}")
-        self.register_buffer("waypoints", wp)
-        self.obs_key = obs_key
-        self.action_key = action_key
-
-    def action(self, pos: torch.Tensor) -> torch.Tensor:
-        """The action for positions ``[..., 2]``."""
-        wp = self.waypoints
-        if len(wp) == 1:
-            return (self.gain * (wp[0] - pos)).clamp(-self.f_max, self.f_max)
-        # the first waypoint whose x the agent has not reached (within ``tol``, going its way); the goal last
-        rightwards = wp[1:, 0] >= wp[:-1, 0]
-        ahead = torch.where(rightwards, pos[..., :1] < wp[:-1, 0] - self.tol, pos[..., :1] > wp[:-1, 0] + self.tol)
-        idx = torch.where(ahead.any(-1), ahead.float().argmax(-1), torch.full_like(ahead[..., 0], len(wp) - 1, dtype=torch.long))
-        target = wp[idx]
-        return (self.gain * (target - pos)).clamp(-self.f_max, self.f_max)
-
-    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        tensordict.set(self.action_key, self.action(tensordict.get(self.obs_key)))
-        return tensordict

@@ -21,4 +21,4 @@ env:
   agent_radius: 0.025
   stepping: coarse      # faithful: 500 x 2 ms per step (paper); coarse: 100 x 10 ms, 4.7x faster
   horizon: 30
-  physics_version: 2   # 1: the physics of results made before 2026-12-23 (docs/domains.md)
+  physics_version: 2   # 1: the physics of results made before 2026-12-23 (docs/components/envs.md)

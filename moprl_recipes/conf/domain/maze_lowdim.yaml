@@ -1,7 +1,7 @@
 # @package _global_
 # Maze-LowDim (../shared/specs/domains.md): `name` selects the domain object (moprl.domains.MazeLowDim), and
 # `env` holds its plain parameters, the options of moprl.envs.MazeEnv. obs_dim, action_dim and episode_length
-# size the models and buffers; the recipe checks them against the domain (docs/domains.md).
+# size the models and buffers; the recipe checks them against the domain (docs/components/envs.md).
 # This file sets values of other groups too (it is merged after them, as domain/itch.yaml does); command-line
 # overrides still win.
 domain:
@@ -19,7 +19,7 @@ domain:
     stepping: coarse      # faithful: 500 x 2 ms per step (paper); coarse: 100 x 10 ms, 4.7x faster
     from_pixels: false
     horizon: 30
-    physics_version: 2   # 1: the physics of results made before 2026-12-23 (docs/domains.md)
+    physics_version: 2   # 1: the physics of results made before 2026-12-23 (docs/components/envs.md)
 
 # Real env steps (#23): 140 random trajectories, each uniform draw held for 10 steps so the same steps travel
 # further (4,200 env steps instead of 30,000), the dynamics refit on all real transitions after every training

@@ -22,8 +22,9 @@ import tempfile
 from collections.abc import Callable
 
 import torch
+from tensordict import TensorDictBase
 from torchrl.collectors import Collector
-from torchrl.data import LazyMemmapStorage, TensorDictReplayBuffer
+from torchrl.data import LazyMemmapStorage, TensorDictReplayBuffer, TensorSpec
 from torchrl.envs import EnvBase
 from torchrl.envs.utils import RandomPolicy
 
@@ -93,7 +94,7 @@ class HeldRandomPolicy(RandomPolicy):
         (True, False)
     """
 
-    def __init__(self, action_spec, action_key: str = keys.ACTION, repeat: int = 1) -> None:
+    def __init__(self, action_spec: TensorSpec, action_key: str = keys.ACTION, repeat: int = 1) -> None:
         if isinstance(repeat, bool) or not isinstance(repeat, int) or repeat < 1:
             raise ValueError(f"repeat must be an int >= 1, got {repeat!r}")
         super().__init__(action_spec, action_key=action_key)
@@ -105,7 +106,7 @@ class HeldRandomPolicy(RandomPolicy):
         self._held = None
         self._age = 0
 
-    def __call__(self, tensordict):
+    def __call__(self, tensordict: TensorDictBase) -> TensorDictBase:
         if self.repeat == 1:
             return super().__call__(tensordict)
         if self._held is None or self._age % self.repeat == 0:

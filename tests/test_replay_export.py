@@ -142,14 +142,17 @@ def tiny_run(tmp_path_factory) -> Path:
 
 @pytest.mark.slow
 def test_replay_plans_the_runs_episodes_and_writes_a_gif_of_one(tiny_run, capsys):
-    from PIL import Image
+    from PIL import Image, ImageSequence
 
     res = replay.replay(tiny_run, episodes=3, seed=7, threads=torch.get_num_threads(), size=64)
     assert len(res["success"]) == 3 and res["eval/success_rate"] == pytest.approx(np.mean(res["success"]))
     assert res["checkpoint_episode"] == 3 and res["shown"] == (res["success"].index(True) if any(res["success"]) else 0)
     gif = Image.open(res["gif"])
     assert Path(res["gif"]) == tiny_run / "replay_seed7.gif"
-    assert gif.n_frames == 6 + 1 and gif.size == (64, 64)  # the start and every step of a 6-step episode
+    # the start and every step of a 6-step episode, at 10 frames a second: a GIF merges a frame that repeats the
+    # one before (the agent at rest against a wall) into its predecessor's duration, so count the time shown
+    durations = [frame.info["duration"] for frame in ImageSequence.Iterator(gif)]
+    assert sum(durations) == pytest.approx((6 + 1) * 100) and gif.n_frames <= 6 + 1 and gif.size == (64, 64)
     again = replay.replay(tiny_run, episodes=3, seed=7, gif=None, threads=torch.get_num_threads())
     assert again["eval/return"] == res["eval/return"] and again["gif"] is None  # the same command, the same figures
     other = replay.replay(tiny_run, episodes=3, seed=8, gif=None, threads=torch.get_num_threads())

@@ -107,8 +107,9 @@ def run_record(res: dict, run_dir: Path, budget_path: tuple[str, str], queries_k
         "env_steps": {str(e): int(env_steps_before + h["budget/env_steps"]) for e, h in sorted(hist.items())},
         "queries": {str(e): int(h[queries_key]) for e, h in sorted(hist.items()) if queries_key in h},
         "eval_rnd_bonus": (cfg.get("eval") or {}).get("rnd_bonus", True),
-        # the maze's physics (MazeEnv.physics_version); runs made before the option existed ran on version 1
-        "physics_version": ((cfg.get("domain") or {}).get("env") or {}).get("physics_version", 1),
+        # the maze's physics (MazeEnv.physics_version); None for a run made before the option existed (the
+        # Table I page reads it as version 1, the only physics there was)
+        "physics_version": ((cfg.get("domain") or {}).get("env") or {}).get("physics_version"),
         **other,
     }
 

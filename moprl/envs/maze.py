@@ -194,12 +194,7 @@ class MazePhysics(dm_mujoco.Physics):
 
     def touches_wall(self) -> bool:
         """Whether the agent is in contact with a wall or the arena bounds."""
-        agent = self.model.name2id("agent", "geom")
-        for i in range(self.data.ncon):
-            c = self.data.contact[i]
-            if (c.geom1 == agent or c.geom2 == agent) and c.dist < 0:
-                return True
-        return False
+        return self.deepest_penetration() > 0.0
 
 
 class MazeTask(base.Task):

@@ -118,7 +118,7 @@ class HeldRandomPolicy(RandomPolicy):
         return tensordict
 
 
-def _random_policy(env: EnvBase, repeat: int = 1) -> HeldRandomPolicy:
+def _random_policy(env: EnvBase, repeat: int = 1) -> RandomPolicy:
     """:class:`HeldRandomPolicy` over the env's single action key (``repeat=1``: TorchRL's
     :class:`RandomPolicy`, over the composite spec when there are several keys).
 

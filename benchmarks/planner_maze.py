@@ -9,8 +9,12 @@ the final real states. Target: success >= 14/16.
 
 Usage:
     python benchmarks/planner_maze.py [--trajectories 1000] [--epochs 100] [--horizon 15]
+    python benchmarks/planner_maze.py --preset icem --seed 1   # a recipe preset's planner
 
-The planning horizon is fixed (it does not shrink near the episode's end).
+The planning horizon is fixed (it does not shrink near the episode's end). ``--preset NAME``
+plans with ``moprl_recipes/conf/planner/NAME.yaml`` exactly as the recipe builds it
+(``moprl_recipes.factories.make_planner``: its horizon, population, elites and iCEM options;
+the CEM flags are then ignored).
 The last line is ``success=K/16``.
 """
 
@@ -68,6 +72,21 @@ def evaluate(planner: CEMPlanner, n: int, seed: int, stepping: str) -> tuple[tor
     return states[:, -1], maze_cost(states).sum(-1)
 
 
+def preset_planner(name: str, model_env, episode_length: int, gen: torch.Generator) -> CEMPlanner:
+    """The planner the recipe builds from ``conf/planner/<name>.yaml``."""
+    from pathlib import Path
+
+    from omegaconf import OmegaConf
+
+    from moprl_recipes.factories import make_planner
+
+    path = Path(__file__).resolve().parents[1] / "moprl_recipes" / "conf" / "planner" / f"{name}.yaml"
+    if not path.exists():
+        raise SystemExit(f"--preset {name!r}: no {path}")
+    cfg = OmegaConf.create({"planner": OmegaConf.load(path), "domain": {"episode_length": episode_length}})
+    return make_planner(cfg, model_env, gen)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--trajectories", type=int, default=1000)
@@ -82,6 +101,7 @@ def main() -> None:
     parser.add_argument("--population", type=int, default=200)
     parser.add_argument("--elites", type=int, default=20)
     parser.add_argument("--warm-start", action="store_true")
+    parser.add_argument("--preset", default=None, help="plan with moprl_recipes/conf/planner/PRESET.yaml instead")
     parser.add_argument("--starts", type=int, default=16)
     parser.add_argument("--stepping", default="faithful", choices=["faithful", "coarse"])
     parser.add_argument("--seed", type=int, default=0)
@@ -110,21 +130,27 @@ def main() -> None:
         )
     real = MazeEnv(stepping=args.stepping)
     model_env = LearnedModelEnv(dyn, OracleReward(maze_reward), real.action_spec, obs_dim=2)
-    planner = CEMPlanner(
-        model_env,
-        args.horizon,
-        args.iterations,
-        args.population,
-        args.elites,
-        warm_start=args.warm_start,
-        generator=gen,
-    )
+    if args.preset:
+        planner = preset_planner(args.preset, model_env, real.horizon, gen)
+        p = planner
+        args.horizon, args.iterations, args.population, args.elites = p.planning_horizon, p.optim_steps, p.num_candidates, p.top_k
+        args.warm_start = p.warm_start
+    else:
+        planner = CEMPlanner(
+            model_env,
+            args.horizon,
+            args.iterations,
+            args.population,
+            args.elites,
+            warm_start=args.warm_start,
+            generator=gen,
+        )
     t0 = time.perf_counter()
     final, cost = evaluate(planner, args.starts, 10_000 + args.seed, args.stepping)
     ok = maze_success(final)
     print(
         f"planning: horizon={args.horizon} iterations={args.iterations} population={args.population} "
-        f"elites={args.elites} warm_start={args.warm_start}; {time.perf_counter() - t0:.0f} s for "
+        f"elites={args.elites} warm_start={args.warm_start} preset={args.preset}; {time.perf_counter() - t0:.0f} s for "
         f"{args.starts} episodes"
     )
     print(f"mean summed true cost {cost.mean():.2f} (waypoint controller ~5.45, random ~15.2)")

@@ -197,7 +197,8 @@ def learned_dynamics(seed: int, args) -> nn.Module:
     from moprl.models import DynamicsModel, DynamicsTrainer
     from moprl.pretrain.exploration import collect_random
 
-    name = f"maze_dyn_seed{seed}_traj{args.trajectories}_ep{args.epochs}_{args.dyn_depth}x{args.dyn_cells}.pt"
+    phys = MazeEnv(stepping="coarse").physics_version  # a model fitted on other physics is another model
+    name = f"maze_dyn_seed{seed}_traj{args.trajectories}_ep{args.epochs}_{args.dyn_depth}x{args.dyn_cells}_phys{phys}.pt"
     path = Path(args.cache) / name
     if path.exists():
         return DynamicsModel.load(path).eval()
@@ -292,7 +293,8 @@ def render(record: dict) -> str:
         f"return best {icem.get('return_best')}, warm start {icem.get('warm_start')}. Model-return quality: "
         f"{s['starts']} start states per seed on random weights, normalised to stock = 1 and random actions = 0."
         + ("" if cl is None else f" Closed loop: {cl['episodes']} Maze-LowDim episodes per seed (seeds "
-           f"{', '.join(map(str, cl['seeds']))}) from eval.seed {cl['eval_seed']} (coarse stepping), planning "
+           f"{', '.join(map(str, cl['seeds']))}) from eval.seed {cl['eval_seed']} (coarse stepping, maze physics "
+           f"v{cl.get('physics_version', 1)}), planning "
            f"horizon {cl['horizon']}, {cl['dynamics'].replace('x', '×')} dynamics learned from {cl['trajectories']} "
            f"random trajectories ({cl['epochs']} epochs), the true cost as the planning reward; cost summed per "
            "episode, mean [95 % bootstrap interval] over all episodes."),
@@ -430,6 +432,7 @@ def main() -> None:
         "closed_loop_settings": None if args.no_closed_loop else {
             "episodes": args.episodes, "eval_seed": rio.TUNING_EVAL_SEED, "trajectories": args.trajectories,
             "epochs": args.epochs, "stepping": "coarse", "horizon": args.closed_horizon,
+            "physics_version": MazeEnv(stepping="coarse").physics_version,
             "dynamics": f"{args.dyn_depth}x{args.dyn_cells}", "seeds": args.closed_loop_seeds},
         "rows": rows, **extra, "recording": measure_recording(args), "final": final,
     }

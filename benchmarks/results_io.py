@@ -198,6 +198,10 @@ def within_noise(a: dict, b: dict) -> bool | None:
 # ------------------------------------------------------------------------------------------- provenance
 
 
+#: What a run's result depends on: a change here (not committed) marks a record ``dirty``.
+CODE_PATHS = ("moprl", "moprl_recipes", "benchmarks", "scripts", "pyproject.toml", "constraints.txt")
+
+
 def _git(*args: str) -> str | None:
     try:
         out = subprocess.run(["git", *args], cwd=ROOT, capture_output=True, text=True, timeout=30)
@@ -248,10 +252,12 @@ def provenance(argv: Sequence[str] | None = None) -> dict[str, Any]:
     """Where a run set comes from: the commit (and whether tracked files differed from it), the command,
     the machine and the date.
 
-    ``dirty_paths`` lists up to 20 tracked files that differed from the commit when it ran.
+    ``dirty_paths`` lists up to 20 tracked files of the code (``CODE_PATHS``) that differed from the
+    commit when it ran; the results files and pages that the benchmarks themselves write into the
+    checkout (``docs/``) do not make a run dirty.
     """
-    status = _git("status", "--porcelain", "--untracked-files=no")
-    dirty_paths = None if status is None else [ln[3:] for ln in status.splitlines() if ln.strip()]
+    status = _git("status", "--porcelain", "--untracked-files=no", "--", *CODE_PATHS)
+    dirty_paths = None if status is None else [ln.split(maxsplit=1)[-1] for ln in status.splitlines() if ln.strip()]
     return {"commit": _git("rev-parse", "HEAD"), "dirty": None if dirty_paths is None else bool(dirty_paths),
             "dirty_paths": None if dirty_paths is None else dirty_paths[:20], "command": command_line(argv),
             "machine": machine(), "date": now()}

@@ -163,6 +163,28 @@ def _results(run_dir: Path, seed: int, success: dict[int, float], *, eval_seed: 
     return run_dir
 
 
+def test_provenance_is_dirty_for_changed_code_not_for_the_results_a_benchmark_writes(tmp_path, monkeypatch):
+    import subprocess
+
+    def git(*a):
+        subprocess.run(["git", *a], cwd=tmp_path, check=True, capture_output=True)
+
+    (tmp_path / "moprl").mkdir()
+    (tmp_path / "docs" / "results").mkdir(parents=True)
+    (tmp_path / "moprl" / "a.py").write_text("x = 1\n")
+    (tmp_path / "docs" / "results" / "t.json").write_text("{}\n")
+    git("init", "-q")
+    git("add", "-A")
+    git("-c", "user.name=t", "-c", "user.email=t@t", "commit", "-qm", "init")
+    monkeypatch.setattr(rio, "ROOT", tmp_path)
+    assert rio.provenance([])["dirty"] is False
+    (tmp_path / "docs" / "results" / "t.json").write_text('{"rows": 1}\n')  # what a table script writes
+    assert rio.provenance([])["dirty"] is False
+    (tmp_path / "moprl" / "a.py").write_text("x = 2\n")
+    prov = rio.provenance([])
+    assert prov["dirty"] is True and prov["dirty_paths"] == ["moprl/a.py"]
+
+
 def test_attempts_log_keeps_every_attempt_and_refuses_a_second_without_reattempt(tmp_path):
     heldout = {"frozen": None, "attempts": []}
     frozen = {"checkpoints": [18, 24, 30], "overrides": []}

@@ -179,6 +179,9 @@ def validate_mop_rl(cfg: DictConfig) -> None:
     check_int(cfg, "train.rnd_update_every", 1)
     check_int(cfg, "train.rnd_update_steps", 0)
     check_int(cfg, "train.dynamics_update_every", 0)
+    until = OmegaConf.select(cfg, "train.dynamics_update_until", default=None)
+    require(until is None or (isinstance(until, int) and not isinstance(until, bool) and until >= 0),
+            f"train.dynamics_update_until must be null or an int >= 0, got {until!r}")
     check_int(cfg, "eval.every", 1)
     eps = OmegaConf.select(cfg, "eval.episodes")
     require(eps is not None and all(isinstance(e, int) and e >= 0 for e in eps),

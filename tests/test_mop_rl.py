@@ -215,9 +215,36 @@ def test_online_dynamics_refit_fits_the_training_transitions_better(tmp_path):
         assert torch.equal(tensor, kept[name]), name
 
 
+def test_dynamics_refits_stop_after_dynamics_update_until(tmp_path):
+    # refits after episodes 1 and 2 only: episode 3's refit is skipped, so the final dynamics equals the
+    # dynamics of a run stopped after episode 2, and a third episode leaves them unchanged
+    two = _cfg(tmp_path / "two", "train.dynamics_update_every=1", "train.dynamics_update_until=2",
+               "eval.num_rollouts=1", "train.num_episodes=2", "eval.episodes=[2]")
+    three = _cfg(tmp_path / "three", "train.dynamics_update_every=1", "train.dynamics_update_until=2",
+                 "eval.num_rollouts=1", "train.num_episodes=3", "eval.episodes=[3]")
+    every = _cfg(tmp_path / "every", "train.dynamics_update_every=1", "eval.num_rollouts=1",
+                 "train.num_episodes=3", "eval.episodes=[3]")
+    for cfg in (two, three, every):
+        _run(cfg)
+    at_two = _learned_state(tmp_path / "two")["dynamics"]
+    at_three = _learned_state(tmp_path / "three")["dynamics"]
+    refit_three = _learned_state(tmp_path / "every")["dynamics"]
+    for name, tensor in at_two.items():
+        assert torch.equal(tensor, at_three[name]), name
+    assert any(not torch.equal(t, refit_three[k]) for k, t in at_two.items())
+    # an unset key keeps the config hash of runs made before the option existed
+    from moprl_recipes.run_identity import config_hash
+
+    assert config_hash(every) == config_hash(_cfg(tmp_path / "every", "train.dynamics_update_every=1",
+                                                   "eval.num_rollouts=1", "train.num_episodes=3",
+                                                   "eval.episodes=[3]", "train.dynamics_update_until=null"))
+    assert config_hash(three) != config_hash(every)
+
+
 @pytest.mark.parametrize(
     "override, message",
     [
+        ("train.dynamics_update_until=-1", "train.dynamics_update_until"),
         ("domain.name=nowhere", "domain.name"),
         ("train.num_episodes=-1", "train.num_episodes"),
         ("planner.population=abc", "planner.population"),

@@ -84,6 +84,11 @@ class MoPRL(ResumableLoop):
         dynamics_update_every: refit the dynamics every this many episodes
             (0: never, the paper). Real contact, say, that exploration never
             reached then enters the model the planner and the queries use.
+        dynamics_update_until: the last episode after which a refit happens
+            (``None``: refits through the whole run). Setting it to the
+            episode whose labels spend the budget freezes the dynamics with
+            the reward, so that later rollouts no longer change what the
+            planner plans on.
         m_keep: candidates kept per CEM iteration at ``t_keep``.
         keep_steps: ``t_keep`` steps drawn per episode and worker (the paper:
             1). More steps give the query selector pairs from more start states.
@@ -156,6 +161,7 @@ class MoPRL(ResumableLoop):
         dynamics: Any | None = None,
         dynamics_trainer: Any | None = None,
         dynamics_update_every: int = 0,
+        dynamics_update_until: int | None = None,
         m_keep: int = 10,
         keep_steps: int = 1,
         queries_per_episode: int = 10,
@@ -199,6 +205,10 @@ class MoPRL(ResumableLoop):
                             ("rnd_update_steps", rnd_update_steps), ("dynamics_update_every", dynamics_update_every)):
             if not isinstance(value, int) or isinstance(value, bool) or value < 0:
                 raise ValueError(f"{name} must be an int >= 0, got {value!r}")
+        if dynamics_update_until is not None and (
+                not isinstance(dynamics_update_until, int) or isinstance(dynamics_update_until, bool)
+                or dynamics_update_until < 0):
+            raise ValueError(f"dynamics_update_until must be None or an int >= 0, got {dynamics_update_until!r}")
         if dynamics_update_every > 0 and (dynamics is None or dynamics_trainer is None):
             raise ValueError("dynamics_update_every > 0 needs both dynamics and dynamics_trainer")
         self.make_env = make_env
@@ -215,6 +225,7 @@ class MoPRL(ResumableLoop):
         self.dynamics = dynamics
         self.dynamics_trainer = dynamics_trainer
         self.dynamics_update_every = dynamics_update_every
+        self.dynamics_update_until = dynamics_update_until
         self.m_keep = m_keep
         check_keep_steps(keep_steps, episode_length)  # up front, before any collector is built
         self.keep_steps = keep_steps
@@ -378,7 +389,8 @@ class MoPRL(ResumableLoop):
                 for k, v in self.reward_trainer.train(pairs).items():
                     metrics[f"reward/{k}"] = float(v)
                 self._pairs_at_last_fit = n_pairs
-        if self.dynamics_update_every and self.episode % self.dynamics_update_every == 0:
+        if (self.dynamics_update_every and self.episode % self.dynamics_update_every == 0
+                and (self.dynamics_update_until is None or self.episode <= self.dynamics_update_until)):
             for k, v in self.dynamics_trainer.train(self.transitions).items():
                 metrics[f"dynamics/{k}"] = float(v)
             self.dynamics.eval()

@@ -147,6 +147,7 @@ def run(cfg: DictConfig) -> dict[str, Any]:
         dynamics_trainer=(F.make_dynamics_trainer(cfg, dynamics, gens["dynamics_refit"])
                           if cfg.train.dynamics_update_every else None),
         dynamics_update_every=cfg.train.dynamics_update_every,
+        dynamics_update_until=OmegaConf.select(cfg, "train.dynamics_update_until", default=None),
         m_keep=cfg.train.m_keep,
         keep_steps=cfg.train.keep_steps,
         queries_per_episode=cfg.train.queries_per_episode,

@@ -153,7 +153,7 @@ def main() -> None:
         f"elites={args.elites} warm_start={args.warm_start} preset={args.preset}; {time.perf_counter() - t0:.0f} s for "
         f"{args.starts} episodes"
     )
-    print(f"mean summed true cost {cost.mean():.2f} (waypoint controller ~5.45, random ~15.2)")
+    print(f"mean summed true cost {cost.mean():.2f}")
     print(
         f"final distance to goal: {[round(float(d), 3) for d in ((final - torch.tensor([0.25, -0.25])) ** 2).mean(-1).sqrt()]}"
     )

@@ -191,13 +191,20 @@ def measure_quality(rows: list[dict], args) -> dict:
     return {"random_return": random_returns}
 
 
+def maze_physics_version() -> int:
+    """The physics version of the Maze-LowDim env the closed loop runs (``MazeEnv``'s default)."""
+    from moprl.envs.maze import MazeEnv
+
+    return MazeEnv(stepping="coarse").physics_version
+
+
 def learned_dynamics(seed: int, args) -> nn.Module:
     """Dynamics (``--dyn-depth`` x ``--dyn-cells`` SiLU) fitted on random Maze-LowDim data, cached per config."""
     from moprl.envs.maze import MazeEnv
     from moprl.models import DynamicsModel, DynamicsTrainer
     from moprl.pretrain.exploration import collect_random
 
-    phys = MazeEnv(stepping="coarse").physics_version  # a model fitted on other physics is another model
+    phys = maze_physics_version()  # a model fitted on other physics is another model
     name = f"maze_dyn_seed{seed}_traj{args.trajectories}_ep{args.epochs}_{args.dyn_depth}x{args.dyn_cells}_phys{phys}.pt"
     path = Path(args.cache) / name
     if path.exists():
@@ -432,7 +439,7 @@ def main() -> None:
         "closed_loop_settings": None if args.no_closed_loop else {
             "episodes": args.episodes, "eval_seed": rio.TUNING_EVAL_SEED, "trajectories": args.trajectories,
             "epochs": args.epochs, "stepping": "coarse", "horizon": args.closed_horizon,
-            "physics_version": MazeEnv(stepping="coarse").physics_version,
+            "physics_version": maze_physics_version(),
             "dynamics": f"{args.dyn_depth}x{args.dyn_cells}", "seeds": args.closed_loop_seeds},
         "rows": rows, **extra, "recording": measure_recording(args), "final": final,
     }

@@ -13,7 +13,8 @@ Usage:
     python benchmarks/pebble_oracle_reward.py --seeds 0 --override sac=bpref
     python benchmarks/pebble_oracle_reward.py --seeds 0 2 --collect   # tabulate seeds run in parallel
 
-Writes ``docs/results/pebble_oracle_reward.json`` (unless ``--no-write``).
+Writes ``docs/results/pebble_oracle_reward.json`` (``--results`` names another file; nothing with
+``--no-write``), with the provenance (commit, command, machine) and the maze physics version.
 Final line: ``oracle_sac_success_50=A oracle_sac_success_100=B oracle_sac_success_200=C``.
 """
 
@@ -34,6 +35,7 @@ if str(ROOT) not in sys.path:
 from hydra import compose, initialize_config_dir  # noqa: E402
 
 import moprl_recipes.pebble.main as pebble_recipe  # noqa: E402
+from benchmarks import results_io as rio  # noqa: E402
 from moprl.baselines import PEBBLE  # noqa: E402
 from moprl.baselines.pebble import relabel_rewards  # noqa: E402
 from moprl.envs.ground_truth import maze_reward  # noqa: E402
@@ -69,6 +71,7 @@ def main() -> None:
     parser.add_argument("--override", action="append", default=[], help="a hydra override (repeatable)")
     parser.add_argument("--out", default=str(ROOT / "runs" / "pebble_oracle_reward"))
     parser.add_argument("--no-write", action="store_true", help="print only; leave docs/results alone")
+    parser.add_argument("--results", type=Path, default=RESULTS, help="the JSON to write")
     parser.add_argument("--collect", action="store_true",
                         help="do not run: read each seed's results.json under --out")
     args = parser.parse_args()
@@ -97,7 +100,9 @@ def main() -> None:
                                          for c in args.checkpoints if c in hist), flush=True)
     means = {c: statistics.mean(v) if v else float("nan") for c, v in success.items()}
     if not args.no_write:
-        RESULTS.write_text(json.dumps({
+        args.results.write_text(json.dumps({
+            "provenance": rio.provenance(),
+            "physics_version": runs[0]["config"]["domain"]["env"].get("physics_version", 1),
             "what": "PEBBLE's SAC trained on the true maze reward (diagnostic; see the script's docstring)",
             "success": success, "seeds": args.seeds, "overrides": args.override,
             "return": {str(c): [h["eval/return"] for r in runs for h in r["history"] if h["episode"] == c]

@@ -189,10 +189,10 @@ class MoPRL(ResumableLoop):
             raise ValueError(f"num_workers must be an int >= 1, got {num_workers!r}")
         if backend == "single" and num_workers != 1:
             raise ValueError(f"backend 'single' runs one worker, got num_workers={num_workers}")
-        if not isinstance(sync, bool):
-            raise ValueError(f"sync must be a bool, got {sync!r}")
-        if not isinstance(wait_for_labels, bool):
-            raise ValueError(f"wait_for_labels must be a bool, got {wait_for_labels!r}")
+        for name, flag in (("sync", sync), ("wait_for_labels", wait_for_labels),
+                           ("retrain_on_same_labels", retrain_on_same_labels)):
+            if not isinstance(flag, bool):
+                raise ValueError(f"{name} must be a bool, got {flag!r}")
         for name, value in (
             ("episode_length", episode_length),
             ("m_keep", m_keep),
@@ -202,13 +202,10 @@ class MoPRL(ResumableLoop):
             if not isinstance(value, int) or value < 1:
                 raise ValueError(f"{name} must be an int >= 1, got {value!r}")
         for name, value in (("queries_per_episode", queries_per_episode), ("max_queries", max_queries),
-                            ("rnd_update_steps", rnd_update_steps), ("dynamics_update_every", dynamics_update_every)):
+                            ("rnd_update_steps", rnd_update_steps), ("dynamics_update_every", dynamics_update_every),
+                            ("dynamics_update_until", 0 if dynamics_update_until is None else dynamics_update_until)):
             if not isinstance(value, int) or isinstance(value, bool) or value < 0:
                 raise ValueError(f"{name} must be an int >= 0, got {value!r}")
-        if dynamics_update_until is not None and (
-                not isinstance(dynamics_update_until, int) or isinstance(dynamics_update_until, bool)
-                or dynamics_update_until < 0):
-            raise ValueError(f"dynamics_update_until must be None or an int >= 0, got {dynamics_update_until!r}")
         if dynamics_update_every > 0 and (dynamics is None or dynamics_trainer is None):
             raise ValueError("dynamics_update_every > 0 needs both dynamics and dynamics_trainer")
         self.make_env = make_env
@@ -232,8 +229,6 @@ class MoPRL(ResumableLoop):
         self.queries_per_episode = queries_per_episode
         self.max_queries = max_queries
         self.reward_update_every = reward_update_every
-        if not isinstance(retrain_on_same_labels, bool):
-            raise ValueError(f"retrain_on_same_labels must be a bool, got {retrain_on_same_labels!r}")
         self.retrain_on_same_labels = retrain_on_same_labels
         if refit_sources is not None:
             refit_sources = tuple(refit_sources)

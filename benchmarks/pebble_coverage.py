@@ -27,9 +27,9 @@ import json
 import sys
 from pathlib import Path
 
-import torch
 from omegaconf import OmegaConf
 from tensordict import TensorDict
+from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 
 ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
@@ -37,17 +37,20 @@ if str(ROOT) not in sys.path:
 
 from benchmarks import results_io as rio  # noqa: E402
 from moprl import keys  # noqa: E402
+from moprl.algorithms.checkpoint import CheckpointDir  # noqa: E402
 from moprl.domains import make_domain  # noqa: E402
 
 RESULTS = ROOT / "docs" / "results" / "pebble_coverage.json"
 
 
 def last_transitions(run_dir: Path) -> TensorDict:
-    """The replay buffer's storage saved with the run's last checkpoint."""
-    ckpts = sorted((run_dir / "checkpoints").glob("ckpt-*"))
-    if not ckpts:
-        raise SystemExit(f"{run_dir}: no checkpoint folder (checkpoints/ckpt-*)")
-    return TensorDict.load_memmap(ckpts[-1] / "transitions" / "storage")
+    """The real transitions saved with the run's latest valid checkpoint, in the order they were collected."""
+    _, path = CheckpointDir(run_dir / "checkpoints").load_latest()
+    steps = int(json.loads((run_dir / "results.json").read_text())["env_steps"])
+    rb = TensorDictReplayBuffer(storage=LazyTensorStorage(steps))
+    if not CheckpointDir.load_buffer(path, "transitions", rb):
+        raise SystemExit(f"{run_dir}: its checkpoint {path.name} holds no transitions")
+    return rb[: len(rb)]
 
 
 def coverage(run_dir: Path) -> dict:
@@ -57,7 +60,7 @@ def coverage(run_dir: Path) -> dict:
     layout = make_domain(cfg.domain.name, **OmegaConf.to_container(cfg.domain.env)).layout
     steps = int(res["env_steps"])
     unsup = int(res["env_steps_unsup"])
-    states = last_transitions(run_dir).get(keys.NEXT_OBS).reshape(-1, 2)[:steps]
+    states = last_transitions(run_dir).get(keys.NEXT_OBS)[:steps]
     at_goal = layout.success(states)
     return {
         "run_dir": str(run_dir), "seed": int(res["seed"]), "config_hash": res.get("config_hash"),

@@ -132,9 +132,6 @@ def main() -> None:
     model_env = LearnedModelEnv(dyn, OracleReward(maze_reward), real.action_spec, obs_dim=2)
     if args.preset:
         planner = preset_planner(args.preset, model_env, real.horizon, gen)
-        p = planner
-        args.horizon, args.iterations, args.population, args.elites = p.planning_horizon, p.optim_steps, p.num_candidates, p.top_k
-        args.warm_start = p.warm_start
     else:
         planner = CEMPlanner(
             model_env,
@@ -149,8 +146,9 @@ def main() -> None:
     final, cost = evaluate(planner, args.starts, 10_000 + args.seed, args.stepping)
     ok = maze_success(final)
     print(
-        f"planning: horizon={args.horizon} iterations={args.iterations} population={args.population} "
-        f"elites={args.elites} warm_start={args.warm_start} preset={args.preset}; {time.perf_counter() - t0:.0f} s for "
+        f"planning: horizon={planner.planning_horizon} iterations={planner.optim_steps} "
+        f"population={planner.num_candidates} elites={planner.top_k} warm_start={planner.warm_start} "
+        f"preset={args.preset}; {time.perf_counter() - t0:.0f} s for "
         f"{args.starts} episodes"
     )
     print(f"mean summed true cost {cost.mean():.2f}")

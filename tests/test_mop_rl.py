@@ -223,7 +223,7 @@ def test_dynamics_refits_stop_after_dynamics_update_until(tmp_path):
     three = _cfg(tmp_path / "three", "train.dynamics_update_every=1", "train.dynamics_update_until=2",
                  "eval.num_rollouts=1", "train.num_episodes=3", "eval.episodes=[3]")
     every = _cfg(tmp_path / "every", "train.dynamics_update_every=1", "eval.num_rollouts=1",
-                 "train.num_episodes=3", "eval.episodes=[3]")
+                 "train.num_episodes=3", "eval.episodes=[3]", "train.dynamics_update_until=null")
     for cfg in (two, three, every):
         _run(cfg)
     at_two = _learned_state(tmp_path / "two")["dynamics"]
@@ -232,12 +232,12 @@ def test_dynamics_refits_stop_after_dynamics_update_until(tmp_path):
     for name, tensor in at_two.items():
         assert torch.equal(tensor, at_three[name]), name
     assert any(not torch.equal(t, refit_three[k]) for k, t in at_two.items())
-    # an unset key keeps the config hash of runs made before the option existed
+    # a null key keeps the config hash of runs made before the option existed (the key absent)
     from moprl_recipes.run_identity import config_hash
 
     assert config_hash(every) == config_hash(_cfg(tmp_path / "every", "train.dynamics_update_every=1",
                                                    "eval.num_rollouts=1", "train.num_episodes=3",
-                                                   "eval.episodes=[3]", "train.dynamics_update_until=null"))
+                                                   "eval.episodes=[3]", "~train.dynamics_update_until"))
     assert config_hash(three) != config_hash(every)
 
 

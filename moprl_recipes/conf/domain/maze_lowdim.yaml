@@ -25,9 +25,12 @@ domain:
 # further (4,200 env steps instead of 30,000), the dynamics refit on all real transitions after every training
 # episode, and 6 queries per episode (the 60 labels by episode 10). Chosen on tuning seeds 0-2
 # (docs/results/maze_lowdim.md, the Lever rows); frozen for the held-out seeds on 2026-12-23.
+# The refits stop after episode 10, when the labels are in: the tuning row "Lever: dynamics refits stop when the
+# labels are in (episode 10)" against the 2026-12-23 defaults; frozen for the held-out seeds on 2026-12-24.
 exploration:
   num_trajectories: 140
   action_repeat: 10
 train:
   dynamics_update_every: 1
+  dynamics_update_until: 10
   queries_per_episode: 6

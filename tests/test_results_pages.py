@@ -29,6 +29,7 @@ PAGES = {
     "pendulum_preferences": ("pendulum_preferences", ("pendulum_preferences",)),
     "maze_labelers": ("maze_labelers", ("maze_labelers",)),
     "maze_labelers_2026-12-17": ("maze_labelers", ("maze_labelers_2026-12-17",)),
+    "maze_labelers_2026-12-23": ("maze_labelers", ("maze_labelers_2026-12-23",)),
     "many_users": ("many_users", ("many_users",)),
 }
 
@@ -41,6 +42,7 @@ WHITELIST = {
     "pendulum_preferences": set(),
     "maze_labelers": set(),
     "maze_labelers_2026-12-17": set(),
+    "maze_labelers_2026-12-23": set(),
     "many_users": set(),
 }
 

@@ -71,7 +71,8 @@ WORLD_KEYS: tuple[str, ...] = ("seed", "domain.", "exploration.", "dynamics.")
 
 #: optional keys added after runs existed: while null ("as before") they stay out of the hash, so
 #: the folders of earlier runs keep their names
-NULL_OMITTED_KEYS: tuple[str, ...] = ("world", "domain.user", "train.dynamics_update_until")
+NULL_OMITTED_KEYS: tuple[str, ...] = ("world", "domain.user", "train.dynamics_update_until",
+                                      "unsup.random_action_repeat")
 
 
 def flat_config(cfg: DictConfig | dict) -> dict[str, Any]:

@@ -296,6 +296,7 @@ def test_pebble_config_shares_the_mop_rl_groups():
         ("feedback.strategy=bald", "feedback.strategy"),
         ("feedback.segment_len=40", "feedback.segment_len"),
         ("unsup.random_episodes=9", "unsup.random_episodes"),
+        ("unsup.random_action_repeat=0", "unsup.random_action_repeat"),
         ("reward.activation=gelu", "reward.activation"),
         ("sac.tau=2.0", "sac.tau"),
         ("reward.min_epochs=4", "reward.min_epochs"),
@@ -376,6 +377,25 @@ def _tiny_algo(**kwargs):
                 queries_per_feed=3, feed_every=1, max_queries=6, max_reward_epochs=2, reset_updates=2,
                 generator=torch.Generator().manual_seed(2)) | kwargs
     return PEBBLE(make_env, agent, reward, trainer, SyntheticLabeler(maze_reward), **opts)
+
+
+def test_held_random_warm_up_holds_each_draw_then_hands_over_to_the_actor():
+    algo = _tiny_algo(random_episodes=2, random_action_repeat=2)
+    for _ in range(3):
+        algo.train_episode()
+    act = algo.buffer[:].get(keys.ACTION)
+    spec = algo.make_env().action_spec_unbatched
+    assert all(spec.is_in(a) for a in act)
+    warm = act[:10].reshape(2, 5, 2)  # two episodes of 5 steps: draws held for steps 0-1, 2-3, 4 of each
+    for ep in warm:
+        assert torch.equal(ep[0], ep[1]) and torch.equal(ep[2], ep[3])
+        assert not torch.equal(ep[1], ep[2]) and not torch.equal(ep[3], ep[4])
+    assert not torch.equal(warm[0][4], warm[1][0])  # a new draw at each episode's start
+    actor = act[10:15]  # the third episode is the SAC actor's: a new action every step
+    assert all(not torch.equal(actor[i], actor[i + 1]) for i in range(4))
+    algo.close()
+    with pytest.raises(ValueError, match="random_action_repeat"):
+        _tiny_algo(random_action_repeat=0)
 
 
 def test_query_pool_holds_the_last_episodes_only():

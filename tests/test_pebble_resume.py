@@ -147,7 +147,7 @@ def test_resume_false_sets_the_earlier_run_aside(tmp_path):
     assert sb["episode"] == 5  # started afresh: 4 unsupervised + 1 training episode
 
 
-def _algo(checkpoint_dir: Path, dataset=None):
+def _algo(checkpoint_dir: Path, dataset=None, **kwargs):
     """A tiny PEBBLE with per-episode env seeds (as the recipe makes its envs), fresh generators each call."""
     import functools
 
@@ -163,11 +163,35 @@ def _algo(checkpoint_dir: Path, dataset=None):
     reward = TanhRewardEnsemble(2, num_cells=16, depth=1)
     trainer = RewardTrainer(reward, epochs=1, batch_size=4, generator=torch.Generator().manual_seed(1))
     labeler = SyntheticLabeler(maze_reward, generator=torch.Generator().manual_seed(4), beta=5.0)  # noisy
-    return PEBBLE(make_env, agent, reward, trainer, labeler, episode_length=5, unsup_episodes=3, random_episodes=1,
-                  batch_size=8, segment_len=3, queries_per_feed=2, feed_every=1, max_queries=5, max_reward_epochs=3,
-                  reset_updates=2, pool_episodes=2, normalize_reward_inputs=True, env_seed=3,
-                  generator=torch.Generator().manual_seed(2), checkpoint_dir=checkpoint_dir, checkpoint_every=2,
-                  dataset=dataset)
+    opts = dict(episode_length=5, unsup_episodes=3, random_episodes=1, batch_size=8, segment_len=3,
+                queries_per_feed=2, feed_every=1, max_queries=5, max_reward_epochs=3, reset_updates=2,
+                pool_episodes=2, normalize_reward_inputs=True, env_seed=3, generator=torch.Generator().manual_seed(2),
+                checkpoint_dir=checkpoint_dir, checkpoint_every=2, dataset=dataset) | kwargs
+    return PEBBLE(make_env, agent, reward, trainer, labeler, **opts)
+
+
+@pytest.mark.parametrize("repeat", [1, 2])  # TorchRL's init_random_frames; HeldRandomWarmup
+def test_a_resume_inside_the_random_warm_up_goes_on_as_the_uninterrupted_one(tmp_path, repeat):
+    """Checkpoint after episode 2 of 3 random episodes: the resumed warm-up draws what the whole run drew."""
+    opts = dict(unsup_episodes=4, random_episodes=3, random_action_repeat=repeat)
+    whole = _algo(tmp_path / "whole", **opts)
+    for _ in range(5):
+        whole.train_episode()
+    expected = whole.buffer[:].clone()
+    whole.close()
+    cut = _algo(tmp_path / "cut", **opts)
+    for _ in range(2):
+        cut.train_episode()
+    cut.close()
+    torch.manual_seed(123)
+    resumed = _algo(tmp_path / "cut", **opts)
+    assert resumed.resume() and resumed.episode == 2
+    for _ in range(3):
+        resumed.train_episode()
+    data = resumed.buffer[:]
+    for key in expected.keys(True, True):
+        assert torch.equal(expected.get(key), data.get(key)), key
+    resumed.close()
 
 
 def test_a_resumed_loop_goes_on_as_the_uninterrupted_one(tmp_path):

@@ -88,6 +88,7 @@ from moprl.preferences.audit import AuditLog
 from moprl.preferences.dataset import PreferenceDataset
 from moprl.preferences.labelers import Labeler
 from moprl.preferences.trainer import RewardTrainer
+from moprl.pretrain.warmup import HeldRandomWarmup
 
 __all__ = [  # the reward pieces are re-exported from moprl.baselines.pebble_reward
     "LEARNED_REWARD",
@@ -129,6 +130,8 @@ class PEBBLE(ResumablePEBBLE):
         dataset: persists every labelled pair (optional).
         unsup_episodes: pre-training episodes, random ones included (the paper: 150).
         random_episodes: uniform-random episodes at the very start (BPref: 1000 steps).
+        random_action_repeat: steps each random draw of those episodes is held for (1: one draw per
+            step, TorchRL's ``init_random_frames``; more: :class:`~moprl.pretrain.warmup.HeldRandomWarmup`).
         buffer_capacity: replay capacity in transitions (default: everything).
         max_train_episodes: the training episodes the default capacity must hold.
         batch_size: SAC minibatch size.
@@ -194,6 +197,7 @@ class PEBBLE(ResumablePEBBLE):
         dataset: PreferenceDataset | None = None,
         unsup_episodes: int = 150,
         random_episodes: int = 10,
+        random_action_repeat: int = 1,
         buffer_capacity: int | None = None,
         max_train_episodes: int = 200,
         batch_size: int = 256,
@@ -231,6 +235,7 @@ class PEBBLE(ResumablePEBBLE):
         _check_pos_int(random_episodes, "random_episodes", 0)
         if random_episodes > unsup_episodes:
             raise ValueError(f"random_episodes ({random_episodes}) must be <= unsup_episodes ({unsup_episodes})")
+        _check_pos_int(random_action_repeat, "random_action_repeat")
         _check_pos_int(max_train_episodes, "max_train_episodes", 0)
         _check_pos_int(batch_size, "batch_size")
         _check_pos_int(updates_per_step, "updates_per_step", 0)
@@ -267,6 +272,7 @@ class PEBBLE(ResumablePEBBLE):
         self.audit = audit
         self.episode_length = episode_length
         self.unsup_episodes, self.random_episodes = unsup_episodes, random_episodes
+        self.random_action_repeat = random_action_repeat
         self.batch_size, self.updates_per_step, self.knn_k = batch_size, updates_per_step, knn_k
         self.segment_len = segment_len
         self.queries_per_feed, self.feed_every, self.max_queries = queries_per_feed, feed_every, max_queries
@@ -343,15 +349,22 @@ class PEBBLE(ResumablePEBBLE):
         # a resumed run's env starts where the uninterrupted run's episode ``self.episode`` started
         # (per-episode seeds), and its random warm-up is what the uninterrupted run had left
         random_left = max(0, self.random_episodes * self.episode_length - self.env_steps)
+        env, policy = self.make_env(seed=self.env_seed + self.episode), self.agent.actor
+        if self.random_action_repeat > 1:  # held random draws, through the policy instead of the collector
+            policy = HeldRandomWarmup(policy, env.action_spec_unbatched, random_left, self.random_action_repeat,
+                                      self.episode_length)
+            random_left = 0
         self.collector = Collector(
-            self.make_env(seed=self.env_seed + self.episode),
-            self.agent.actor,
+            env,
+            policy,
             frames_per_batch=self.episode_length,
             total_frames=-1,
             init_random_frames=random_left,
             exploration_type=ExplorationType.RANDOM,
             auto_register_policy_transforms=False,
         )
+        if isinstance(policy, HeldRandomWarmup):
+            policy.restart()  # the collector's construction called the policy once
         self._iter = iter(self.collector)
         self._restore_host_rng()
 

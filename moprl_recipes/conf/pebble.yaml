@@ -25,6 +25,7 @@ checkpoint_every: 10  # episodes (unsupervised ones included) between checkpoint
 unsup:
   num_episodes: 150         # unsupervised rollouts in all (the paper: 150), random ones included
   random_episodes: 10       # uniform random actions first (BPref: 1000 seed steps)
+  random_action_repeat: null  # steps each of their random draws is held for (null: 1, one draw per step)
   knn_k: 5                  # k of the k-NN state-entropy estimate
 
 train:

@@ -100,6 +100,8 @@ def validate_pebble(cfg: DictConfig) -> None:
         raise F.ConfigError(
             f"unsup.random_episodes must be <= unsup.num_episodes, got {cfg.unsup.random_episodes}"
         )
+    if _get(cfg, "unsup.random_action_repeat") is not None:
+        _int(cfg, "unsup.random_action_repeat", 1)
     _int(cfg, "unsup.knn_k", 1)
     _int(cfg, "train.num_episodes", 0)
     _int(cfg, "train.batch_size", 1)
@@ -213,6 +215,7 @@ def run(cfg: DictConfig, pebble_cls: type[PEBBLE] = PEBBLE) -> dict[str, Any]:
         dataset=PreferenceDataset(prefs_dir, horizon=cfg.feedback.segment_len),
         unsup_episodes=cfg.unsup.num_episodes,
         random_episodes=cfg.unsup.random_episodes,
+        random_action_repeat=_get(cfg, "unsup.random_action_repeat") or 1,
         max_train_episodes=cfg.train.num_episodes,
         batch_size=cfg.train.batch_size,
         updates_per_step=cfg.train.updates_per_step,

@@ -12,11 +12,13 @@ from moprl.pretrain.drex import (
     rank_drex_pairs,
 )
 from moprl.pretrain.exploration import HeldRandomPolicy, collect_random
+from moprl.pretrain.warmup import HeldRandomWarmup
 
 __all__ = [
     "BCEnsemble",
     "EpsilonGreedy",
     "HeldRandomPolicy",
+    "HeldRandomWarmup",
     "ScriptedMazeDemonstrator",
     "collect_demos",
     "collect_random",

@@ -31,6 +31,7 @@ PAGES = {
     "maze_labelers_2026-12-17": ("maze_labelers", ("maze_labelers_2026-12-17",)),
     "maze_labelers_2026-12-23": ("maze_labelers", ("maze_labelers_2026-12-23",)),
     "many_users": ("many_users", ("many_users",)),
+    "many_users_2026-12-17": ("many_users", ("many_users_2026-12-17",)),
 }
 
 #: Figures an analysis may state that its pages do not show, each with why.
@@ -44,6 +45,7 @@ WHITELIST = {
     "maze_labelers_2026-12-17": set(),
     "maze_labelers_2026-12-23": set(),
     "many_users": set(),
+    "many_users_2026-12-17": set(),
 }
 
 NUMBER = re.compile(r"(?<![\w.])\d[\d,]*(?:\.\d+)?")

@@ -166,6 +166,10 @@ GOAL_SUCCESS = 0.9
 GOAL_EXTRA_STEPS = 600
 
 
+def _users_text(users: list[str]) -> str:
+    return ("user " if len(users) == 1 else "users ") + ", ".join(users)
+
+
 def goals(table: dict) -> dict:
     """The issue's three goals, checked on the summary: ``{name: (met, detail)}`` (``met`` ``None``: no data)."""
     summ = (table.get("summary") or {}).get("users", {})
@@ -178,8 +182,8 @@ def goals(table: dict) -> dict:
     steps = [r["env_steps"] for rec in table.get("seeds", {}).values() for r in rec.get("shared", {}).values()]
     most = max(steps) if steps else None
     return {
-        "success": (not short, "every user" if not short else "short: users " + ", ".join(short)),
-        "within_noise": (not noisy, "every user" if not noisy else "worse than from scratch: users " + ", ".join(noisy)),
+        "success": (not short, "every user" if not short else "short: " + _users_text(short)),
+        "within_noise": (not noisy, "every user" if not noisy else "worse than from scratch: " + _users_text(noisy)),
         "extra_user_steps": (None if most is None else most <= GOAL_EXTRA_STEPS,
                              "no extra user's run" if most is None else f"at most {most:,} per extra user's run"),
     }

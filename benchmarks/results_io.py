@@ -188,11 +188,13 @@ def half_width(summary: dict) -> float | None:
 
 
 def within_noise(a: dict, b: dict) -> bool | None:
-    """Whether two :func:`summarize` results differ by less than the larger interval half-width (``None``: no interval)."""
+    """Whether two :func:`summarize` results differ by less than the larger interval half-width (``None``: no
+    interval). Equal means are within noise, even when both intervals have zero width."""
     widths = [w for w in (half_width(a), half_width(b)) if w is not None]
     if not widths or a["mean"] is None or b["mean"] is None:
         return None
-    return abs(a["mean"] - b["mean"]) < max(widths)
+    diff = abs(a["mean"] - b["mean"])
+    return diff == 0 or diff < max(widths)
 
 
 # ------------------------------------------------------------------------------------------- provenance

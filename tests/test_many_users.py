@@ -50,11 +50,11 @@ def test_the_goals_are_met_only_when_every_user_reaches_them(mu):
     short = _table(mu, {"A": [0.5625, 0.8125, 0.9375], "B": [1.0] * 3, "C": [1.0] * 3},
                    {u: [1.0] * 3 for u in "ABC"}, extra_steps=900)
     g = mu.goals(short)
-    assert g["success"] == (False, "short: users A")
+    assert g["success"] == (False, "short: user A")
     assert g["within_noise"][0] is False and "A" in g["within_noise"][1]
     assert g["extra_user_steps"] == (False, "at most 900 per extra user's run")
     page = mu.render(short)
-    assert "**not met** (short: users A)" in page and "| 101 | 1 | finished |" in page
+    assert "**not met** (short: user A)" in page and "| 101 | 1 | finished |" in page
     # the per-seed columns are labelled in the order their cells are written
     assert "| seed | A scratch | A shared | B scratch |" in page
     assert "| 100 | 100.0 %; 30,540 | 56.3 %; 900 |" in page  # rounded half up, as on Table I

@@ -130,6 +130,7 @@ def test_bootstrap_interval_is_deterministic_and_holds_the_mean():
     narrow, wide = rio.summarize([0.5, 0.5, 0.5]), rio.summarize([0.0, 1.0, 1.0])
     assert rio.within_noise(narrow, wide) is True  # 0.167 apart, the wide interval's half-width is 0.5
     assert rio.within_noise(rio.summarize([0.0, 0.0, 0.0]), rio.summarize([1.0, 1.0, 0.9])) is False
+    assert rio.within_noise(rio.summarize([1.0, 1.0, 1.0]), rio.summarize([1.0, 1.0, 1.0])) is True  # equal
 
 
 # ------------------------------------------------------------------------------------------- the split

@@ -347,9 +347,9 @@ def render(table: dict, analysis: str | None = None) -> str:
 
 
 def write_page(table: dict, results_md: Path = RESULTS_MD, analysis_md: Path | None = None) -> None:
-    """Writes the page of ``table`` to ``results_md``, with the analysis of the same name appended
-    (``benchmarks/analysis/<page name>.md``: a superseded page keeps its own)."""
-    analysis_md = analysis_md or ANALYSIS_MD.parent / f"{results_md.stem}.md"
+    """Writes the page of ``table`` to ``results_md``, with the analysis named after the table's results file
+    appended (``benchmarks/analysis/<file>.md``: a superseded table keeps its own)."""
+    analysis_md = analysis_md or ANALYSIS_MD.parent / f"{Path(table.get('file', RESULTS_JSON.name)).stem}.md"
     results_md.write_text(render(table, analysis_md.read_text() if analysis_md.exists() else None))
 
 

@@ -271,8 +271,8 @@ class PEBBLE(ResumablePEBBLE):
         self.dataset = dataset
         self.audit = audit
         self.episode_length = episode_length
-        self.unsup_episodes, self.random_episodes = unsup_episodes, random_episodes
-        self.random_action_repeat = random_action_repeat
+        self.unsup_episodes, self.random_episodes, self.random_action_repeat = (unsup_episodes, random_episodes,
+                                                                                random_action_repeat)
         self.batch_size, self.updates_per_step, self.knn_k = batch_size, updates_per_step, knn_k
         self.segment_len = segment_len
         self.queries_per_feed, self.feed_every, self.max_queries = queries_per_feed, feed_every, max_queries
@@ -355,8 +355,7 @@ class PEBBLE(ResumablePEBBLE):
                                       self.episode_length)
             random_left = 0
         self.collector = Collector(
-            env,
-            policy,
+            env, policy,
             frames_per_batch=self.episode_length,
             total_frames=-1,
             init_random_frames=random_left,

@@ -55,6 +55,7 @@ if str(ROOT) not in sys.path:
 from benchmarks import maze_lowdim_table as tbl  # noqa: E402
 from benchmarks import results_io as rio  # noqa: E402
 from benchmarks.maze_lowdim_sections import _pct, _spread  # noqa: E402
+from benchmarks.superseded import analysis_for, page_head, results_name  # noqa: E402
 
 RESULTS_JSON = ROOT / "docs" / "results" / "maze_labelers.json"
 RESULTS_MD = ROOT / "docs" / "results" / "maze_labelers.md"
@@ -263,15 +264,8 @@ def frozen_text(frozen: dict[str, dict]) -> str:
 def render(table: dict, analysis: str | None = None) -> str:
     """The page, from the results file alone (and the dated analysis, appended as it is)."""
     about, split, stats, cal, rows = table["about"], table["split"], table["stats"], table["calibration"], table["rows"]
-    name = table.get("file", RESULTS_JSON.name)  # an earlier config's page keeps its own results file
-    lines = [
-        "# Maze-LowDim: imperfect labelers" + (f" ({table['superseded']['frozen']} config)" if table.get("superseded") else ""),
-        "",
-    ]
-    if table.get("superseded"):
-        sup = table["superseded"]
-        lines += [f"**Superseded.** {sup['why']} The current page is [{sup['by']}]({sup['by']}).", ""]
-    lines += [
+    name = results_name(table, RESULTS_JSON.name)  # an earlier config's page keeps its own results file
+    lines = page_head(table, "Maze-LowDim: imperfect labelers") + [
         f"Written by `{SCRIPT}` from [`{name}`]({name}), committed beside this page: every "
         f"figure below is in that file. Task: {about['task']}. Success is the share of {about['eval_rollouts']} "
         f"evaluation rollouts on the true MuJoCo env in which {about['success']}. Goal: {about['goal']}. "
@@ -346,11 +340,10 @@ def render(table: dict, analysis: str | None = None) -> str:
     return text
 
 
-def write_page(table: dict, results_md: Path = RESULTS_MD, analysis_md: Path | None = None) -> None:
+def write_page(table: dict, results_md: Path = RESULTS_MD) -> None:
     """Writes the page of ``table`` to ``results_md``, with the analysis named after the table's results file
     appended (``benchmarks/analysis/<file>.md``: a superseded table keeps its own)."""
-    analysis_md = analysis_md or ANALYSIS_MD.parent / f"{Path(table.get('file', RESULTS_JSON.name)).stem}.md"
-    results_md.write_text(render(table, analysis_md.read_text() if analysis_md.exists() else None))
+    results_md.write_text(render(table, analysis_for(table, RESULTS_JSON.name)))
 
 
 # ------------------------------------------------------------------------------------------- running

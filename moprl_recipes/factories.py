@@ -146,6 +146,9 @@ def validate_mop_rl(cfg: DictConfig) -> None:
     check_bool(cfg, "reward.normalize_inputs", default=False)
     check_num(cfg, "reward.lr", 0.0, strict=True)
     check_num(cfg, "reward.l2_penalty")
+    if cfg.reward.get("label_noise") is not None:
+        check_num(cfg, "reward.label_noise")
+        require(cfg.reward.label_noise < 1, f"reward.label_noise must be in [0, 1), got {cfg.reward.label_noise}")
     check_num(cfg, "reward.rnd.weight")
     for p in ("planner.horizon", "planner.iterations", "planner.population", "planner.elites"):
         check_int(cfg, p, 1)
@@ -349,6 +352,7 @@ def make_reward_trainer(cfg: DictConfig, reward, generator: torch.Generator):
         l2_penalty=r.l2_penalty,
         weight_decay=r.weight_decay,
         generator=generator,
+        label_noise=r.get("label_noise") or 0.0,
     )
 
 

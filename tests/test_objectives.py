@@ -77,6 +77,31 @@ class TestBradleyTerry:
         assert float(tie["loss_bt"].detach()) == pytest.approx(math.log(2), rel=1e-6)
         assert math.isnan(float(tie["accuracy"]))
 
+    def test_label_noise_is_the_random_answer_mixture(self):
+        eps = 0.1
+        model = FixedReward([1.0])
+        td = pairs_td([1.0, 0.0, 2.0], [0.0, 3.0, 2.0], [1.0, 1.0, 0.5])
+        out = BradleyTerryLoss(model, label_noise=eps)(td)
+
+        def mixed(logit, y):
+            p = eps / 2 + (1 - eps) / (1 + math.exp(-logit))
+            return -(y * math.log(p) + (1 - y) * math.log(1 - p))
+
+        expected = (mixed(1, 1) + mixed(-3, 1) + mixed(0, 0.5)) / 3
+        assert float(out["loss_bt"].detach()) == pytest.approx(expected, rel=1e-5)
+        # a confidently contradicted answer costs at most -log(eps / 2), where plain BT grows without bound
+        wrong = pairs_td([0.0], [1000.0], [1.0])
+        bounded = float(BradleyTerryLoss(model, label_noise=eps)(wrong)["loss_bt"].detach())
+        assert bounded == pytest.approx(-math.log(eps / 2), rel=1e-4)
+        assert float(BradleyTerryLoss(model)(wrong)["loss_bt"].detach()) > 900
+        # the gradient keeps the plain loss's sign: the preferred return is pushed up
+        td = pairs_td([0.0], [0.5], [1.0])
+        BradleyTerryLoss(model, label_noise=eps)(td)["loss_bt"].backward()
+        assert torch.isfinite(model.bias.grad)
+        for bad in (-0.1, 1.0, True):
+            with pytest.raises(ValueError, match="label_noise"):
+                BradleyTerryLoss(model, label_noise=bad)
+
     def test_mask_drops_pairs_even_with_nan_labels(self):
         model = FixedReward([1.0, 1.0])
         td = pairs_td([1.0, 5.0], [0.0, 0.0], [1.0, float("nan")], mask=[True, False])

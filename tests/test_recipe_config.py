@@ -41,6 +41,22 @@ def test_config_groups_compose(group):
     F.validate_mop_rl(_compose(group))
 
 
+def test_label_noise_reaches_the_reward_trainer_and_is_checked():
+    import torch
+
+    from moprl.models import RewardEnsemble
+
+    reward = RewardEnsemble(2, num_members=2, num_cells=8, depth=1)
+    plain = F.make_reward_trainer(_compose(), reward, torch.Generator())
+    assert plain.loss.label_noise == 0.0
+    noisy_cfg = _compose("reward.label_noise=0.1")
+    F.validate_mop_rl(noisy_cfg)
+    assert F.make_reward_trainer(noisy_cfg, reward, torch.Generator()).loss.label_noise == 0.1
+    for bad in ("1.0", "-0.5", "often"):
+        with pytest.raises(F.ConfigError, match="reward.label_noise"):
+            F.validate_mop_rl(_compose(f"reward.label_noise={bad}"))
+
+
 def test_to_episode_end_counts_env_steps_and_sets_the_planner():
     import pickle
 

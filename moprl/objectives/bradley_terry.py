@@ -22,6 +22,7 @@ Examples:
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import torch
@@ -66,6 +67,9 @@ class BradleyTerryLoss(LossModule):
 
     * ``loss_bt``: per-member BT cross-entropy averaged over unmasked pairs,
       summed over members (0 when every pair is masked, never NaN);
+      With ``label_noise=ε`` each answer is modelled as random with probability ``ε``
+      (Christiano et al., 2017): ``P(first preferred) = ε / 2 + (1 - ε) σ(R_1 - R_2)``, so a
+      few wrong answers cannot push the returns apart without bound;
     * ``loss_l2``: ``l2_penalty`` × the mean squared per-step member output
       over unmasked pairs (the authors' output regulariser);
     * ``accuracy`` (detached): the fraction of unmasked, non-tie pairs whose
@@ -80,6 +84,8 @@ class BradleyTerryLoss(LossModule):
             ``[B, 2, H, C, H', W']``).
         l2_penalty: weight of ``loss_l2`` (>= 0).
         per_member_batches: read a leading member dim (see above).
+        label_noise: the modelled chance ``ε`` in ``[0, 1)`` that an answer is random (0: plain
+            Bradley-Terry).
 
     Examples:
         >>> import torch
@@ -120,6 +126,7 @@ class BradleyTerryLoss(LossModule):
         reward_model: RewardEnsemble | SequenceRewardEnsemble,
         l2_penalty: float = 0.0,
         per_member_batches: bool = False,
+        label_noise: float = 0.0,
     ) -> None:
         super().__init__()
         if not isinstance(reward_model, _REWARD_MODELS):
@@ -128,8 +135,11 @@ class BradleyTerryLoss(LossModule):
             )
         if not l2_penalty >= 0:
             raise ValueError(f"l2_penalty must be >= 0, got {l2_penalty}")
+        if isinstance(label_noise, bool) or not 0.0 <= label_noise < 1.0:
+            raise ValueError(f"label_noise must be in [0, 1), got {label_noise!r}")
         self.reward_model = reward_model
         self.l2_penalty = float(l2_penalty)
+        self.label_noise = float(label_noise)
         self.per_member_batches = bool(per_member_batches)
 
     def _forward_value_estimator_keys(self, **kwargs) -> None:
@@ -200,7 +210,14 @@ class BradleyTerryLoss(LossModule):
             mask = mask.unsqueeze(0).expand_as(logits)
         # skipped pairs may carry any label (even NaN): neutralise it so no NaN reaches the gradient
         label = torch.where(mask, label.to(logits.dtype), torch.full_like(logits, 0.5))
-        ce = F.binary_cross_entropy_with_logits(logits, label, reduction="none")
+        if self.label_noise > 0:  # log P(first) and log P(second) under the random-answer mixture
+            floor = math.log(self.label_noise / 2)
+            keep = math.log1p(-self.label_noise)
+            log_first = torch.logaddexp(torch.full_like(logits, floor), keep + F.logsigmoid(logits))
+            log_second = torch.logaddexp(torch.full_like(logits, floor), keep + F.logsigmoid(-logits))
+            ce = -(label * log_first + (1 - label) * log_second)
+        else:
+            ce = F.binary_cross_entropy_with_logits(logits, label, reduction="none")
         ce = torch.where(mask, ce, torch.zeros_like(ce))
         count = mask.sum(-1).clamp_min(1)  # [E]
         loss_bt = (ce.sum(-1) / count).sum()

@@ -60,6 +60,8 @@ class RewardTrainer:
         l2_penalty: weight of the penalty on squared outputs.
         weight_decay: Adam weight decay.
         holdout_fraction: answered pairs held out for ``eval/accuracy`` (in ``[0, 1)``).
+        label_noise: the chance in ``[0, 1)`` that the fit assumes an answer is random
+            (:class:`~moprl.objectives.BradleyTerryLoss`; 0: plain Bradley-Terry).
         generator: the generator of the split, the resamples and the minibatch order.
 
     Examples:
@@ -79,6 +81,7 @@ class RewardTrainer:
         weight_decay: float = 0.0,
         holdout_fraction: float = 0.0,
         generator: torch.Generator | None = None,
+        label_noise: float = 0.0,
     ) -> None:
         if not isinstance(reward_model, _REWARD_MODELS):
             raise ValueError(
@@ -102,8 +105,9 @@ class RewardTrainer:
         self.weight_decay = weight_decay
         self.holdout_fraction = holdout_fraction
         self.generator = generator
-        self.loss = BradleyTerryLoss(reward_model, l2_penalty=l2_penalty, per_member_batches=True)
-        self.eval_loss = BradleyTerryLoss(reward_model, l2_penalty=0.0)
+        self.loss = BradleyTerryLoss(reward_model, l2_penalty=l2_penalty, per_member_batches=True,
+                                     label_noise=label_noise)
+        self.eval_loss = BradleyTerryLoss(reward_model, l2_penalty=0.0, label_noise=label_noise)
         self.optimizer = torch.optim.Adam(reward_model.parameters(), lr=lr, weight_decay=weight_decay)
         self.num_updates = 0
 

@@ -79,6 +79,7 @@ class Settings(NamedTuple):
     lr: float = 1e-3
     free_nats: float = 3.0
     kl_weight: float = 1.0
+    foreground_weight: float = 0.0
     context: int = 1
     population: int = 200
     plan_horizon: int = 20
@@ -217,7 +218,7 @@ def run_seed(seed: int, st: Settings, run_dir: Path, log=print) -> dict:
     torch.manual_seed(seed)  # the model's initial weights: seeded once, here
     model = LatentVideoModel(2, st.image_size, channels=st.channels, belief_dim=st.belief_dim,
                              state_dim=st.state_dim, hidden_dim=st.hidden_dim, free_nats=st.free_nats,
-                             kl_weight=st.kl_weight)
+                             kl_weight=st.kl_weight, foreground_weight=st.foreground_weight)
     history = _timed(phases, "fit", model.fit, frames, actions, epochs=st.epochs, batch_size=st.batch_size, lr=st.lr,
                      chunk_len=st.chunk_len, generator=torch.Generator().manual_seed(seed))
     fit_steps = st.epochs * math.ceil(st.train_trajectories / st.batch_size)

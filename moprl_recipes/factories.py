@@ -129,6 +129,8 @@ def validate_mop_rl(cfg: DictConfig) -> None:
             check_int(cfg, f"dynamics.{p}", 1)
         for p in ("lr", "min_std"):
             check_num(cfg, f"dynamics.{p}", 0.0, strict=True)
+        for p in ("free_nats", "kl_weight", "foreground_weight"):
+            check_num(cfg, f"dynamics.{p}")
         check_int(cfg, "reward.hidden_size", 1)
     else:
         for p in ("dynamics.num_cells", "dynamics.depth", "dynamics.ensemble_size", "dynamics.epochs",

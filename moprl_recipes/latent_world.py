@@ -87,7 +87,8 @@ def make_video_model(cfg: DictConfig):
     d = cfg.dynamics
     return LatentVideoModel(int(cfg.domain.action_dim), int(d.frame_size), channels=int(d.channels),
                             belief_dim=int(d.belief_dim), state_dim=int(d.state_dim), hidden_dim=int(d.hidden_dim),
-                            min_std=float(d.min_std), free_nats=float(d.free_nats), kl_weight=float(d.kl_weight))
+                            min_std=float(d.min_std), free_nats=float(d.free_nats), kl_weight=float(d.kl_weight),
+                            foreground_weight=float(d.get("foreground_weight") or 0.0))
 
 
 def sequences(transitions: Any, episode_length: int) -> tuple[torch.Tensor, torch.Tensor]:

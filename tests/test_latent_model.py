@@ -161,6 +161,38 @@ def test_save_load_round_trip(tmp_path):
         LatentVideoModel.load(tmp_path / "other.pt")
 
 
+def test_foreground_weight_counts_the_pixels_that_differ_from_the_background(tmp_path):
+    gen = torch.Generator().manual_seed(0)
+    wall = torch.zeros(1, 16, 16, dtype=torch.uint8)
+    wall[0, :, 7] = 115
+    dots, actions, _ = dot_video(8, 5, 16, gen, sigma=0.6)
+    frames = torch.maximum(dots, wall)  # a small moving dot in front of a static wall
+    torch.manual_seed(0)
+    weighted = LatentVideoModel(2, **SMALL, foreground_weight=20.0)
+    with pytest.raises(RuntimeError, match="fit_background"):
+        weighted.loss(frames, actions)
+    background = weighted.fit_background(frames)
+    assert torch.equal(background, wall.float() / 255 - 0.5)  # the dot is rare: the median is the wall
+    plain = LatentVideoModel(2, **SMALL)
+    plain.load_state_dict({k: v for k, v in weighted.state_dict().items() if k != "background"})
+    assert "background" not in plain.state_dict()  # plain models' checkpoints are unchanged
+    # frames that are all background: the same loss; frames with the dot: the dot's error counts more
+    still = wall.expand(8, 5, 1, 16, 16).contiguous()
+    loss = {name: {kind: float(m.loss(x, actions, generator=torch.Generator().manual_seed(1))["reconstruction"])
+                   for kind, x in (("still", still), ("dot", frames))}
+            for name, m in (("weighted", weighted), ("plain", plain))}
+    assert loss["weighted"]["still"] == pytest.approx(loss["plain"]["still"], rel=1e-6)
+    assert loss["weighted"]["dot"] > 1.03 * loss["plain"]["dot"], loss
+    weighted.save(tmp_path / "w.pt")
+    loaded = LatentVideoModel.load(tmp_path / "w.pt")
+    assert loaded.config["foreground_weight"] == 20.0 and torch.equal(loaded.background, background)
+    fresh = LatentVideoModel(2, **SMALL, foreground_weight=5.0)
+    fresh.fit(frames, actions, epochs=1, batch_size=4, generator=torch.Generator().manual_seed(0))
+    assert torch.equal(fresh.background, background)  # fit sets it on its first call
+    with pytest.raises(ValueError, match="foreground_weight"):
+        LatentVideoModel(2, **SMALL, foreground_weight=-1.0)
+
+
 # ---------------------------------------------------------------- the latent model env
 @pytest.mark.parametrize("batch", [(), (4,), (2, 3)])
 def test_env_specs_and_any_batch(batch):

@@ -92,6 +92,12 @@ class LatentVideoModel(ConfigCheckpoint, nn.Module):
     ``kl_weight * max(KL(q_t || p_t), free_nats)`` (``p_0 = N(0, I)``),
     averaged over sequences and time, as in PlaNet and Dreamer.
 
+    With ``foreground_weight=w > 0`` each pixel's squared error is weighted by
+    ``1 + w * |x - b|``, where ``b`` is the per-pixel median of the training frames (the
+    static background, :meth:`fit_background`; :meth:`fit` computes it on its first call).
+    On Maze-Image the agent covers about 21 of the 4,096 pixels, and with the plain ELBO the
+    model drew the walls and no agent (``docs/results/video_model_quality.md``).
+
     Args:
         action_dim: the action size ``A``.
         frame_size: the frame side ``S`` (16, 32 or 64).
@@ -103,6 +109,8 @@ class LatentVideoModel(ConfigCheckpoint, nn.Module):
         min_std: the lower bound of the prior and posterior stds.
         free_nats: the KL per frame below which it is not penalised.
         kl_weight: the weight of the KL term.
+        foreground_weight: the extra weight of pixels that differ from the background
+            (``0``: the plain ELBO).
 
     Examples:
         >>> import torch
@@ -128,6 +136,7 @@ class LatentVideoModel(ConfigCheckpoint, nn.Module):
         min_std: float = 0.1,
         free_nats: float = 3.0,
         kl_weight: float = 1.0,
+        foreground_weight: float = 0.0,
     ) -> None:
         super().__init__()
         for name, value in (("action_dim", action_dim), ("channels", channels), ("belief_dim", belief_dim),
@@ -136,9 +145,9 @@ class LatentVideoModel(ConfigCheckpoint, nn.Module):
                 raise ValueError(f"{name} must be a positive int, got {value!r}")
         if frame_size not in _DECODER_KERNELS:
             raise ValueError(f"frame_size must be one of {sorted(_DECODER_KERNELS)}, got {frame_size!r}")
-        if min_std <= 0 or free_nats < 0 or kl_weight < 0:
-            raise ValueError(f"need min_std > 0, free_nats >= 0, kl_weight >= 0; got {min_std}, {free_nats}, "
-                             f"{kl_weight}")
+        if min_std <= 0 or free_nats < 0 or kl_weight < 0 or not foreground_weight >= 0:
+            raise ValueError(f"need min_std > 0, free_nats >= 0, kl_weight >= 0, foreground_weight >= 0; got "
+                             f"{min_std}, {free_nats}, {kl_weight}, {foreground_weight}")
         kernels = _DECODER_KERNELS[frame_size]
         layers = len(kernels)
         self._config = {
@@ -146,6 +155,11 @@ class LatentVideoModel(ConfigCheckpoint, nn.Module):
             "state_dim": state_dim, "hidden_dim": hidden_dim, "min_std": float(min_std),
             "free_nats": float(free_nats), "kl_weight": float(kl_weight),
         }
+        if foreground_weight > 0:  # absent otherwise: the checkpoints of plain models stay as they were
+            self._config["foreground_weight"] = float(foreground_weight)
+            # NaN until fit_background: the per-pixel median frame, in the decoder's [-0.5, 0.5] range
+            self.register_buffer("background", torch.full((1, frame_size, frame_size), float("nan")))
+        self.foreground_weight = float(foreground_weight)
         self.action_dim = action_dim
         self.frame_size = frame_size
         self.belief_dim = belief_dim
@@ -265,7 +279,13 @@ class LatentVideoModel(ConfigCheckpoint, nn.Module):
         latents, stats = self._filter(flat, flat_actions, generator, sample=True)
         belief, state = self.split(latents)
         recon = self.decoder(state, belief)  # [N, T, 1, S, S]
-        reconstruction = 0.5 * (recon - _to_float(flat)).pow(2).sum((-3, -2, -1)).mean()
+        target = _to_float(flat)
+        sq = (recon - target).pow(2)
+        if self.foreground_weight > 0:
+            if torch.isnan(self.background).any():
+                raise RuntimeError("foreground_weight > 0: call fit_background(frames) (or fit) first")
+            sq = sq * (1 + self.foreground_weight * (target - self.background).abs())
+        reconstruction = 0.5 * sq.sum((-3, -2, -1)).mean()
         kls = []
         for post_mean, post_std, prior_mean, prior_std in stats:
             kl = (torch.log(prior_std / post_std)
@@ -274,6 +294,25 @@ class LatentVideoModel(ConfigCheckpoint, nn.Module):
         kl = torch.stack(kls, 1)  # [N, T]
         total = reconstruction + self.kl_weight * kl.clamp_min(self.free_nats).mean()
         return {"loss": total, "reconstruction": reconstruction.detach(), "kl": kl.mean().detach()}
+
+    @torch.no_grad()
+    def fit_background(self, frames: torch.Tensor, max_frames: int = 1024) -> torch.Tensor:
+        """Sets the background of the foreground weighting: the per-pixel median of ``frames``.
+
+        Args:
+            frames: uint8 ``[..., 1, S, S]``; at most ``max_frames`` of them, evenly spaced, are read.
+            max_frames: the most frames read.
+
+        Returns:
+            the background ``[1, S, S]`` in the decoder's ``[-0.5, 0.5]`` range.
+        """
+        if self.foreground_weight <= 0:
+            raise RuntimeError("fit_background needs foreground_weight > 0")
+        self._check_frames(frames.reshape(1, -1, *frames.shape[-3:]))
+        flat = frames.reshape(-1, *frames.shape[-3:])
+        idx = torch.linspace(0, flat.shape[0] - 1, min(int(max_frames), flat.shape[0])).round().long()
+        self.background.copy_(_to_float(flat[idx]).median(0).values)
+        return self.background.clone()
 
     def fit(
         self,
@@ -300,7 +339,8 @@ class LatentVideoModel(ConfigCheckpoint, nn.Module):
             chunk_len: train on a random window of this many frames (one
                 offset per batch; ``None``: the whole sequences).
             grad_clip: the gradient-norm clip.
-            generator: shuffles, picks windows and draws the latents' noise.
+            generator: shuffles, picks windows and draws the latents' noise. With
+                ``foreground_weight > 0`` the first call also sets the background.
             progress: called as ``progress(epoch, mean_loss)`` after each epoch (one optimiser
                 throughout, so a caller that reports progress keeps Adam's state).
         """
@@ -313,6 +353,8 @@ class LatentVideoModel(ConfigCheckpoint, nn.Module):
             raise ValueError(f"epochs and batch_size must be positive ints, got {epochs!r}, {batch_size!r}")
         if chunk_len is not None and not 1 <= chunk_len <= t:
             raise ValueError(f"chunk_len must be in [1, {t}], got {chunk_len!r}")
+        if self.foreground_weight > 0 and torch.isnan(self.background).any():
+            self.fit_background(frames)
         optim = torch.optim.Adam(self.parameters(), lr=lr)
         self.train()
         history = []

@@ -12,6 +12,7 @@ hidden_dim: 64
 min_std: 0.1
 free_nats: 3.0
 kl_weight: 1.0
+foreground_weight: 20.0  # pixels that differ from the median frame weigh 1 + 20 |x - b|: with the plain ELBO (0) the model drew no agent
 lr: 1.0e-3
 epochs: 20
 batch_size: 16

@@ -79,7 +79,7 @@ class Settings(NamedTuple):
     lr: float = 1e-3
     free_nats: float = 3.0
     kl_weight: float = 1.0
-    foreground_weight: float = 0.0
+    foreground_weight: float = 20.0
     context: int = 1
     population: int = 200
     plan_horizon: int = 20
@@ -91,7 +91,9 @@ class Settings(NamedTuple):
 CHOICE = ("The smaller model (channels 16, belief 100, state 10) trains at about a third of the default's cost per "
           "step; 16-frame windows (chunk_len) halve it again, and 400 training trajectories for 24 epochs "
           "(600 steps of 16 windows) keep one seed's collect + fit + evaluate within 15 minutes on this 2-core "
-          "machine shared with two other jobs (threads=1). Chosen on tuning seed 0 from its wall clock.")
+          "machine shared with two other jobs (threads=1). Chosen on tuning seed 0 from its wall clock. "
+          "foreground_weight 20: on tuning seed 0 the plain ELBO (0, with KL weight 1 or 0.1) drew no agent in "
+          "any predicted frame, and 20 did (the tuning records).")
 
 
 ABOUT = {"task": "Maze-Image: open-loop video prediction of random-action trajectories", "horizons": list(HORIZONS),
@@ -272,12 +274,29 @@ def final_line(records: Sequence[dict], split: str) -> str:
             + f" split={split} seeds={','.join(str(r['seed']) for r in records)}")
 
 
+#: What a record made before a setting existed ran with (the model's behaviour at the time).
+SETTINGS_BEFORE = {"kl_weight": 1.0, "foreground_weight": 0.0}
+
+
+def settings_of(record: dict) -> dict:
+    """A record's settings, with :data:`SETTINGS_BEFORE` for the ones it predates."""
+    return {**SETTINGS_BEFORE, **record["settings"]}
+
+
+def changed_settings(record: dict) -> dict:
+    """The settings in which a record differs from the current defaults (:class:`Settings`)."""
+    now = Settings()._asdict()
+    return {k: v for k, v in settings_of(record).items() if now.get(k) != v}
+
+
 def reported(table: dict) -> tuple[str, list[dict]]:
-    """The split the page leads with (held-out once any attempt finished) and its per-seed records."""
+    """The split the page leads with (held-out once any attempt finished) and its per-seed records: on the
+    tuning seeds, the runs with the current settings (all runs if none has them)."""
     held = rio.reported_attempts(table.get("heldout"))
     if held:
         return "heldout", [a["result"] for a in held.values()]
-    return "tuning", sorted(table.get("tuning", {}).get("runs", []), key=lambda r: r["seed"])
+    runs = sorted(table.get("tuning", {}).get("runs", []), key=lambda r: r["seed"])
+    return "tuning", [r for r in runs if not changed_settings(r)] or runs
 
 
 # ------------------------------------------------------------------------------------------- the page
@@ -405,8 +424,10 @@ def render(table: dict, analysis: str | None = None) -> str:
     if runs:
         lines += ["## Tuning seeds (not held out)", ""]
         for r in runs:
-            lines += [f"### Seed {r['seed']} ({rio.split_label('tuning', [r['seed']], split['tuning']['eval_seed'])})",
-                      "", f"Settings: {settings_text(r['settings'])}. Command: `{r.get('command')}`; "
+            changed = changed_settings(r)
+            lines += [f"### Seed {r['seed']}, " + (f"with {settings_text(changed)}" if changed else "current settings")
+                      + f" ({rio.split_label('tuning', [r['seed']], split['tuning']['eval_seed'])})",
+                      "", f"Settings: {settings_text(settings_of(r))}. Command: `{r.get('command')}`; "
                       f"{rio.provenance_text(r.get('provenance'))}.", ""]
             lines += records_section([r], stats)
             lines.append("")

@@ -63,8 +63,23 @@ def test_summaries_and_page_on_a_synthetic_record(vq):
     assert "| 30 | copy the last seen frame | 0.9000 ± 0.4243 |" in held
     assert "| fit: s per training step | 1.200 ± 0.000 | 1.200 / 1.200 |" in held
     assert "| 101 | 1 | finished |" in held
-    assert "### Seed 0 (tuning seeds 0, eval.seed 10000, not held out)" in page
+    assert "### Seed 0, current settings (tuning seeds 0, eval.seed 10000, not held out)" in page
     assert page.endswith("hand text\n") and "| 1 | the true frames (the finder's own error) | 0.0010 |" in page
+
+
+def test_tuning_summary_reads_the_runs_with_the_current_settings(vq):
+    old = fake_record(vq, 0, 0.2, 0.01)
+    old["settings"] = {k: v for k, v in old["settings"].items() if k not in vq.SETTINGS_BEFORE}  # made before them
+    new = fake_record(vq, 0, 0.004, 0.01)
+    table = vq.empty_table()
+    table["tuning"]["runs"] = [old, new]
+    split, records = vq.reported(table)
+    assert split == "tuning" and records == [new]  # the plain-ELBO run is not averaged into the summary
+    assert vq.changed_settings(old) == {"foreground_weight": 0.0}
+    page = vq.render(table)
+    assert "### Seed 0, with `foreground_weight=0.0` (tuning" in page
+    table["tuning"]["runs"] = [old]
+    assert vq.reported(table)[1] == [old]  # no run with the current settings: all of them
 
 
 def test_predict_with_one_context_frame():

@@ -187,6 +187,9 @@ def validate_mop_rl(cfg: DictConfig) -> None:
     until = OmegaConf.select(cfg, "train.dynamics_update_until", default=None)
     require(until is None or (isinstance(until, int) and not isinstance(until, bool) and until >= 0),
             f"train.dynamics_update_until must be null or an int >= 0, got {until!r}")
+    scratch = OmegaConf.select(cfg, "train.dynamics_refit_from_scratch", default=None)
+    require(scratch is None or isinstance(scratch, bool),
+            f"train.dynamics_refit_from_scratch must be null or a bool, got {scratch!r}")
     check_int(cfg, "eval.every", 1)
     eps = OmegaConf.select(cfg, "eval.episodes")
     require(eps is not None and all(isinstance(e, int) and e >= 0 for e in eps),
@@ -300,7 +303,8 @@ def make_dynamics(cfg: DictConfig):
     )
 
 
-def make_dynamics_trainer(cfg: DictConfig, model, generator: torch.Generator, progress=None):
+def make_dynamics_trainer(cfg: DictConfig, model, generator: torch.Generator, progress=None,
+                          restart: bool = False):
     from moprl.models import DynamicsTrainer
 
     d = cfg.dynamics
@@ -314,6 +318,7 @@ def make_dynamics_trainer(cfg: DictConfig, model, generator: torch.Generator, pr
         patience=d.patience,
         generator=generator,
         progress=progress,
+        restart=restart,
     )
 
 

@@ -72,7 +72,8 @@ WORLD_KEYS: tuple[str, ...] = ("seed", "domain.", "exploration.", "dynamics.")
 #: optional keys added after runs existed: while null ("as before") they stay out of the hash, so
 #: the folders of earlier runs keep their names
 NULL_OMITTED_KEYS: tuple[str, ...] = ("world", "domain.user", "train.dynamics_update_until",
-                                      "unsup.random_action_repeat", "reward.label_noise")
+                                      "unsup.random_action_repeat", "reward.label_noise",
+                                      "train.dynamics_refit_from_scratch")
 
 
 def flat_config(cfg: DictConfig | dict) -> dict[str, Any]:

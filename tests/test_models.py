@@ -205,6 +205,33 @@ class TestDynamicsTrainer:
         with pytest.raises(ValueError, match="horizon"):
             trainer.open_loop_rmse(traj, horizon=t + 1)
 
+    def test_restart_fits_from_fresh_weights_drawn_from_the_generator(self):
+        data = linear_transitions(200)
+
+        def fitted(restart, seed=3):
+            torch.manual_seed(0)
+            model = DynamicsModel(2, 2, num_cells=16, depth=2)
+            trainer = DynamicsTrainer(model, epochs=2, batch_size=32, restart=restart,
+                                      generator=torch.Generator().manual_seed(seed))
+            trainer.train(data)
+            first = {k: v.clone() for k, v in model.state_dict().items()}
+            trainer.train(data)
+            return first, model.state_dict(), trainer
+
+        warm1, warm2, _ = fitted(False)
+        fresh1, fresh2, trainer = fitted(True)
+        again1, again2, _ = fitted(True)
+        other1, _, _ = fitted(True, seed=4)
+        w = "net.members.0.0.weight" if "net.members.0.0.weight" in warm1 else next(k for k in warm1 if "weight" in k)
+        assert not torch.equal(fresh1[w], warm1[w])  # the first call already starts from drawn weights
+        assert torch.equal(fresh1[w], again1[w]) and torch.equal(fresh2[w], again2[w])  # the generator fixes them
+        assert not torch.equal(fresh1[w], other1[w])
+        assert not torch.equal(fresh2[w], fresh1[w]) and not torch.equal(warm2[w], warm1[w])
+        assert trainer.optimizer.state_dict()["state"]  # the fresh optimiser is the one that stepped
+        state = torch.get_rng_state()
+        trainer.train(data)
+        assert torch.equal(torch.get_rng_state(), state)  # the host RNG is left alone
+
     def test_refuses_nan_rows_with_count(self):
         data = linear_transitions(50)
         data[keys.NEXT_OBS][[3, 7, 9]] = float("nan")

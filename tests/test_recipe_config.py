@@ -57,6 +57,20 @@ def test_label_noise_reaches_the_reward_trainer_and_is_checked():
             F.validate_mop_rl(_compose(f"reward.label_noise={bad}"))
 
 
+def test_dynamics_refit_from_scratch_is_checked_and_left_out_of_the_hash():
+    from omegaconf import OmegaConf
+
+    from moprl_recipes.run_identity import config_hash
+
+    F.validate_mop_rl(_compose("train.dynamics_refit_from_scratch=true"))
+    plain = OmegaConf.to_container(_compose(), resolve=True)
+    assert plain["train"].pop("dynamics_refit_from_scratch") is None
+    assert config_hash(_compose()) == config_hash(plain)  # the null key hashes as an absent one
+    assert config_hash(_compose()) != config_hash(_compose("train.dynamics_refit_from_scratch=true"))
+    with pytest.raises(F.ConfigError, match="train.dynamics_refit_from_scratch"):
+        F.validate_mop_rl(_compose("train.dynamics_refit_from_scratch=sometimes"))
+
+
 def test_to_episode_end_counts_env_steps_and_sets_the_planner():
     import pickle
 

@@ -93,6 +93,9 @@ class DynamicsTrainer:
         patience: epochs without validation improvement before stopping.
         generator: the generator of the split and the minibatch order.
         progress: called as ``progress(epoch, metrics)`` after every epoch.
+        restart: every :meth:`train` call starts from freshly drawn weights (seeded from
+            ``generator``) and a fresh optimiser, instead of fine-tuning the last fit; the
+            normaliser is refitted either way.
 
     Examples:
         >>> from moprl.models import DynamicsModel
@@ -112,6 +115,7 @@ class DynamicsTrainer:
         patience: int = 5,
         generator: torch.Generator | None = None,
         progress: Callable[[int, dict], None] | None = None,
+        restart: bool = False,
     ) -> None:
         if not isinstance(model, DynamicsModel):
             raise ValueError(f"model must be a DynamicsModel, got {type(model).__name__}")
@@ -133,6 +137,7 @@ class DynamicsTrainer:
         self.patience = patience
         self.generator = generator
         self.progress = progress
+        self.restart = bool(restart)
         self.loss_module = DynamicsLoss(model)
         self.loss_module.set_keys(obs=model.obs_key, action=model.action_key, next_obs=model.out_key)
         self.optimizer = torch.optim.AdamW(model.parameters(), lr=lr, weight_decay=weight_decay)
@@ -190,6 +195,8 @@ class DynamicsTrainer:
             the training data.
         """
         obs, act, nxt = self._tensors(buffer)
+        if self.restart:
+            self._restart()
         n = obs.shape[0]
         perm = torch.randperm(n, generator=self.generator)
         n_val = int(round(self.val_fraction * n))
@@ -248,6 +255,16 @@ class DynamicsTrainer:
             "train/epochs": float(epoch + 1),
             "train/best_epoch": float(best_epoch),
         }
+
+    def _restart(self) -> None:
+        """Fresh weights (torch's default initialisation, seeded from the trainer's generator) and optimiser."""
+        seed = int(torch.randint(2**62, (1,), generator=self.generator))
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(seed)
+            for module in self.model.modules():
+                if module is not self.model and hasattr(module, "reset_parameters"):
+                    module.reset_parameters()
+        self.optimizer = torch.optim.AdamW(self.model.parameters(), lr=self.lr, weight_decay=self.weight_decay)
 
     def state_dict(self) -> dict[str, Any]:
         """The optimiser's state (the model saves itself), for checkpoints of online refits."""

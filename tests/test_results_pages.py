@@ -32,6 +32,7 @@ PAGES = {
     "maze_labelers_2026-12-23": ("maze_labelers", ("maze_labelers_2026-12-23",)),
     "many_users": ("many_users", ("many_users",)),
     "many_users_2026-12-17": ("many_users", ("many_users_2026-12-17",)),
+    "video_model_quality": ("video_model_quality", ("video_model_quality",)),
 }
 
 #: Figures an analysis may state that its pages do not show, each with why.
@@ -46,6 +47,7 @@ WHITELIST = {
     "maze_labelers_2026-12-23": set(),
     "many_users": set(),
     "many_users_2026-12-17": set(),
+    "video_model_quality": set(),
 }
 
 NUMBER = re.compile(r"(?<![\w.])\d[\d,]*(?:\.\d+)?")

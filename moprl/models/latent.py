@@ -3,25 +3,19 @@
 :class:`LatentVideoModel` composes the recurrent state-space model parts that
 TorchRL ships in :mod:`torchrl.modules.models.model_based`, used as they are:
 
-* :class:`~torchrl.modules.models.model_based.ObsEncoder` (``in_channels=1``)
-  embeds a grayscale frame;
-* :class:`~torchrl.modules.models.model_based.RSSMPrior` steps the latent:
-  a GRU belief ``h`` and a Gaussian stochastic state ``s`` predicted from
-  ``(s, h, action)`` (the learned prior);
-* :class:`~torchrl.modules.models.model_based.RSSMPosterior` corrects ``s``
-  from the frame's embedding (the inference network);
-* :class:`~torchrl.modules.models.model_based.ObsDecoder`
-  (``out_channels=1``) renders a frame from ``(s, h)``.
+* :class:`~torchrl.modules.models.model_based.ObsEncoder` (``in_channels=1``) embeds a grayscale frame;
+* :class:`~torchrl.modules.models.model_based.RSSMPrior` steps the latent: a GRU belief ``h`` and a
+  Gaussian stochastic state ``s`` predicted from ``(s, h, action)`` (the learned prior);
+* :class:`~torchrl.modules.models.model_based.RSSMPosterior` corrects ``s`` from the frame's embedding;
+* :class:`~torchrl.modules.models.model_based.ObsDecoder` (``out_channels=1``) renders ``(s, h)``.
 
 The latent is one flat tensor ``[h | s]`` of ``belief_dim + state_dim``
 features (PlaNet's "features"), written under :data:`moprl.keys.LATENT`.
 
-What this module adds is only what TorchRL lacks for our data: the ELBO
-(reconstruction plus KL with free nats) and its training loop on uint8
-frame sequences (:meth:`LatentVideoModel.fit`), posterior filtering
-(:meth:`~LatentVideoModel.observe`), the prior rollout
-(:meth:`~LatentVideoModel.imagine`), decoding to uint8
-(:meth:`~LatentVideoModel.decode`) and a weights-only checkpoint.
+What this module adds is only what TorchRL lacks for our data: the ELBO (reconstruction plus KL with
+free nats) and its training loop on uint8 frame sequences (:meth:`LatentVideoModel.fit`), posterior
+filtering (:meth:`~LatentVideoModel.observe`), the prior rollout (:meth:`~LatentVideoModel.imagine`),
+decoding to uint8 (:meth:`~LatentVideoModel.decode`) and a weights-only checkpoint.
 
 Two TorchRL parts are not used, for reasons read in their source (0.14.1):
 

@@ -275,11 +275,6 @@ def final_line(records: Sequence[dict], split: str) -> str:
 SETTINGS_BEFORE = page.SETTINGS_BEFORE
 
 
-def settings_of(record: dict) -> dict:
-    """A record's settings, with :data:`SETTINGS_BEFORE` for the ones it predates."""
-    return page.settings_of(record)
-
-
 def changed_settings(record: dict) -> dict:
     """The settings in which a record differs from the current defaults (:class:`Settings`)."""
     return page.changed_settings(record, Settings()._asdict())

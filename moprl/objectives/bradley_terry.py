@@ -66,10 +66,10 @@ class BradleyTerryLoss(LossModule):
     Output TensorDict:
 
     * ``loss_bt``: per-member BT cross-entropy averaged over unmasked pairs,
-      summed over members (0 when every pair is masked, never NaN);
-      With ``label_noise=ε`` each answer is modelled as random with probability ``ε``
-      (Christiano et al., 2017): ``P(first preferred) = ε / 2 + (1 - ε) σ(R_1 - R_2)``, so a
-      few wrong answers cannot push the returns apart without bound;
+      summed over members (0 when every pair is masked, never NaN). With ``label_noise=ε``
+      each answer is modelled as random with probability ``ε`` (Christiano et al., 2017):
+      ``P(first preferred) = ε / 2 + (1 - ε) σ(R_1 - R_2)``, so a few wrong answers cannot
+      push the returns apart without bound;
     * ``loss_l2``: ``l2_penalty`` × the mean squared per-step member output
       over unmasked pairs (the authors' output regulariser);
     * ``accuracy`` (detached): the fraction of unmasked, non-tie pairs whose

@@ -89,6 +89,7 @@ nav:
       - "Maze-LowDim with imperfect labelers (2026-12-17 config)": results/maze_labelers_2026-12-17.md
       - One world, many users: results/many_users.md
       - "One world, many users (2026-12-17 config)": results/many_users_2026-12-17.md
+      - Maze-Image video model quality: results/video_model_quality.md
       - Itch and Hopper: results/itch_hopper.md
       - Itch along longer runs: results/itch_budget.md
       - Pendulum from preferences (TorchRL SAC): results/pendulum_preferences.md

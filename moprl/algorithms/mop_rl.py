@@ -194,12 +194,11 @@ class MoPRL(ResumableLoop):
             if not isinstance(flag, bool):
                 raise ValueError(f"{name} must be a bool, got {flag!r}")
         for name, value, low in (
-            ("episode_length", episode_length, 1), ("m_keep", m_keep, 1),
-            ("reward_update_every", reward_update_every, 1), ("rnd_update_every", rnd_update_every, 1),
-            ("queries_per_episode", queries_per_episode, 0), ("max_queries", max_queries, 0),
-            ("rnd_update_steps", rnd_update_steps, 0), ("dynamics_update_every", dynamics_update_every, 0),
-            ("dynamics_update_until", 0 if dynamics_update_until is None else dynamics_update_until, 0),
-        ):
+            ("episode_length", episode_length, 1), ("m_keep", m_keep, 1), ("reward_update_every", reward_update_every, 1),
+            ("rnd_update_every", rnd_update_every, 1), ("queries_per_episode", queries_per_episode, 0),
+            ("max_queries", max_queries, 0), ("rnd_update_steps", rnd_update_steps, 0),
+            ("dynamics_update_every", dynamics_update_every, 0),
+            ("dynamics_update_until", 0 if dynamics_update_until is None else dynamics_update_until, 0)):
             if not isinstance(value, int) or isinstance(value, bool) or value < low:
                 raise ValueError(f"{name} must be an int >= {low}, got {value!r}")
         if dynamics_update_every > 0 and (dynamics is None or dynamics_trainer is None):

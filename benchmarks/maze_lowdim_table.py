@@ -33,14 +33,10 @@ the demo rows ``demo_success_10=A demo_success_18=B ... pretrain_only_success=C 
 
 from __future__ import annotations
 
-import argparse
-import json
-import os
 import re
 import signal
 import statistics
 import sys
-import time
 from collections.abc import Callable
 from pathlib import Path
 
@@ -142,16 +138,27 @@ def _duration(s: float | None) -> str:
     return "–" if s is None else f"{s:.0f} s"
 
 
-def render(table: dict, analysis: str | None = None) -> str:
-    """The page, from the results file alone (and the dated analysis, appended as it is)."""
+#: What the Table I page says of itself; another table's page (``benchmarks/maze_image_table.py``) passes its own.
+PAGE = {
+    "title": "# Maze-LowDim: Table I",
+    "table": "Table I",
+    "written_by": "`benchmarks/maze_lowdim_table.py` (MoP-RL rows) and `benchmarks/pebble_table.py` (PEBBLE rows) "
+                  "from [`maze_lowdim.json`](maze_lowdim.json)",
+    "plot": True,
+}
+
+
+def render(table: dict, analysis: str | None = None, page: dict | None = None) -> str:
+    """The page, from the results file alone (and the dated analysis, appended as it is); ``page``: what
+    the page says of itself (:data:`PAGE`)."""
+    page = page or PAGE
     about, split, stats, paper = table["about"], table["split"], table["stats"], table["paper"]
     tun, held = split["tuning"], split["heldout"]
     rows = table["rows"]
     lines = [
-        "# Maze-LowDim: Table I",
+        page["title"],
         "",
-        "Written by `benchmarks/maze_lowdim_table.py` (MoP-RL rows) and `benchmarks/pebble_table.py` (PEBBLE "
-        "rows) from [`maze_lowdim.json`](maze_lowdim.json), committed beside this page: every figure below is in "
+        f"Written by {page['written_by']}, committed beside this page: every figure below is in "
         "that file, and a run or a `--collect` rewrites the page from it. Success is the share of "
         f"{about['eval_rollouts']} evaluation rollouts on the true MuJoCo env in which {about['success']}. "
         f"The paper's figures: {about['paper_source']}.",
@@ -180,7 +187,7 @@ def render(table: dict, analysis: str | None = None) -> str:
         lines += ["No held-out seed has finished yet.", ""]
     missing = [m for m in paper if not reported.get(m)]
     if missing:
-        lines += ["Table I rows with no finished held-out seed yet: " + ", ".join(missing) + ".", ""]
+        lines += [f"{page['table']} rows with no finished held-out seed yet: " + ", ".join(missing) + ".", ""]
     attempts = [(m, a) for m, r in rows.items() for a in (r.get("heldout") or {}).get("attempts", [])]
     if attempts:
         lines += ["### Held-out attempts", "",
@@ -210,7 +217,8 @@ def render(table: dict, analysis: str | None = None) -> str:
                              f"{rio.provenance_text({**a, 'date': a.get('started')})}.{err}")
         lines.append("")
     lines += objective_section(table)
-    lines += plot_section(table)
+    if page["plot"]:
+        lines += plot_section(table)
     lines += ["## Tuning seeds (not held out)", ""]
     tuned = {m: r for m, r in rows.items() if r.get("tuning")}
     for title, names in (("", [m for m in tuned if m in paper]),
@@ -260,7 +268,7 @@ def row_of(table: dict, method: str, kind: str) -> dict:
 def heldout_run(method: str, kind: str, seed: int, out_root: Path, frozen: dict, reattempt: bool,
                 compose: Callable[[int, Path], object], run: Callable[[object], dict],
                 record: Callable[[dict, Path], dict], results_json: Path = RESULTS_JSON,
-                write: Callable[[dict], None] | None = None) -> dict:
+                write: Callable[[dict], None] | None = None, empty: Callable[[], dict] = empty_table) -> dict:
     """One held-out seed, logged as an attempt: ``running`` before it starts, then ``finished`` or ``failed``.
 
     Args:
@@ -268,12 +276,13 @@ def heldout_run(method: str, kind: str, seed: int, out_root: Path, frozen: dict,
         run: ``cfg -> results`` (the recipe).
         record: ``(results, run_dir) -> per-seed record``.
         write: ``table -> None``, the page writer (called with the updated results file).
+        empty: a new results file's contents (Table I's, or another table's).
 
     Returns:
         The attempt record.
     """
     prov = rio.provenance()
-    with rio.locked_json(results_json, empty_table()) as table:
+    with rio.locked_json(results_json, empty()) as table:
         heldout = row_of(table, method, kind)["heldout"]
         n = len(rio.attempts_of(heldout, seed)) + 1
         run_dir = rio.attempt_run_dir(out_root, seed, n).absolute()
@@ -308,11 +317,12 @@ def heldout_run(method: str, kind: str, seed: int, out_root: Path, frozen: dict,
 
 def heldout_collect(method: str, kind: str, seeds: list[int], run_dirs: list[Path] | None, out_root: Path,
                     frozen: dict, reattempt: bool, record: Callable[[dict, Path], dict],
-                    results_json: Path = RESULTS_JSON, write: Callable[[dict], None] | None = None) -> dict:
+                    results_json: Path = RESULTS_JSON, write: Callable[[dict], None] | None = None,
+                    empty: Callable[[], dict] = empty_table) -> dict:
     """``--collect`` on held-out seeds: refreshes each seed's logged attempts from their run folders, and
     registers a folder no attempt names (``run_dirs``, or ``out_root/seed<k>`` for a seed with no attempt)."""
     prov = rio.provenance()
-    with rio.locked_json(results_json, empty_table()) as table:
+    with rio.locked_json(results_json, empty()) as table:
         heldout = row_of(table, method, kind)["heldout"]
         if run_dirs:
             for d in run_dirs:
@@ -403,82 +413,11 @@ def run_mop_rl(cfg) -> dict:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--seeds", type=int, nargs="+", default=list(rio.TUNING_SEEDS))
-    parser.add_argument("--checkpoints", type=int, nargs="+", default=DEFAULT_CHECKPOINTS)
-    parser.add_argument("--method", default=DEFAULT_METHOD)
-    parser.add_argument("--override", action="append", default=[], help="a hydra override (repeatable)")
-    parser.add_argument("--out", default=str(DEFAULT_OUT), help="run folders go to OUT/<method>/seed<k>")
-    parser.add_argument("--no-write", action="store_true", help="tuning seeds only: print, leave docs/results alone")
-    parser.add_argument("--notes", default=None, help="free text for the settings line (default: the overrides)")
-    parser.add_argument("--collect", action="store_true",
-                        help="do not run: read each seed's results.json (e.g. after running seeds in parallel)")
-    parser.add_argument("--runs", nargs="+", type=Path, default=None,
-                        help="with --collect: these run folders (their seeds read from results.json)")
-    parser.add_argument("--reattempt", action="store_true",
-                        help="held-out seeds: allow another attempt on a seed that has one (both stay logged)")
-    parser.add_argument("--render", action="store_true", help="only rewrite the page from the results file")
-    args = parser.parse_args()
-    os.environ.setdefault("WANDB_MODE", "offline")
-    if args.render:
-        table = json.loads(RESULTS_JSON.read_text())
-        write_page(table)
-        if args.method in table["rows"]:  # the held-out seeds where the row has any, else the tuning seeds
-            held = rio.reported_attempts(table["rows"][args.method].get("heldout"))
-            print_final(table, args.method, "heldout" if held else "tuning")
-        return
-    if args.runs and not args.collect:
-        parser.error("--runs goes with --collect")
-    seeds = args.seeds
-    if args.collect and args.runs:
-        seeds = sorted({int(rio.read_results(d)["seed"]) for d in args.runs})
-    split = rio.check_split(seeds)
-    out_root = Path(args.out) / slug(args.method)
-    frozen = {"script": SCRIPT, "checkpoints": args.checkpoints, "overrides": args.override}
+    from benchmarks.recipe_table import TableSpec, table_main
 
-    if split == "heldout":
-        if args.no_write:
-            raise rio.Refused("held-out seeds are always logged in the results file; --no-write is for tuning seeds")
-        if args.collect:
-            table = heldout_collect(args.method, "mop_rl", seeds, args.runs, out_root, frozen, args.reattempt,
-                                    run_record, write=write_page)
-        else:
-            for seed in seeds:
-                rec = heldout_run(args.method, "mop_rl", seed, out_root, frozen, args.reattempt,
-                                  lambda s, d: compose_mop_rl(s, args.checkpoints, args.override, d), run_mop_rl,
-                                  run_record, write=write_page)
-                print(f"held-out seed {seed}: attempt {rec['attempt']} {rec['status']}", flush=True)
-            table = json.loads(RESULTS_JSON.read_text())
-        for a in rio.reported_attempts(table["rows"][args.method]["heldout"]).values():
-            print_seed(a["result"], args.checkpoints)
-        print_final(table, args.method, "heldout")
-        return
-
-    t0 = time.perf_counter()
-    prov = rio.provenance()  # before the runs: the commit they start from
-    if args.collect:
-        records = collect_tuning(args.runs or [out_root / f"seed{s}" for s in seeds], run_record)
-    else:
-        records = []
-        for seed in seeds:
-            cfg = compose_mop_rl(seed, args.checkpoints, args.override, out_root / f"seed{seed}")
-            rio.check_split([seed], cfg.eval.seed)
-            records.append(run_record(run_mop_rl(cfg), out_root / f"seed{seed}"))
-    for rec in records:
-        print_seed(rec, args.checkpoints)
-    walls = [r["wall_clock_s"] for r in records if r.get("wall_clock_s") is not None]
-    wall = (statistics.mean(walls) if walls else None) if args.collect else (time.perf_counter() - t0) / len(seeds)
-    command = rio.command_line()
-    result = tuning_set(records, args.checkpoints, command, args.notes or ", ".join(args.override) or "recipe defaults",
-                        prov, wall)
-    if args.no_write:
-        table = empty_table()
-        table["rows"][args.method] = {"kind": "mop_rl", "tuning": result, "heldout": None}
-    else:
-        with rio.locked_json(RESULTS_JSON, empty_table()) as table:
-            row_of(table, args.method, "mop_rl")["tuning"] = result
-            write_page(table)
-    print_final(table, args.method, "tuning")
+    table_main(TableSpec(description=__doc__.splitlines()[0], results_json=RESULTS_JSON, write_page=write_page,
+                         empty=empty_table, default_method=DEFAULT_METHOD, checkpoints=DEFAULT_CHECKPOINTS,
+                         out=DEFAULT_OUT, script=SCRIPT))
 
 
 if __name__ == "__main__":

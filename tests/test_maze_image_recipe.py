@@ -22,7 +22,7 @@ from moprl_recipes import factories as F
 ROOT = Path(__file__).resolve().parents[1]
 CONF = str(ROOT / "moprl_recipes" / "conf")
 
-IMAGE = ["domain=maze_image", "dynamics=latent_video", "reward=sequence"]
+IMAGE = ["domain=maze_image"]  # the domain picks its world (dynamics=latent_video) and reward (reward=sequence)
 TINY = [
     "domain.env.image_size=16", "domain.env.horizon=6",
     "exploration.num_trajectories=8",
@@ -109,8 +109,8 @@ def test_a_run_stopped_after_one_episode_and_resumed_equals_the_uninterrupted_ru
 
 
 @pytest.mark.parametrize("image, extra, message", [
-    (["domain=maze_image"], [], "observes frames: pass dynamics=latent_video reward=sequence"),
-    (["domain=maze_image", "dynamics=latent_video"], [], "pass reward=sequence"),
+    (["domain=maze_image", "dynamics=mlp"], [], "observes frames: pass dynamics=latent_video reward=sequence"),
+    (["domain=maze_image", "reward=ensemble"], [], "pass reward=sequence"),
     (["dynamics=latent_video", "reward=sequence"], [], "needs a domain that observes frames"),
     (IMAGE, ["dynamics.frame_size=32", *TINY], "dynamics.frame_size=32 but the env renders 16 x 16"),
     (IMAGE, ["exploration=rnd_sac", *TINY], "exploration.method other than random"),

@@ -292,3 +292,41 @@ def test_pebble_collect_reads_its_own_counters(load_benchmark, tmp_path):
     rec = pebble.run_record(json.loads((run / "results.json").read_text()), run)
     assert rec["env_steps"] == {"50": 7500, "100": 9000, "200": 12000} and rec["queries"]["200"] == 60
     assert pebble.pebble_line("PEBBLE", {"50": 0.0, "100": 0.5}) == "pebble_success_50=0.000 pebble_success_100=0.500"
+
+
+def _time_scalars(run_dir: Path, phases: dict[str, list[float]], frames: list[float]) -> None:
+    """The recipe's ``time/<phase>_s`` and ``video/frames_decoded`` CSV scalars (torchrl's CSVLogger rows)."""
+    base = run_dir / "logs" / "mop_rl__maze_image__seed0" / "scalars"
+    for name, values in [*((f"time/{p}_s", v) for p, v in phases.items()), ("video/frames_decoded", frames)]:
+        path = base / f"{name}.csv"
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text("".join(f"{i + 1},{v}\n" for i, v in enumerate(values)))
+
+
+def test_the_table_ii_command_line_collects_both_rows_and_their_wall_clock_per_phase(load_benchmark, tmp_path,
+                                                                                    capsys):
+    import dataclasses
+
+    image = load_benchmark("maze_image_table")
+    results_json, page = tmp_path / "maze_image.json", tmp_path / "maze_image.md"
+    spec = dataclasses.replace(image.SPEC, results_json=results_json,
+                               write_page=lambda t: page.write_text(image.render(t)))
+    for method, values, sub in ((image.NODEMOS, (0.25, 0.5), "nodemos"), (image.DEMOS, (0.75, 1.0), "demos")):
+        dirs = []
+        for seed, v in zip((0, 1), values, strict=True):
+            d = _results(tmp_path / sub / f"seed{seed}", seed, {18: v}, eval_seed=10000)
+            _time_scalars(d, {"collect": [3.0, 4.0], "update": [1.0], "eval": [20.0]}, [1000.0, 1000.0])
+            dirs.append(str(d))
+        image.table_main(spec, ["--collect", "--method", method, "--runs", *dirs])
+    out = capsys.readouterr().out.strip().splitlines()
+    assert out[-1] == "image_success_demos=0.875 image_success_nodemos=0.375 training_rollouts=18 queries=60 " \
+                      "split=tuning"
+    table = json.loads(results_json.read_text())
+    run = table["rows"][image.DEMOS]["tuning"]["runs"][0]
+    assert run["phase_s"] == {"collect": 7.0, "update": 1.0, "eval": 20.0} and run["frames_decoded_per_episode"] == 1000
+    assert run["collect_s_per_step"] is None  # the test data has no training env steps
+    text = page.read_text()
+    assert text.startswith("# Maze-Image: Table II") and "Table II rows with no finished held-out seed yet" in text
+    assert "| MoP-RL (w/ 10 demos) | 0 | – | – | 7 | – | – | 1 | 20 | – | – | 1,000 | built |" in text
+    assert "| MoP-RL (w/ 10 demos) | 800 | 68.8 % |" in text  # the paper's figure, from the file
+    assert text == image.render(table)

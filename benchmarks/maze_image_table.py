@@ -1,0 +1,200 @@
+"""Table II (Maze-Image) of the MoP-RL paper: success over 16 eval rollouts, planning on a video model.
+
+Runs the ``moprl_recipes.mop_rl`` recipe on ``domain=maze_image`` (64 x 64 grayscale frames; the
+video-model world and the LSTM reward over its latents) once per seed and evaluates on the true env
+after the checkpoints' training rollouts, with the authors' image-maze rule (the final state's RMS
+distance to the goal below 0.03). Results go into ``docs/results/maze_image.json`` (one row per
+method, its runs kept per seed split) and ``docs/results/maze_image.md`` is written from that file
+alone (:func:`render`; the dated analysis in ``benchmarks/analysis/maze_image.md`` is appended).
+The seed split, the one-attempt rule for held-out seeds and the command line are Table I's
+(``benchmarks/recipe_table.py``).
+
+Usage:
+    python benchmarks/maze_image_table.py --seeds 0 --no-write
+    # the demo row: model-based D-REX from 10 scripted image demos
+    python benchmarks/maze_image_table.py --method "MoP-RL (w/ 10 demos)" --override demos=scripted \\
+        --override demos.num=10 --seeds 0
+    python benchmarks/maze_image_table.py --seeds 100 --out ~/runs/heldout_image   # a held-out seed, once
+    python benchmarks/maze_image_table.py --render
+
+Final line: ``image_success_demos=A image_success_nodemos=B training_rollouts=C queries=D split=S``
+(each row's mean success at its last checkpoint over the split's seeds; ``training_rollouts`` and
+``queries``: the largest over the two rows' runs; a row with no run on the split prints ``nan``).
+"""
+
+from __future__ import annotations
+
+import math
+import statistics
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+if str(ROOT) not in sys.path:
+    sys.path.insert(0, str(ROOT))
+
+from benchmarks import maze_lowdim_table as tbl  # noqa: E402
+from benchmarks import results_io as rio  # noqa: E402
+from benchmarks.maze_lowdim_sections import _pct, split_runs  # noqa: E402
+from benchmarks.recipe_table import TableSpec, table_main  # noqa: E402
+
+RESULTS_JSON = ROOT / "docs" / "results" / "maze_image.json"
+RESULTS_MD = ROOT / "docs" / "results" / "maze_image.md"
+ANALYSIS_MD = ROOT / "benchmarks" / "analysis" / "maze_image.md"
+SCRIPT = "benchmarks/maze_image_table.py"
+NODEMOS = "MoP-RL (w/o demos)"
+DEMOS = "MoP-RL (w/ 10 demos)"
+DEFAULT_CHECKPOINTS = [18]
+DEFAULT_OUT = Path.home() / "runs" / "table2"
+#: what every run of the table gets before ``--override``'s: the image domain (its video-model world and
+#: sequence reward are the domain's defaults)
+BASE_OVERRIDES = ["domain=maze_image"]
+#: Table II of the paper: success after 2,000 unsupervised and 800 training rollouts with 1,000 queries
+PAPER = {NODEMOS: {800: 0.25}, DEMOS: {800: 0.688}}
+PAGE = {
+    "title": "# Maze-Image: Table II",
+    "table": "Table II",
+    "written_by": "`benchmarks/maze_image_table.py` from [`maze_image.json`](maze_image.json)",
+    "plot": False,
+}
+
+
+def empty_table() -> dict:
+    """A results file with no rows: the task, the split, the statistics and the paper's figures."""
+    return {
+        "schema": 2,
+        "about": {"task": "Maze-Image (Table II)", "eval_rollouts": 16,
+                  "success": "the final state's RMS distance to the goal is below 0.03 (the authors' image-maze "
+                             "rule; the agent sees only 64 x 64 grayscale frames)",
+                  "paper_source": "Table II of the MoP-RL paper, after 2,000 unsupervised and 800 training "
+                                  "rollouts with 1,000 queries (its PEBBLE row, 0 % after 3,300 training rollouts, "
+                                  "is not rerun here)"},
+        "split": rio.SPLIT_RECORD,
+        "stats": rio.STATS_RECORD,
+        "paper": {m: {str(c): v for c, v in p.items()} for m, p in PAPER.items()},
+        "rows": {},
+    }
+
+
+def paper_section(table: dict) -> list[str]:
+    """The paper's Table II figures, with the budget they were measured at."""
+    lines = ["## The paper's Table II", "", "| method | training rollouts | success |", "|---|---|---|"]
+    for m, p in table["paper"].items():
+        for ck, v in p.items():
+            lines.append(f"| {m} | {int(ck):,} | {_pct(v)} % |")
+    return [*lines, ""]
+
+
+#: the recipe's timed phases (its ``time/<phase>_s`` scalars), in the order a run meets them
+PHASES = ("exploration", "dynamics_fit", "collect", "query", "label", "update", "eval", "checkpoint")
+
+
+def _scalar_rows(run_dir: Path, name: str) -> list[tuple[int, float]]:
+    """``(step, value)`` rows of one scalar over the run's logger folders (a resumed run has several)."""
+    rows = []
+    for csv in sorted(Path(run_dir).glob(f"logs/*/scalars/{name}.csv")):
+        for line in csv.read_text().split():
+            step, value = line.split(",")[:2]
+            rows.append((int(float(step)), float(value)))
+    return rows
+
+
+def run_record(res: dict, run_dir: Path) -> dict:
+    """Table I's per-seed record, with the wall clock per phase (``phase_s``: seconds summed over the run,
+    from its ``time/*`` scalars; the dynamics fit only where the run built its world), the planner's
+    seconds per real env step while training and the frames decoded per episode."""
+    rec = tbl.run_record(res, run_dir)
+    phases = {ph: sum(v for _, v in _scalar_rows(run_dir, f"time/{ph}_s")) for ph in PHASES}
+    rec["phase_s"] = {ph: round(v, 1) for ph, v in phases.items() if _scalar_rows(run_dir, f"time/{ph}_s")}
+    steps = res.get("env_steps_training") or 0
+    rec["collect_s_per_step"] = round(phases["collect"] / steps, 4) if steps else None
+    decoded = [v for _, v in _scalar_rows(run_dir, "video/frames_decoded")]
+    rec["frames_decoded_per_episode"] = round(statistics.mean(decoded), 1) if decoded else None
+    rec["world_given"] = bool(res.get("world_given"))
+    return rec
+
+
+def phase_section(table: dict) -> list[str]:
+    """Lines of the wall-clock section: each run's seconds per phase, on this machine."""
+    body = []
+    for m in table["rows"]:
+        for split in ("heldout", "tuning"):
+            for r in split_runs(table, m, split):
+                ph = r.get("phase_s")
+                if not ph:
+                    continue
+                cells = [f"{ph[p]:,.0f}" if p in ph else "–" for p in PHASES]
+                per, fd = r.get("collect_s_per_step"), r.get("frames_decoded_per_episode")
+                body.append(f"| {m} | {r['seed']} | {' | '.join(cells)} | {'–' if per is None else f'{per:.3f}'} | "
+                            f"{'–' if fd is None else f'{fd:,.0f}'} | {'reused' if r.get('world_given') else 'built'} |")
+    if not body:
+        return []
+    return ["## Wall clock per phase", "",
+            "Seconds each phase took in all, per run, on the machine its provenance names (a run that reused its "
+            "seed's world has no exploration or dynamics fit of its own: *world* says which). *collect* is the real "
+            "training rollouts, planning included; *s per step* is that over the real training steps; *frames "
+            "decoded* is per training episode (only the kept candidates are decoded).", "",
+            "| method | seed | " + " | ".join(PHASES) + " | s per step | frames decoded | world |",
+            "|---|---|" + "---|" * len(PHASES) + "---|---|---|", *body, ""]
+
+
+def render(table: dict, analysis: str | None = None) -> str:
+    """The page, from the results file alone (and the dated analysis, appended as it is)."""
+    text = tbl.render(table, None, PAGE)
+    text += "\n" + "\n".join([*phase_section(table), *paper_section(table)])
+    if analysis:
+        text += "\n" + analysis.strip("\n") + "\n"
+    return text
+
+
+def read_analysis() -> str | None:
+    return ANALYSIS_MD.read_text() if ANALYSIS_MD.exists() else None
+
+
+def write_page(table: dict) -> None:
+    RESULTS_MD.write_text(render(table, read_analysis()))
+
+
+def _last(runs: list[dict], key: str) -> list[float]:
+    """Each run's ``key`` figure at its last checkpoint."""
+    out = []
+    for r in runs:
+        got = r.get(key) or {}
+        if got:
+            out.append(float(got[max(got, key=int)]))
+    return out
+
+
+def image_line(table: dict, split: str) -> str:
+    """``image_success_demos=... image_success_nodemos=... training_rollouts=... queries=...``."""
+    parts, rollouts, queries = [], [], []
+    for name, method in (("demos", DEMOS), ("nodemos", NODEMOS)):
+        runs = split_runs(table, method, split)
+        success = _last(runs, "success")
+        parts.append(f"image_success_{name}={statistics.mean(success) if success else math.nan:.3f}")
+        rollouts += [max(int(c) for c in r["success"]) for r in runs if r["success"]]
+        queries += _last(runs, "queries")
+    parts.append(f"training_rollouts={max(rollouts) if rollouts else 'nan'}")
+    parts.append(f"queries={int(max(queries)) if queries else 'nan'}")
+    return " ".join(parts)
+
+
+def print_final(table: dict, _method: str, split: str) -> None:
+    print(f"{image_line(table, split)} split={split}")
+
+
+SPEC = TableSpec(description=__doc__.splitlines()[0], results_json=RESULTS_JSON, write_page=write_page,
+                 empty=empty_table, default_method=NODEMOS, checkpoints=DEFAULT_CHECKPOINTS, out=DEFAULT_OUT,
+                 script=SCRIPT, base_overrides=BASE_OVERRIDES, print_final=print_final,
+                 record=run_record)
+
+
+def main() -> None:
+    table_main(SPEC)
+
+
+if __name__ == "__main__":
+    if "--render" in sys.argv and not RESULTS_JSON.exists():
+        RESULTS_JSON.parent.mkdir(parents=True, exist_ok=True)
+        rio.write_json(RESULTS_JSON, empty_table())
+    main()

@@ -32,11 +32,13 @@ from omegaconf import DictConfig, OmegaConf
 from moprl import keys
 from moprl.algorithms.evaluation import evaluate_policy
 from moprl_recipes import factories as F
+from moprl_recipes import latent_world as LW
 
 __all__ = [
     "coverage",
     "oracle_reward",
     "policy_stats",
+    "rebuild_env_fn",
     "rebuild_planner",
     "record_episode",
     "references",
@@ -64,8 +66,12 @@ def trained_reward(cfg: DictConfig, run_dir: Path):
 
     state, _ = CheckpointDir(run_dir / "checkpoints").load_latest()
     reward = F.make_reward(cfg)
-    reward.load_state_dict(state["reward_model"])
     rnd = F.make_rnd(cfg)
+    return _load_trained(state, reward, rnd)
+
+
+def _load_trained(state: dict, reward, rnd):
+    reward.load_state_dict(state["reward_model"])
     if rnd is not None and state["rnd"] is not None:
         rnd.load_state_dict(state["rnd"])
         rnd.eval()
@@ -76,9 +82,10 @@ def trained_dynamics(cfg: DictConfig, run_dir: Path, final: bool = True):
     """A finished run's dynamics in eval mode: with ``final``, as its latest checkpoint holds it (refit
     online with ``train.dynamics_update_every``), else the exploration fit (the world's ``dynamics.pt``)."""
     from moprl.algorithms.checkpoint import CheckpointDir
-    from moprl.models import DynamicsModel
+    from moprl.models import DynamicsModel, LatentVideoModel
 
-    dynamics = DynamicsModel.load(run_dir / "world" / "dynamics.pt")
+    cls = LatentVideoModel if LW.is_latent(cfg) else DynamicsModel
+    dynamics = cls.load(run_dir / "world" / "dynamics.pt")
     if final:
         state, _ = CheckpointDir(run_dir / "checkpoints").load_latest()
         if state is not None and state.get("dynamics") is not None:
@@ -88,15 +95,53 @@ def trained_dynamics(cfg: DictConfig, run_dir: Path, final: bool = True):
 
 def rebuild_planner(cfg: DictConfig, run_dir: Path, reward_override=None, dynamics_override=None):
     """The trained planner of a finished run: its final dynamics (or ``dynamics_override``) and its
-    reward (or ``reward_override``)."""
+    reward (or ``reward_override``).
+
+    On a video-model world (``dynamics=latent_video``) it is the run's filtered planner (it reads the
+    frames through the latent filter); plan with it in :func:`rebuild_env_fn`'s envs. Overrides are
+    for vector worlds only.
+    """
     dynamics = dynamics_override if dynamics_override is not None else trained_dynamics(cfg, run_dir)
     action_spec = F.make_domain(cfg).action_spec()
+    if LW.is_latent(cfg):
+        if reward_override is not None or dynamics_override is not None:
+            raise F.ConfigError("a video-model run's planner is rebuilt as it was trained: no reward or dynamics "
+                                "override (there is no oracle on latents)")
+        parts = _latent_parts(cfg, run_dir, dynamics, action_spec)
+        return _eval_objective(cfg, parts["model_env"], parts["planner"]).eval()
     if reward_override is not None:
         model_env = F.make_model_env(cfg, dynamics, reward_override, None, action_spec)
     else:
         model_env = F.make_model_env(cfg, dynamics, *trained_reward(cfg, run_dir), action_spec)
     gen = torch.Generator().manual_seed(int(cfg.seed) * 1000 + 2)
-    return F.make_planner(cfg, model_env, gen).eval()
+    return _eval_objective(cfg, model_env, F.make_planner(cfg, model_env, gen)).eval()
+
+
+def _eval_objective(cfg: DictConfig, model_env, planner):
+    """``planner`` on the run's evaluation objective: without the RND bonus unless ``eval.rnd_bonus``
+    (what ``MoPRL.evaluate`` does, so a replay plans as the run's evaluations did)."""
+    if not OmegaConf.select(cfg, "eval.rnd_bonus", default=True) and hasattr(model_env, "rnd_weight"):
+        model_env.rnd_weight = 0.0
+    return planner
+
+
+def _latent_parts(cfg: DictConfig, run_dir: Path, dynamics, action_spec) -> dict[str, Any]:
+    from moprl.algorithms.checkpoint import CheckpointDir
+
+    gen = torch.Generator().manual_seed(int(cfg.seed) * 1000 + 2)
+    parts = LW.make_latent_parts(cfg, dynamics, action_spec, {"planner": gen})
+    state, _ = CheckpointDir(run_dir / "checkpoints").load_latest()
+    _load_trained(state, parts["reward"], parts["rnd"])
+    return parts
+
+
+def rebuild_env_fn(cfg: DictConfig, planner):
+    """The envs that ``planner`` (:func:`rebuild_planner`'s) plans in: the recipe's, and on a video-model
+    world with its latent filter's transforms (what the filtered planner reads)."""
+    make_env = F.make_env_fn(cfg)
+    if LW.is_latent(cfg):
+        return LW.filtered_env(make_env, planner.latent_filter)
+    return make_env
 
 
 def references(cfg: DictConfig, run_dir: Path) -> dict[str, float]:
@@ -183,7 +228,7 @@ def record_episode(cfg: DictConfig, run_dir: Path, path: Path) -> dict[str, Any]
 
     planner = rebuild_planner(cfg, run_dir)
     # the recipe's env: with a StepCounter where the planner reads the episode step
-    shot = F.make_domain(cfg).record_episode(F.make_env_fn(cfg), planner, cfg.domain.episode_length,
+    shot = F.make_domain(cfg).record_episode(rebuild_env_fn(cfg, planner), planner, cfg.domain.episode_length,
                                              int(cfg.eval.seed))
     path.parent.mkdir(parents=True, exist_ok=True)
     imageio.mimsave(path, shot.pop("frames"), duration=0.05, loop=0)

@@ -27,7 +27,7 @@ from typing import Any
 import numpy as np
 import torch
 
-__all__ = ["trajectory_frames", "view_frames", "write_gif"]
+__all__ = ["pair_frames", "trajectory_frames", "view_frames", "write_gif"]
 
 
 def trajectory_frames(domain: Any, states: torch.Tensor, size: int = 200,
@@ -170,3 +170,23 @@ def write_gif(path: str | os.PathLike, frames: list[np.ndarray], fps: float = 10
     path.parent.mkdir(parents=True, exist_ok=True)
     imageio.mimsave(path, [np.asarray(f, dtype=np.uint8) for f in frames], duration=1000.0 / fps, loop=0)
     return path
+
+
+def pair_frames(a: list[np.ndarray], b: list[np.ndarray], gap: int = 8) -> list[np.ndarray]:
+    """A query pair as one animation: frame ``t`` of ``a`` and of ``b`` side by side (A left, B right).
+
+    The shorter sequence holds its last frame. Frames are ``[H, W, 3]`` uint8 of one size.
+
+    Examples:
+        >>> import numpy as np
+        >>> out = pair_frames([np.zeros((4, 4, 3), np.uint8)] * 3, [np.full((4, 4, 3), 255, np.uint8)] * 2, gap=2)
+        >>> len(out), out[0].shape, int(out[2][0, -1, 0])
+        (3, (4, 10, 3), 255)
+    """
+    if not a or not b:
+        raise ValueError("both sides of the pair need frames")
+    if a[0].shape != b[0].shape:
+        raise ValueError(f"the two sides' frames differ in shape: {a[0].shape} and {b[0].shape}")
+    sep = np.full((a[0].shape[0], int(gap), 3), 255, dtype=np.uint8)
+    n = max(len(a), len(b))
+    return [np.concatenate([a[min(t, len(a) - 1)], sep, b[min(t, len(b) - 1)]], axis=1) for t in range(n)]

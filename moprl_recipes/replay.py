@@ -73,7 +73,7 @@ def replay(run_dir: str | Path, episodes: int | None = None, seed: int | None = 
     """
     from moprl.algorithms.evaluation import evaluate_policy
     from moprl_recipes import factories as F
-    from moprl_recipes.evaluation_tools import rebuild_planner
+    from moprl_recipes.evaluation_tools import rebuild_env_fn, rebuild_planner
     from moprl_recipes.frames import trajectory_frames, write_gif
 
     run = open_run(run_dir, need_checkpoint=True, allow_unfinished=allow_unfinished)
@@ -94,7 +94,9 @@ def replay(run_dir: str | Path, episodes: int | None = None, seed: int | None = 
 
     domain = F.make_domain(cfg)
     planner = rebuild_planner(cfg, run.path)
-    out, rollout = evaluate_policy(F.make_env_fn(cfg), planner, episodes, int(cfg.domain.episode_length), seed,
+    if getattr(planner, "generator", None) is not None:  # seeded as MoPRL.evaluate seeds it: the run's figures
+        planner.generator = torch.Generator().manual_seed(seed)
+    out, rollout = evaluate_policy(rebuild_env_fn(cfg, planner), planner, episodes, int(cfg.domain.episode_length), seed,
                                    success_fn=domain.success_fn)
     res: dict[str, Any] = {**out, "episodes": episodes, "seed": seed, "checkpoint_episode": run.episode,
                            "gif": None, "shown": None}

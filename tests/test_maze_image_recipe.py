@@ -157,3 +157,24 @@ def test_image_demos_pretrain_the_sequence_reward_on_latents_and_store_decoded_f
     assert drex[keys.OBS].dtype == torch.uint8 and drex[keys.OBS].shape[-3:] == (1, 16, 16)
     assert drex[keys.LATENT].shape[-1] == 16 + 4
     assert res["num_queries"] == 2  # the D-REX pairs take nothing from the label budget
+
+
+def test_replay_plans_from_frames_with_the_runs_planner_and_draws_the_frames_it_saw(first, tmp_path):
+    import numpy as np
+    from PIL import Image
+
+    from moprl_recipes import replay
+    from moprl_recipes.frames import pair_frames
+
+    run_dir, res = first
+    out = replay.replay(run_dir, gif=tmp_path / "eval.gif", size=48, threads=1)
+    assert out["episodes"] == 2 and out["eval/return"] == pytest.approx(res["eval/return"], abs=1e-5)
+    assert Image.open(out["gif"]).size == (48, 48)
+    pairs = PreferenceDataset(run_dir / "preferences").as_tensordict(answered_only=True)
+    from moprl_recipes.domain_config import make_domain
+    from moprl_recipes.run_folder import open_run
+
+    domain = make_domain(open_run(run_dir, need_checkpoint=True).cfg)
+    a, b = (list(domain.render_frames(pairs[0][keys.OBS][i], size=32)) for i in (0, 1))
+    both = pair_frames(a, b, gap=4)
+    assert len(both) == 4 and both[0].shape == (32, 68, 3) and np.array_equal(both[1][:, :32], a[1])

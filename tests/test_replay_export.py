@@ -157,6 +157,9 @@ def test_replay_plans_the_runs_episodes_and_writes_a_gif_of_one(tiny_run, capsys
     assert again["eval/return"] == res["eval/return"] and again["gif"] is None  # the same command, the same figures
     other = replay.replay(tiny_run, episodes=3, seed=8, gif=None, threads=torch.get_num_threads())
     assert other["eval/return"] != res["eval/return"]  # other starts
+    own = replay.replay(tiny_run, gif=None, threads=torch.get_num_threads())  # the run's own evaluation starts
+    final = json.loads((tiny_run / "results.json").read_text())
+    assert own["eval/return"] == pytest.approx(final["eval/return"], abs=1e-5)  # plans as its last evaluation did
     assert replay.main([f"run_dir={tiny_run}", "episodes=2", "gif=none", f"threads={torch.get_num_threads()}"]) == 0
     line = capsys.readouterr().out.strip().splitlines()[-1]
     assert line.startswith("success_rate=") and " episodes=2 seed=10000 checkpoint_episode=3 gif=None" in line

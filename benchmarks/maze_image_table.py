@@ -140,11 +140,7 @@ def phase_section(table: dict) -> list[str]:
 
 def render(table: dict, analysis: str | None = None) -> str:
     """The page, from the results file alone (and the dated analysis, appended as it is)."""
-    text = tbl.render(table, None, PAGE)
-    text += "\n" + "\n".join([*phase_section(table), *paper_section(table)])
-    if analysis:
-        text += "\n" + analysis.strip("\n") + "\n"
-    return text
+    return tbl.render(table, analysis, {**PAGE, "sections": (phase_section, paper_section)})
 
 
 def read_analysis() -> str | None:

@@ -145,6 +145,7 @@ PAGE = {
     "written_by": "`benchmarks/maze_lowdim_table.py` (MoP-RL rows) and `benchmarks/pebble_table.py` (PEBBLE rows) "
                   "from [`maze_lowdim.json`](maze_lowdim.json)",
     "plot": True,
+    "sections": (),  # functions table -> lines, appended after the tuning rows
 }
 
 
@@ -240,6 +241,8 @@ def render(table: dict, analysis: str | None = None, page: dict | None = None) -
             lines.append(f"- **{m}** ({t['label']}): `{t['command']}`; {rio.provenance_text(t.get('provenance'))}; "
                          f"wall clock per seed {_duration(wall)}, start to finish. Settings: {t['settings']}")
         lines.append("")
+    for section in page.get("sections", ()):  # another table's own sections, after the tuning rows
+        lines += section(table)
     text = "\n".join(lines)
     if analysis:
         text += "\n" + analysis.strip("\n") + "\n"

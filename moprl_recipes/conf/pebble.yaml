@@ -31,7 +31,9 @@ unsup:
 train:
   num_episodes: 200         # training rollouts after pre-training (the paper's 50 / 100 / 200)
   batch_size: 256           # SAC minibatch
-  updates_per_step: 1       # gradient steps per env step
+  updates_per_step: 2       # gradient steps per env step, in both phases (BPref: 1). 2 took the tuning seeds 0-2 to
+                            # 100 % at 50, 100 and 200 rollouts, and the true-reward SAC on seed 0 from 0 % to 100 %
+                            # at 100 (docs/results/maze_lowdim.md, 2026-12-24)
   reset_updates: 100        # gradient steps right after the critic reset (BPref: reset_update 100)
 
 feedback:

@@ -16,6 +16,7 @@ Usage:
         --override demos.num=10 --seeds 0
     python benchmarks/maze_image_table.py --seeds 100 --out ~/runs/heldout_image   # a held-out seed, once
     python benchmarks/maze_image_table.py --render
+    python benchmarks/maze_image_table.py --coverage   # where random exploration goes, per action hold
 
 Final line: ``image_success_demos=A image_success_nodemos=B training_rollouts=C queries=D split=S``
 (each row's mean success at its last checkpoint over the split's seeds; ``training_rollouts`` and
@@ -138,9 +139,58 @@ def phase_section(table: dict) -> list[str]:
             "|---|---|" + "---|" * len(PHASES) + "---|---|---|", *body, ""]
 
 
+# ------------------------------------------------------------------------------------------- exploration coverage
+COVERAGE_REPEATS = (1, 5, 10, 30)
+
+
+def measure_coverage(num_trajectories: int = 400, repeats=COVERAGE_REPEATS, seed: int = 0) -> dict:
+    """Where uniform random exploration takes the agent on Maze-Image, for each action hold (``action_repeat``).
+
+    The recipe's exploration (:func:`moprl.pretrain.exploration.collect_random`) on the domain's env
+    (16 x 16 frames: the frames do not move the agent), read from the true state: the share of
+    trajectories that enter the right room (x > 0.1) and that come within 0.1 of the goal, and the share
+    of frames in the right room's lower half.
+    """
+    import torch
+
+    from moprl.domains import make_domain
+    from moprl.pretrain.exploration import collect_random
+
+    maze = make_domain("maze_image", image_size=16, stepping="coarse", physics_version=2)  # as the recipe steps it
+    goal = torch.tensor(maze.layout.goal)
+    rows = []
+    for rep in repeats:
+        buf, _ = collect_random(lambda: maze.make_env(seed=seed), num_trajectories, seed=seed, action_repeat=rep)
+        traj = buf[: len(buf)]["next", "state"].reshape(num_trajectories, -1, 2)
+        right = traj[..., 0] > 0.1
+        near = (traj - goal).norm(dim=-1) < 0.1
+        rows.append({"action_repeat": rep, "trajectories_in_right_room": round(float(right.any(1).float().mean()), 4),
+                     "trajectories_near_goal": round(float(near.any(1).float().mean()), 4),
+                     "frames_right_room_lower_half": round(float((right & (traj[..., 1] < 0)).float().mean()), 4)})
+    return {"num_trajectories": num_trajectories, "seed": seed, "f_max": maze.f_max, "rows": rows,
+            "provenance": rio.provenance()}
+
+
+def coverage_section(table: dict) -> list[str]:
+    """Lines of the exploration-coverage section (empty before ``--coverage`` ran)."""
+    cov = table.get("coverage")
+    if not cov:
+        return []
+    lines = ["## Where random exploration goes", "",
+             f"{cov['num_trajectories']:,} exploration trajectories of uniform random actions (seed {cov['seed']}, "
+             f"f_max {cov['f_max']}), each draw held for *action repeat* steps, read from the true state "
+             "(`--coverage`). The video model can only predict what its data shows.", "",
+             "| action repeat | trajectories entering the right room | trajectories within 0.1 of the goal | "
+             "frames in the right room's lower half |", "|---|---|---|---|"]
+    for r in cov["rows"]:
+        lines.append(f"| {r['action_repeat']} | {_pct(r['trajectories_in_right_room'])} % | "
+                     f"{_pct(r['trajectories_near_goal'])} % | {_pct(r['frames_right_room_lower_half'])} % |")
+    return [*lines, "", f"Provenance: {rio.provenance_text(cov['provenance'])}.", ""]
+
+
 def render(table: dict, analysis: str | None = None) -> str:
     """The page, from the results file alone (and the dated analysis, appended as it is)."""
-    return tbl.render(table, analysis, {**PAGE, "sections": (phase_section, paper_section)})
+    return tbl.render(table, analysis, {**PAGE, "sections": (phase_section, coverage_section, paper_section)})
 
 
 def read_analysis() -> str | None:
@@ -186,6 +236,13 @@ SPEC = TableSpec(description=__doc__.splitlines()[0], results_json=RESULTS_JSON,
 
 
 def main() -> None:
+    if "--coverage" in sys.argv[1:]:  # measure where random exploration goes, into the results file
+        with rio.locked_json(RESULTS_JSON, empty_table()) as table:
+            table["coverage"] = measure_coverage()
+            write_page(table)
+        for r in table["coverage"]["rows"]:
+            print(" ".join(f"{k}={v}" for k, v in r.items()))
+        return
     table_main(SPEC)
 
 

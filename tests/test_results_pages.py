@@ -330,3 +330,7 @@ def test_the_table_ii_command_line_collects_both_rows_and_their_wall_clock_per_p
     assert "| MoP-RL (w/ 10 demos) | 0 | – | – | 7 | – | – | 1 | 20 | – | – | 1,000 | built |" in text
     assert "| MoP-RL (w/ 10 demos) | 800 | 68.8 % |" in text  # the paper's figure, from the file
     assert text == image.render(table)
+    table["coverage"] = {"num_trajectories": 400, "seed": 0, "f_max": 0.6, "provenance": rio.provenance([]),
+                         "rows": [{"action_repeat": 10, "trajectories_in_right_room": 0.1325,
+                                   "trajectories_near_goal": 0.0075, "frames_right_room_lower_half": 0.0082}]}
+    assert "| 10 | 13.3 % | 0.8 % | 0.8 % |" in image.render(table)  # --coverage's section

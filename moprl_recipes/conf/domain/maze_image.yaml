@@ -31,3 +31,15 @@ domain:
     stepping: coarse      # faithful: 500 x 2 ms per step (paper); coarse: 100 x 10 ms, 4.7x faster
     horizon: 30
     physics_version: 2   # 1: the physics of results made before 2026-12-23 (docs/components/envs.md)
+
+# Exploration: uniform random actions, each held for 10 steps: with one draw per step almost no trajectory
+# reaches the right room and none comes near the goal, so the video model never sees the agent there
+# (docs/results/maze_image.md, "Where random exploration goes"; benchmarks/maze_image_table.py --coverage).
+# 1,000 trajectories (30,000 env steps; the paper's budget is 2,000 rollouts).
+exploration:
+  num_trajectories: 1000
+  action_repeat: 10
+
+# The video model's fit: 15 epochs of 1,000 episodes in batches of 16 (945 steps, about 20 minutes on one core)
+dynamics:
+  epochs: 15

@@ -90,6 +90,7 @@ nav:
       - One world, many users: results/many_users.md
       - "One world, many users (2026-12-17 config)": results/many_users_2026-12-17.md
       - Maze-Image video model quality: results/video_model_quality.md
+      - Maze-Image Table II: results/maze_image.md
       - Itch and Hopper: results/itch_hopper.md
       - Itch along longer runs: results/itch_budget.md
       - Pendulum from preferences (TorchRL SAC): results/pendulum_preferences.md

@@ -111,7 +111,7 @@ def run_record(res: dict, run_dir: Path) -> dict:
     rec["collect_s_per_step"] = round(phases["collect"] / steps, 4) if steps else None
     decoded = [v for _, v in _scalar_rows(run_dir, "video/frames_decoded")]
     rec["frames_decoded_per_episode"] = round(statistics.mean(decoded), 1) if decoded else None
-    rec["world_given"] = bool(res.get("world_given"))
+    rec["world_built"] = "dynamics_fit" in rec["phase_s"]  # else found: passed as world=, or its seed's cached one
     return rec
 
 
@@ -127,12 +127,13 @@ def phase_section(table: dict) -> list[str]:
                 cells = [f"{ph[p]:,.0f}" if p in ph else "–" for p in PHASES]
                 per, fd = r.get("collect_s_per_step"), r.get("frames_decoded_per_episode")
                 body.append(f"| {m} | {r['seed']} | {' | '.join(cells)} | {'–' if per is None else f'{per:.3f}'} | "
-                            f"{'–' if fd is None else f'{fd:,.0f}'} | {'reused' if r.get('world_given') else 'built'} |")
+                            f"{'–' if fd is None else f'{fd:,.0f}'} | {'built' if r.get('world_built') else 'reused'} |")
     if not body:
         return []
     return ["## Wall clock per phase", "",
             "Seconds each phase took in all, per run, on the machine its provenance names (a run that reused its "
-            "seed's world has no exploration or dynamics fit of its own: *world* says which). *collect* is the real "
+            "seed's world, cached by an earlier run with the same exploration and dynamics settings, has no "
+            "exploration or dynamics fit of its own: *world* says which). *collect* is the real "
             "training rollouts, planning included; *s per step* is that over the real training steps; *frames "
             "decoded* is per training episode (only the kept candidates are decoded).", "",
             "| method | seed | " + " | ".join(PHASES) + " | s per step | frames decoded | world |",

@@ -33,6 +33,7 @@ PAGES = {
     "many_users": ("many_users", ("many_users",)),
     "many_users_2026-12-17": ("many_users", ("many_users_2026-12-17",)),
     "video_model_quality": ("video_model_quality", ("video_model_quality",)),
+    "maze_image": ("maze_image_table", ("maze_image", "video_model_quality")),
 }
 
 #: Figures an analysis may state that its pages do not show, each with why.
@@ -48,6 +49,7 @@ WHITELIST = {
     "many_users": set(),
     "many_users_2026-12-17": set(),
     "video_model_quality": set(),
+    "maze_image": set(),
 }
 
 NUMBER = re.compile(r"(?<![\w.])\d[\d,]*(?:\.\d+)?")
@@ -327,7 +329,7 @@ def test_the_table_ii_command_line_collects_both_rows_and_their_wall_clock_per_p
     assert run["collect_s_per_step"] is None  # the test data has no training env steps
     text = page.read_text()
     assert text.startswith("# Maze-Image: Table II") and "Table II rows with no finished held-out seed yet" in text
-    assert "| MoP-RL (w/ 10 demos) | 0 | – | – | 7 | – | – | 1 | 20 | – | – | 1,000 | built |" in text
+    assert "| MoP-RL (w/ 10 demos) | 0 | – | – | 7 | – | – | 1 | 20 | – | – | 1,000 | reused |" in text
     assert "| MoP-RL (w/ 10 demos) | 800 | 68.8 % |" in text  # the paper's figure, from the file
     assert text == image.render(table)
     table["coverage"] = {"num_trajectories": 400, "seed": 0, "f_max": 0.6, "provenance": rio.provenance([]),

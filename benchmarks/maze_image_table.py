@@ -105,10 +105,11 @@ def run_record(res: dict, run_dir: Path) -> dict:
     from its ``time/*`` scalars; the dynamics fit only where the run built its world), the planner's
     seconds per real env step while training and the frames decoded per episode."""
     rec = tbl.run_record(res, run_dir)
-    phases = {ph: sum(v for _, v in _scalar_rows(run_dir, f"time/{ph}_s")) for ph in PHASES}
-    rec["phase_s"] = {ph: round(v, 1) for ph, v in phases.items() if _scalar_rows(run_dir, f"time/{ph}_s")}
+    logged = {ph: _scalar_rows(run_dir, f"time/{ph}_s") for ph in PHASES}
+    rec["phase_s"] = {ph: round(sum(v for _, v in rows), 1) for ph, rows in logged.items() if rows}
     steps = res.get("env_steps_training") or 0
-    rec["collect_s_per_step"] = round(phases["collect"] / steps, 4) if steps else None
+    collect = sum(v for _, v in logged["collect"])
+    rec["collect_s_per_step"] = round(collect / steps, 4) if steps else None
     decoded = [v for _, v in _scalar_rows(run_dir, "video/frames_decoded")]
     rec["frames_decoded_per_episode"] = round(statistics.mean(decoded), 1) if decoded else None
     rec["world_built"] = "dynamics_fit" in rec["phase_s"]  # else found: passed as world=, or its seed's cached one
@@ -230,25 +231,25 @@ def print_final(table: dict, _method: str, split: str) -> None:
     print(f"{image_line(table, split)} split={split}")
 
 
+def coverage() -> None:
+    """``--coverage``: measures where random exploration goes (:func:`measure_coverage`), into the results file."""
+    with rio.locked_json(RESULTS_JSON, empty_table()) as table:
+        table["coverage"] = measure_coverage()
+        write_page(table)
+    for r in table["coverage"]["rows"]:
+        print(" ".join(f"{k}={v}" for k, v in r.items()))
+
+
 SPEC = TableSpec(description=__doc__.splitlines()[0], results_json=RESULTS_JSON, write_page=write_page,
                  empty=empty_table, default_method=NODEMOS, checkpoints=DEFAULT_CHECKPOINTS, out=DEFAULT_OUT,
-                 script=SCRIPT, base_overrides=BASE_OVERRIDES, print_final=print_final,
-                 record=run_record)
+                 script=SCRIPT, base_overrides=BASE_OVERRIDES, print_final=print_final, record=run_record,
+                 actions={"coverage": ("measure where random exploration goes, per action hold, into the "
+                                       "results file", coverage)})
 
 
 def main() -> None:
-    if "--coverage" in sys.argv[1:]:  # measure where random exploration goes, into the results file
-        with rio.locked_json(RESULTS_JSON, empty_table()) as table:
-            table["coverage"] = measure_coverage()
-            write_page(table)
-        for r in table["coverage"]["rows"]:
-            print(" ".join(f"{k}={v}" for k, v in r.items()))
-        return
     table_main(SPEC)
 
 
 if __name__ == "__main__":
-    if "--render" in sys.argv and not RESULTS_JSON.exists():
-        RESULTS_JSON.parent.mkdir(parents=True, exist_ok=True)
-        rio.write_json(RESULTS_JSON, empty_table())
     main()

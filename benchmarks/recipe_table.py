@@ -53,9 +53,10 @@ class TableSpec:
         script: the script's path, recorded in the held-out rows' frozen config.
         base_overrides: recipe overrides every run of the table gets, before ``--override``'s
             (recorded in the frozen config and the settings like any other).
-        final_line: ``(method, {checkpoint: mean}) -> str``, a row's final line (Table I's).
-        print_final: ``(table, method, split) -> None``; ``None``: :func:`maze_lowdim_table.print_final`
-            with ``final_line``.
+        print_final: ``(table, method, split) -> None``, the final line; ``None``: Table I's
+            (:func:`maze_lowdim_table.print_final`).
+        actions: ``{flag: (help, fn)}``: a ``--flag`` that runs ``fn()`` instead of the table's runs
+            (for example Table II's ``--coverage``).
         record: ``(results, run_dir) -> per-seed record``; ``None``: :func:`maze_lowdim_table.run_record`.
     """
 
@@ -68,8 +69,8 @@ class TableSpec:
     out: Path
     script: str
     base_overrides: list[str] = field(default_factory=list)
-    final_line: Callable[[str, dict], str] | None = None
     print_final: Callable[[dict, str, str], None] | None = None
+    actions: dict[str, tuple[str, Callable[[], None]]] = field(default_factory=dict)
     record: Callable[[dict, Path], dict] | None = None
 
     def overrides(self, extra: list[str]) -> list[str]:
@@ -80,12 +81,7 @@ class TableSpec:
 def _final(spec: TableSpec, table: dict, method: str, split: str) -> None:
     from benchmarks import maze_lowdim_table as tbl
 
-    if spec.print_final is not None:
-        spec.print_final(table, method, split)
-    elif spec.final_line is not None:
-        tbl.print_final(table, method, split, spec.final_line)
-    else:
-        tbl.print_final(table, method, split)
+    (spec.print_final or tbl.print_final)(table, method, split)
 
 
 def table_main(spec: TableSpec, argv: list[str] | None = None) -> None:
@@ -107,10 +103,16 @@ def table_main(spec: TableSpec, argv: list[str] | None = None) -> None:
     parser.add_argument("--reattempt", action="store_true",
                         help="held-out seeds: allow another attempt on a seed that has one (both stay logged)")
     parser.add_argument("--render", action="store_true", help="only rewrite the page from the results file")
+    for flag, (text, _) in spec.actions.items():
+        parser.add_argument(f"--{flag}", action="store_true", help=text)
     args = parser.parse_args(argv)
     os.environ.setdefault("WANDB_MODE", "offline")
-    if args.render:
-        table = json.loads(spec.results_json.read_text())
+    for flag, (_, fn) in spec.actions.items():
+        if getattr(args, flag.replace("-", "_")):
+            fn()
+            return
+    if args.render:  # a table no run has written yet renders as empty
+        table = json.loads(spec.results_json.read_text()) if spec.results_json.exists() else spec.empty()
         spec.write_page(table)
         if args.method in table["rows"]:  # the held-out seeds where the row has any, else the tuning seeds
             held = rio.reported_attempts(table["rows"][args.method].get("heldout"))

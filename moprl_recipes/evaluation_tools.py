@@ -107,32 +107,25 @@ def rebuild_planner(cfg: DictConfig, run_dir: Path, reward_override=None, dynami
         if reward_override is not None or dynamics_override is not None:
             raise F.ConfigError("a video-model run's planner is rebuilt as it was trained: no reward or dynamics "
                                 "override (there is no oracle on latents)")
-        parts = _latent_parts(cfg, run_dir, dynamics, action_spec)
-        return _eval_objective(cfg, parts["model_env"], parts["planner"]).eval()
-    if reward_override is not None:
-        model_env = F.make_model_env(cfg, dynamics, reward_override, None, action_spec)
+        from moprl.algorithms.checkpoint import CheckpointDir
+
+        parts = LW.make_latent_parts(cfg, dynamics, action_spec, {"planner": _planner_generator(cfg)})
+        _load_trained(CheckpointDir(run_dir / "checkpoints").load_latest()[0], parts["reward"], parts["rnd"])
+        model_env, planner = parts["model_env"], parts["planner"]
     else:
-        model_env = F.make_model_env(cfg, dynamics, *trained_reward(cfg, run_dir), action_spec)
-    gen = torch.Generator().manual_seed(int(cfg.seed) * 1000 + 2)
-    return _eval_objective(cfg, model_env, F.make_planner(cfg, model_env, gen)).eval()
-
-
-def _eval_objective(cfg: DictConfig, model_env, planner):
-    """``planner`` on the run's evaluation objective: without the RND bonus unless ``eval.rnd_bonus``
-    (what ``MoPRL.evaluate`` does, so a replay plans as the run's evaluations did)."""
+        if reward_override is not None:
+            model_env = F.make_model_env(cfg, dynamics, reward_override, None, action_spec)
+        else:
+            model_env = F.make_model_env(cfg, dynamics, *trained_reward(cfg, run_dir), action_spec)
+        planner = F.make_planner(cfg, model_env, _planner_generator(cfg))
+    # the run's evaluation objective: no RND bonus unless eval.rnd_bonus (as MoPRL.evaluate plans)
     if not OmegaConf.select(cfg, "eval.rnd_bonus", default=True) and hasattr(model_env, "rnd_weight"):
         model_env.rnd_weight = 0.0
-    return planner
+    return planner.eval()
 
 
-def _latent_parts(cfg: DictConfig, run_dir: Path, dynamics, action_spec) -> dict[str, Any]:
-    from moprl.algorithms.checkpoint import CheckpointDir
-
-    gen = torch.Generator().manual_seed(int(cfg.seed) * 1000 + 2)
-    parts = LW.make_latent_parts(cfg, dynamics, action_spec, {"planner": gen})
-    state, _ = CheckpointDir(run_dir / "checkpoints").load_latest()
-    _load_trained(state, parts["reward"], parts["rnd"])
-    return parts
+def _planner_generator(cfg: DictConfig) -> torch.Generator:
+    return torch.Generator().manual_seed(int(cfg.seed) * 1000 + 2)
 
 
 def rebuild_env_fn(cfg: DictConfig, planner):

@@ -190,6 +190,9 @@ def validate_mop_rl(cfg: DictConfig) -> None:
     scratch = OmegaConf.select(cfg, "train.dynamics_refit_from_scratch", default=None)
     require(scratch is None or isinstance(scratch, bool),
             f"train.dynamics_refit_from_scratch must be null or a bool, got {scratch!r}")
+    vh = OmegaConf.select(cfg, "train.dynamics_refit_val_horizon", default=None)
+    require(vh is None or (isinstance(vh, int) and not isinstance(vh, bool) and vh >= 1),
+            f"train.dynamics_refit_val_horizon must be null or an int >= 1, got {vh!r}")
     check_int(cfg, "eval.every", 1)
     eps = OmegaConf.select(cfg, "eval.episodes")
     require(eps is not None and all(isinstance(e, int) and e >= 0 for e in eps),
@@ -304,7 +307,9 @@ def make_dynamics(cfg: DictConfig):
 
 
 def make_dynamics_trainer(cfg: DictConfig, model, generator: torch.Generator, progress=None,
-                          restart: bool = False):
+                          restart: bool = False, val_horizon: int | None = None):
+    """The :class:`~moprl.models.DynamicsTrainer` of ``cfg.dynamics`` (``restart`` and ``val_horizon``:
+    the online refits' options, ``train.dynamics_refit_*``)."""
     from moprl.models import DynamicsTrainer
 
     d = cfg.dynamics
@@ -319,6 +324,7 @@ def make_dynamics_trainer(cfg: DictConfig, model, generator: torch.Generator, pr
         generator=generator,
         progress=progress,
         restart=restart,
+        val_horizon=val_horizon,
     )
 
 

@@ -96,6 +96,14 @@ class DynamicsTrainer:
         restart: every :meth:`train` call starts from freshly drawn weights (seeded from
             ``generator``) and a fresh optimiser, instead of fine-tuning the last fit; the
             normaliser is refitted either way.
+        val_horizon: ``None`` (default): the validation split is drawn anew over transitions at
+            every call and scored by the one-step loss. An int ``H >= 1``: the split holds whole
+            trajectories (runs of rows where each row's observation is the previous row's next
+            observation), the same ones at every call (a trajectory's draw does not change as
+            data arrives), and it is scored by the ``H``-step open-loop mean squared error from
+            every start that leaves ``H`` steps, in original units: what a planner's rollouts
+            see. The weights the call starts from compete with every epoch, so a refit that
+            does not lower that error leaves the model as it was (``train/best_epoch`` -1).
 
     Examples:
         >>> from moprl.models import DynamicsModel
@@ -116,6 +124,7 @@ class DynamicsTrainer:
         generator: torch.Generator | None = None,
         progress: Callable[[int, dict], None] | None = None,
         restart: bool = False,
+        val_horizon: int | None = None,
     ) -> None:
         if not isinstance(model, DynamicsModel):
             raise ValueError(f"model must be a DynamicsModel, got {type(model).__name__}")
@@ -128,6 +137,10 @@ class DynamicsTrainer:
         if not 0.0 <= val_fraction < 1.0:
             raise ValueError(f"val_fraction must be in [0, 1), got {val_fraction}")
         check_positive_int(patience, "patience")
+        if val_horizon is not None:
+            check_positive_int(val_horizon, "val_horizon")
+            if not val_fraction > 0:
+                raise ValueError("val_horizon needs a validation split: val_fraction > 0")
         self.model = model
         self.lr = lr
         self.weight_decay = weight_decay
@@ -138,6 +151,10 @@ class DynamicsTrainer:
         self.generator = generator
         self.progress = progress
         self.restart = bool(restart)
+        self.val_horizon = val_horizon
+        # the seed of the trajectory split: drawn once, so a trajectory keeps its side at every call
+        self._split_seed = (int(torch.randint(2**62, (1,), generator=generator))
+                            if val_horizon is not None else None)
         self.loss_module = DynamicsLoss(model)
         self.loss_module.set_keys(obs=model.obs_key, action=model.action_key, next_obs=model.out_key)
         self.optimizer = torch.optim.AdamW(model.parameters(), lr=lr, weight_decay=weight_decay)
@@ -190,30 +207,63 @@ class DynamicsTrainer:
         Returns:
             ``train/loss`` (mean over the best epoch), ``val/loss``,
             ``val/one_step_rmse`` (original units), ``val/zero_delta_rmse``
-            (predicting no change), ``train/epochs`` and ``train/best_epoch``.
-            Without a validation split the ``val/`` figures are computed on
-            the training data.
+            (predicting no change), ``train/epochs`` and ``train/best_epoch``;
+            with ``val_horizon`` also ``val/open_loop_rmse`` (the ``val_horizon``-step
+            open-loop error that chose the weights). Without a validation split the
+            ``val/`` figures are computed on the training data.
         """
         obs, act, nxt = self._tensors(buffer)
         if self.restart:
             self._restart()
         n = obs.shape[0]
-        perm = torch.randperm(n, generator=self.generator)
-        n_val = int(round(self.val_fraction * n))
-        if self.val_fraction > 0 and n_val == 0 and n > 1:
-            n_val = 1
-        val_idx, train_idx = perm[:n_val], perm[n_val:]
+        windows = None
+        if self.val_horizon is None:
+            perm = torch.randperm(n, generator=self.generator)
+            n_val = int(round(self.val_fraction * n))
+            if self.val_fraction > 0 and n_val == 0 and n > 1:
+                n_val = 1
+            val_idx, train_idx = perm[:n_val], perm[n_val:]
+        else:
+            val_idx, train_idx, windows = self._trajectory_split(obs, nxt)
+            n_val = val_idx.numel()
         if train_idx.numel() == 0:
             raise ValueError(
                 f"{n} transitions leave nothing to train on with val_fraction={self.val_fraction}"
             )
         t_obs, t_act, t_nxt = obs[train_idx], act[train_idx], nxt[train_idx]
         v_obs, v_act, v_nxt = (obs[val_idx], act[val_idx], nxt[val_idx]) if n_val else (t_obs, t_act, t_nxt)
+        if windows is None:
+            def score() -> float:
+                return self._evaluate(v_obs, v_act, v_nxt)["loss"]
+            best_val, best_state = math.inf, None
+        else:
+            def score() -> float:
+                return self._open_loop_mse(obs, act, nxt, windows)
+            # the weights this call starts from (with their normaliser) are a candidate too
+            best_val = score() if self.model.input_normalizer.fitted else math.inf
+            best_state = copy.deepcopy(self.model.state_dict()) if math.isfinite(best_val) else None
         self.model.fit_normalizer(t_obs, t_act, t_nxt)
+        best_epoch, best_train, epoch = self._epochs(t_obs, t_act, t_nxt, score, best_val, best_state,
+                                                     early_stop=bool(n_val))
+        self.model.eval()
+        val = self._evaluate(v_obs, v_act, v_nxt)
+        out = {
+            "train/loss": best_train,
+            "val/loss": val["loss"],
+            "val/one_step_rmse": val["one_step_rmse"],
+            "val/zero_delta_rmse": val["zero_delta_rmse"],
+            "train/epochs": float(epoch + 1),
+            "train/best_epoch": float(best_epoch),
+        }
+        if windows is not None:
+            out["val/open_loop_rmse"] = math.sqrt(score())
+        return out
 
+    def _epochs(self, t_obs, t_act, t_nxt, score, best_val, best_state, early_stop):
+        """The epochs of one call; the best-scoring weights are restored. Returns
+        ``(best epoch (-1: the starting weights), its train loss, the last epoch)``."""
         self.model.train()
-        best_val, best_state, best_epoch, best_train = math.inf, None, -1, math.nan
-        since_best = 0
+        best_epoch, best_train, since_best = -1, math.nan, 0
         n_train = t_obs.shape[0]
         epoch = -1
         for epoch in range(self.epochs):
@@ -229,32 +279,54 @@ class DynamicsTrainer:
                 count += idx.numel()
             train_loss = total / count
             self.model.eval()
-            val = self._evaluate(v_obs, v_act, v_nxt)
+            val_loss = score()
             self.model.train()
-            metrics = {"train/loss": train_loss, "val/loss": val["loss"], "epoch": epoch}
+            metrics = {"train/loss": train_loss, "val/loss": val_loss, "epoch": epoch}
             if self.progress is not None:
                 self.progress(epoch, metrics)
             logger.debug("dynamics epoch %d: %s", epoch, metrics)
-            if val["loss"] < best_val:
-                best_val, best_epoch, best_train = val["loss"], epoch, train_loss
+            if val_loss < best_val:
+                best_val, best_epoch, best_train = val_loss, epoch, train_loss
                 best_state = copy.deepcopy(self.model.state_dict())
                 since_best = 0
             else:
                 since_best += 1
-                if n_val and since_best >= self.patience:
+                if early_stop and since_best >= self.patience:
                     break
         if best_state is not None:
             self.model.load_state_dict(best_state)
         self.model.eval()
-        val = self._evaluate(v_obs, v_act, v_nxt)
-        return {
-            "train/loss": best_train,
-            "val/loss": val["loss"],
-            "val/one_step_rmse": val["one_step_rmse"],
-            "val/zero_delta_rmse": val["zero_delta_rmse"],
-            "train/epochs": float(epoch + 1),
-            "train/best_epoch": float(best_epoch),
-        }
+        return best_epoch, best_train, epoch
+
+    def _trajectory_split(self, obs: torch.Tensor, nxt: torch.Tensor):
+        """Whole trajectories to validation (``val_fraction`` of them, by a draw fixed per trajectory
+        index), and the ``[W, val_horizon]`` row windows of the validation trajectories."""
+        n, h = obs.shape[0], self.val_horizon
+        cont = torch.zeros(n, dtype=torch.bool)
+        cont[1:] = (obs[1:] == nxt[:-1]).all(-1)
+        seg = torch.cumsum(~cont, 0) - 1  # each row's trajectory index
+        draws = torch.rand(int(seg[-1]) + 1, generator=torch.Generator().manual_seed(self._split_seed))
+        val_rows = draws[seg] < self.val_fraction
+        if not val_rows.any():  # too few trajectories for the fraction: the last one
+            val_rows = seg == seg[-1]
+        starts = torch.arange(max(n - h + 1, 0))
+        ok = (seg[starts] == seg[starts + h - 1]) & val_rows[starts]
+        windows = starts[ok].unsqueeze(1) + torch.arange(h)
+        if windows.shape[0] == 0:
+            raise ValueError(f"no validation trajectory has {h} steps (val_horizon={h})")
+        return val_rows.nonzero().squeeze(1), (~val_rows).nonzero().squeeze(1), windows
+
+    @torch.no_grad()
+    def _open_loop_mse(self, obs, act, nxt, windows: torch.Tensor) -> float:
+        """Mean squared ``H``-step open-loop error over ``windows`` (rows ``[W, H]``), original units."""
+        total = 0.0
+        for i in range(0, windows.shape[0], _EVAL_CHUNK):
+            w = windows[i : i + _EVAL_CHUNK]
+            s = obs[w[:, 0]]
+            for t in range(w.shape[1]):
+                s, _ = self.model.predict(s, act[w[:, t]])
+                total += float((s - nxt[w[:, t]]).pow(2).sum())
+        return total / (windows.numel() * self.model.obs_dim)
 
     def _restart(self) -> None:
         """Fresh weights (torch's default initialisation, seeded from the trainer's generator) and optimiser."""
@@ -268,11 +340,16 @@ class DynamicsTrainer:
 
     def state_dict(self) -> dict[str, Any]:
         """The optimiser's state (the model saves itself), for checkpoints of online refits."""
-        return {"optimizer": self.optimizer.state_dict()}
+        out = {"optimizer": self.optimizer.state_dict()}
+        if self._split_seed is not None:
+            out["split_seed"] = self._split_seed
+        return out
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         """Restore what :meth:`state_dict` returned."""
         self.optimizer.load_state_dict(state["optimizer"])
+        if self._split_seed is not None and "split_seed" in state:
+            self._split_seed = int(state["split_seed"])
 
     @torch.no_grad()
     def open_loop_rmse(

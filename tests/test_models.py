@@ -270,6 +270,73 @@ class TestDynamicsTrainer:
         assert metrics["train/epochs"] == metrics["train/best_epoch"] + 1 + 3
 
 
+def rollouts(n: int, t: int, seed: int = 0, noise: float = 0.0) -> TensorDict:
+    """``n`` whole trajectories of ``t`` steps of the linear dynamics, as flat rows (contiguous)."""
+    g = torch.Generator().manual_seed(seed)
+    obs, act, nxt = torch.zeros(n, t, 2), torch.rand(n, t, 2, generator=g) * 2 - 1, torch.zeros(n, t, 2)
+    s = torch.rand(n, 2, generator=g) * 0.4 - 0.2
+    for i in range(t):
+        obs[:, i] = s
+        s = s + 0.06 * act[:, i] + 0.02 * torch.sin(5 * s) + noise * torch.randn(n, 2, generator=g)
+        nxt[:, i] = s
+    return TensorDict({keys.OBS: obs, keys.ACTION: act, keys.NEXT_OBS: nxt}, [n, t]).reshape(-1)
+
+
+class TestOpenLoopValidation:
+    def test_whole_trajectories_stay_on_their_side_as_data_arrives(self):
+        trainer = DynamicsTrainer(DynamicsModel(2, 2, num_cells=8, depth=1), val_fraction=0.25, val_horizon=5,
+                                  generator=torch.Generator().manual_seed(0))
+        small, big = rollouts(12, 10), rollouts(40, 10)
+        big[: small.shape[0]] = small  # the same first 12 trajectories, 28 more after them
+        val_a, train_a, windows = trainer._trajectory_split(small[keys.OBS], small[keys.NEXT_OBS])
+        val_b, _, _ = trainer._trajectory_split(big[keys.OBS], big[keys.NEXT_OBS])
+        traj = torch.arange(120) // 10
+        assert set(val_a.tolist()) == {i for i in range(120) if int(traj[i]) in set(traj[val_a].tolist())}  # whole
+        assert 0 < val_a.numel() < 120 and val_a.numel() + train_a.numel() == 120
+        assert torch.equal(val_b[val_b < 120], val_a)  # an early trajectory keeps its side
+        assert windows.shape[1] == 5 and bool((traj[windows] == traj[windows[:, :1]]).all())  # never across two
+        assert windows.shape[0] == (val_a.numel() // 10) * 6  # every start that leaves 5 steps
+
+    def test_a_refit_that_does_not_lower_the_error_keeps_the_weights(self):
+        torch.manual_seed(0)
+        model = DynamicsModel(2, 2, num_cells=32, depth=2)
+        trainer = DynamicsTrainer(model, epochs=1, batch_size=32, val_horizon=8,
+                                  generator=torch.Generator().manual_seed(0))
+        data = rollouts(60, 10)
+        first = trainer.train(data)  # one epoch: under-fit
+        assert first["train/best_epoch"] == 0 and "val/open_loop_rmse" in first
+        trainer.epochs = 30
+        second = trainer.train(data)  # a refit that helps is taken
+        assert second["train/best_epoch"] >= 0 and second["val/open_loop_rmse"] < 0.5 * first["val/open_loop_rmse"]
+        before = {k: v.clone() for k, v in model.state_dict().items()}
+        for group in trainer.optimizer.param_groups:
+            group["lr"] = 5.0  # every step now wrecks the fit
+        third = trainer.train(data)
+        assert third["train/best_epoch"] == -1  # ... so the refit is refused
+        for k, v in model.state_dict().items():
+            assert torch.equal(v, before[k]), k  # the normaliser included
+        assert third["val/open_loop_rmse"] == pytest.approx(second["val/open_loop_rmse"])
+
+    def test_the_split_travels_with_the_trainer_state(self):
+        make = lambda seed: DynamicsTrainer(DynamicsModel(2, 2, num_cells=8, depth=1), val_horizon=3,  # noqa: E731
+                                            generator=torch.Generator().manual_seed(seed))
+        a, b = make(0), make(1)
+        data = rollouts(30, 6)
+        split = lambda t: t._trajectory_split(data[keys.OBS], data[keys.NEXT_OBS])[0]  # noqa: E731
+        assert not torch.equal(split(a), split(b))
+        b.load_state_dict(a.state_dict())  # a resumed run validates on the trajectories it did before
+        assert torch.equal(split(a), split(b))
+
+    def test_bad_options(self):
+        model = DynamicsModel(2, 2, num_cells=8, depth=1)
+        with pytest.raises(ValueError, match="val_horizon"):
+            DynamicsTrainer(model, val_horizon=0)
+        with pytest.raises(ValueError, match="val_fraction > 0"):
+            DynamicsTrainer(model, val_horizon=3, val_fraction=0.0)
+        with pytest.raises(ValueError, match="no validation trajectory has 20 steps"):
+            DynamicsTrainer(model, val_horizon=20, epochs=1).train(rollouts(10, 10))
+
+
 # -------------------------------------------------------------------- reward
 class TestRewardEnsemble:
     def test_shapes_and_keys(self):

@@ -1,0 +1,185 @@
+"""Why a Maze-LowDim MoP-RL run with online dynamics refits fails: the reward or the refit dynamics.
+
+For each finished run folder (a ``moprl_recipes.mop_rl`` run with ``train.dynamics_update_every``),
+on the run's own evaluation starts and with its evaluation planner:
+
+* **swap**: the success rate of the learned reward and of the ground-truth reward (the oracle), each
+  planned on the run's final dynamics (after its refits) and on its exploration fit (the world's);
+* **redraws**: the run's refit procedure replayed offline on the run's own real transitions (the
+  exploration data plus each training episode up to ``train.dynamics_update_until``, one refit per
+  episode as the run did), from the exploration fit, with ``--draws`` other generator seeds, and
+  the oracle's success rate on each refit model. Variants: ``as_run`` (the run's settings),
+  ``lr_div10`` (a tenth of the refit learning rate) and ``one_refit`` (one refit, on the data of
+  the last refit episode). The data is fixed (the run's), so a spread between draws is the fit's
+  own variance, not the loop's.
+
+Usage:
+    python benchmarks/refit_diagnostics.py RUN_DIR [RUN_DIR ...] [--draws 5]
+    python benchmarks/refit_diagnostics.py --render     # the page from the committed JSON only
+
+Writes ``docs/results/maze_refits.json`` and the page ``docs/results/maze_refits.md`` (the dated
+analysis in ``benchmarks/analysis/maze_refits.md`` appended). Runs on one torch thread; about
+5 minutes per run folder at 5 draws.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+if str(ROOT) not in sys.path:
+    sys.path.insert(0, str(ROOT))
+
+from benchmarks import results_io as rio  # noqa: E402
+
+RESULTS_JSON = ROOT / "docs" / "results" / "maze_refits.json"
+RESULTS_MD = ROOT / "docs" / "results" / "maze_refits.md"
+ANALYSIS_MD = ROOT / "benchmarks" / "analysis" / "maze_refits.md"
+VARIANTS = ("as_run", "lr_div10", "one_refit")
+SWAPS = (("learned", "final"), ("learned", "exploration"), ("oracle", "final"), ("oracle", "exploration"))
+
+
+def diagnose(run_dir: Path, draws: int) -> dict:
+    """The swap and redraw figures of one run folder (see the module docstring)."""
+    import torch
+    from omegaconf import OmegaConf
+
+    from moprl.algorithms.checkpoint import CheckpointDir, load_replay_buffer
+    from moprl.algorithms.evaluation import evaluate_policy
+    from moprl_recipes import evaluation_tools as E
+    from moprl_recipes import factories as F
+
+    t0 = time.perf_counter()
+    cfg = OmegaConf.load(run_dir / "config.yaml")
+    every = int(cfg.train.dynamics_update_every)
+    if not every:
+        raise SystemExit(f"{run_dir}: no online dynamics refits (train.dynamics_update_every=0): nothing to diagnose")
+    until = OmegaConf.select(cfg, "train.dynamics_update_until", default=None)
+    until = int(until) if until is not None else int(cfg.train.num_episodes)
+    domain, make_env = F.make_domain(cfg), F.make_env_fn(cfg)
+    n, T, eval_seed = int(cfg.eval.num_rollouts), int(cfg.domain.episode_length), int(cfg.eval.seed)
+
+    def success(reward_override=None, dynamics=None) -> float:
+        planner = E.rebuild_planner(cfg, run_dir, reward_override, dynamics)
+        return evaluate_policy(make_env, planner, n, T, eval_seed, success_fn=domain.success_fn)[0][
+            "eval/success_rate"]
+
+    swap = {}
+    for reward, dyn in SWAPS:
+        swap[f"{reward}_reward_{dyn}_dynamics"] = success(
+            E.oracle_reward(cfg) if reward == "oracle" else None, E.trained_dynamics(cfg, run_dir, final=dyn == "final"))
+
+    explored = F.make_transitions_buffer(F.transitions_capacity(cfg))
+    load_replay_buffer(run_dir / "world" / "exploration_buffer", explored)
+    n0 = len(explored)
+    _, path = CheckpointDir(run_dir / "checkpoints").load_latest()
+    buf = F.make_transitions_buffer(F.transitions_capacity(cfg))
+    load_replay_buffer(Path(path) / "transitions", buf)
+    data = buf[: len(buf)]
+    refit_episodes = [k for k in range(1, until + 1) if k % every == 0]
+    if n0 + T * refit_episodes[-1] > len(buf):
+        raise SystemExit(f"{run_dir}: its latest checkpoint holds {len(buf)} transitions, fewer than the refits read")
+    redraws: dict[str, list[float]] = {}
+    for variant in VARIANTS:
+        redraws[variant] = []
+        for draw in range(draws):
+            dyn = E.trained_dynamics(cfg, run_dir, final=False)
+            trainer = F.make_dynamics_trainer(cfg, dyn, torch.Generator().manual_seed(draw))
+            if variant == "lr_div10":
+                for group in trainer.optimizer.param_groups:
+                    group["lr"] = trainer.lr = float(cfg.dynamics.lr) / 10
+            for k in (refit_episodes[-1:] if variant == "one_refit" else refit_episodes):
+                trainer.train(data[: n0 + T * k])
+            redraws[variant].append(success(E.oracle_reward(cfg), dyn.eval()))
+    res = rio.read_results(run_dir)
+    return {
+        "run_dir": str(run_dir), "seed": int(cfg.seed), "config_hash": res.get("config_hash"),
+        "commit": res.get("commit"), "eval_seed": eval_seed, "eval_rollouts": n,
+        "refit_episodes": refit_episodes, "exploration_transitions": n0, "draws": draws,
+        "run_success": res.get("eval/success_rate"), "swap": swap, "redraws": redraws,
+        "wall_clock_s": time.perf_counter() - t0,
+    }
+
+
+def _pct(x: float) -> str:
+    return f"{100 * x:.1f}"
+
+
+def render(record: dict, analysis: str | None = None) -> str:
+    """The page, from its results file alone (the dated ``analysis`` appended as it is)."""
+    prov = record["provenance"]
+    lines = [
+        "# Maze-LowDim: the reward or the refit dynamics?",
+        "",
+        f"Written by `benchmarks/refit_diagnostics.py` on {prov['date'][:10]} into `maze_refits.json`, committed "
+        "beside this page; every figure below is in that file.",
+        "",
+        f"Provenance: {rio.provenance_text(prov)}.",
+        "",
+        "Success rates (%) over each run's own evaluation starts (its `eval.seed`, 16 rollouts), with its "
+        "evaluation planner. *Swap*: the run's learned reward or the ground-truth reward (oracle), planned on "
+        "the run's final dynamics (after its online refits) or on its exploration fit. *Redraws*: the run's "
+        "refits replayed offline on the run's own transitions from the exploration fit, with other generator "
+        "seeds (draws 0, 1, ...), scored by the oracle: the spread is the fit's own variance.",
+        "",
+        "| run (seed) | run's success | learned, final dyn. | learned, exploration fit | oracle, final dyn. "
+        "| oracle, exploration fit | redraws as run | redraws, lr / 10 | redraws, one refit |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in record["runs"]:
+        s, d = r["swap"], r["redraws"]
+        cells = [_pct(s[f"{a}_reward_{b}_dynamics"]) for a, b in SWAPS]
+        red = [" / ".join(_pct(x) for x in d[v]) + f" (mean {_pct(statistics.fmean(d[v]))})" for v in VARIANTS]
+        lines.append(f"| `{Path(r['run_dir']).parent.name}/{Path(r['run_dir']).name}` ({r['seed']}) | "
+                     f"{_pct(r['run_success'])} | " + " | ".join(cells + red) + " |")
+    lines += ["", "Each run's refit episodes, exploration transitions, commit and config hash are in the JSON.", ""]
+    text = "\n".join(lines)
+    if analysis:
+        text += "\n" + analysis.strip("\n") + "\n"
+    return text
+
+
+def write_page(record: dict) -> None:
+    RESULTS_MD.write_text(render(record, ANALYSIS_MD.read_text() if ANALYSIS_MD.exists() else None))
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("runs", nargs="*", type=Path, help="finished MoP-RL run folders")
+    parser.add_argument("--draws", type=int, default=5, help="generator seeds per redraw variant")
+    parser.add_argument("--render", action="store_true", help="only rewrite the page from the results file")
+    parser.add_argument("--no-write", action="store_true", help="print only")
+    args = parser.parse_args(argv)
+    if args.render:
+        write_page(json.loads(RESULTS_JSON.read_text()))
+        return
+    if not args.runs:
+        parser.error("name at least one run folder (or --render)")
+    if args.draws < 1:
+        parser.error(f"--draws must be >= 1, got {args.draws}")
+    for run in args.runs:
+        if not (run / "results.json").exists():
+            parser.error(f"{run} holds no results.json: not a finished run folder")
+    import torch
+
+    torch.set_num_threads(1)
+    t0 = time.perf_counter()
+    runs = []
+    for run in args.runs:
+        r = diagnose(run.resolve(), args.draws)
+        runs.append(r)
+        print(f"seed={r['seed']} " + " ".join(f"{k}={v:.3f}" for k, v in r["swap"].items()) + " "
+              + " ".join(f"redraw_{k}={statistics.fmean(v):.3f}" for k, v in r["redraws"].items()), flush=True)
+    record = {"schema": 1, "runs": runs, "wall_clock_s": time.perf_counter() - t0, "provenance": rio.provenance()}
+    if not args.no_write:
+        rio.write_json(RESULTS_JSON, record)
+        write_page(record)
+
+
+if __name__ == "__main__":
+    main()

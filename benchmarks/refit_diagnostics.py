@@ -66,6 +66,7 @@ def diagnose(run_dir: Path, draws: int) -> dict:
 
     def success(reward_override=None, dynamics=None) -> float:
         planner = E.rebuild_planner(cfg, run_dir, reward_override, dynamics)
+        planner.generator = torch.Generator().manual_seed(eval_seed)  # as MoPRL.evaluate seeds it
         return evaluate_policy(make_env, planner, n, T, eval_seed, success_fn=domain.success_fn)[0][
             "eval/success_rate"]
 

@@ -64,16 +64,20 @@ def diagnose(run_dir: Path, draws: int) -> dict:
     domain, make_env = F.make_domain(cfg), F.make_env_fn(cfg)
     n, T, eval_seed = int(cfg.eval.num_rollouts), int(cfg.domain.episode_length), int(cfg.eval.seed)
 
-    def success(reward_override=None, dynamics=None) -> float:
+    def evaluate(reward_override=None, dynamics=None) -> dict[str, float]:
         planner = E.rebuild_planner(cfg, run_dir, reward_override, dynamics)
         planner.generator = torch.Generator().manual_seed(eval_seed)  # as MoPRL.evaluate seeds it
-        return evaluate_policy(make_env, planner, n, T, eval_seed, success_fn=domain.success_fn)[0][
-            "eval/success_rate"]
+        return evaluate_policy(make_env, planner, n, T, eval_seed, success_fn=domain.success_fn)[0]
 
-    swap = {}
+    def success(reward_override=None, dynamics=None) -> float:
+        return evaluate(reward_override, dynamics)["eval/success_rate"]
+
+    swap, swap_return = {}, {}
     for reward, dyn in SWAPS:
-        swap[f"{reward}_reward_{dyn}_dynamics"] = success(
-            E.oracle_reward(cfg) if reward == "oracle" else None, E.trained_dynamics(cfg, run_dir, final=dyn == "final"))
+        out = evaluate(E.oracle_reward(cfg) if reward == "oracle" else None,
+                       E.trained_dynamics(cfg, run_dir, final=dyn == "final"))
+        swap[f"{reward}_reward_{dyn}_dynamics"] = out["eval/success_rate"]
+        swap_return[f"{reward}_reward_{dyn}_dynamics"] = out["eval/return"]
 
     explored = F.make_transitions_buffer(F.transitions_capacity(cfg))
     load_replay_buffer(run_dir / "world" / "exploration_buffer", explored)
@@ -102,7 +106,8 @@ def diagnose(run_dir: Path, draws: int) -> dict:
         "run_dir": str(run_dir), "seed": int(cfg.seed), "config_hash": res.get("config_hash"),
         "commit": res.get("commit"), "eval_seed": eval_seed, "eval_rollouts": n,
         "refit_episodes": refit_episodes, "exploration_transitions": n0, "draws": draws,
-        "run_success": res.get("eval/success_rate"), "swap": swap, "redraws": redraws,
+        "run_success": res.get("eval/success_rate"), "run_return": res.get("eval/return"), "swap": swap,
+        "swap_return": swap_return, "redraws": redraws,
         "wall_clock_s": time.perf_counter() - t0,
     }
 

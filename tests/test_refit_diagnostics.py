@@ -37,6 +37,8 @@ def test_diagnose_reads_the_run_and_replays_its_refits(refit_run, load_benchmark
     assert {k: len(v) for k, v in r["redraws"].items()} == dict.fromkeys(bench.VARIANTS, 2)
     # the learned reward on the final dynamics is the run's own evaluation, replayed
     assert r["swap"]["learned_reward_final_dynamics"] == r["run_success"]
+    assert r["swap_return"]["learned_reward_final_dynamics"] == pytest.approx(r["run_return"], rel=1e-5)
+    assert r["swap_return"]["oracle_reward_final_dynamics"] != pytest.approx(r["run_return"], rel=1e-5)
     page = (tmp_path / "maze_refits.md").read_text()
     assert page == bench.render(record) and refit_run.name in page
 

@@ -6,7 +6,6 @@ import json
 
 import pytest
 from hydra import compose, initialize_config_dir
-
 from test_mop_rl import CONF, TINY
 
 

@@ -34,6 +34,7 @@ PAGES = {
     "many_users_2026-12-17": ("many_users", ("many_users_2026-12-17",)),
     "video_model_quality": ("video_model_quality", ("video_model_quality",)),
     "maze_image": ("maze_image_table", ("maze_image", "video_model_quality")),
+    "maze_refits": ("refit_diagnostics", ("maze_refits", "maze_lowdim")),
 }
 
 #: Figures an analysis may state that its pages do not show, each with why.
@@ -50,6 +51,7 @@ WHITELIST = {
     "many_users_2026-12-17": set(),
     "video_model_quality": set(),
     "maze_image": set(),
+    "maze_refits": set(),
 }
 
 NUMBER = re.compile(r"(?<![\w.])\d[\d,]*(?:\.\d+)?")

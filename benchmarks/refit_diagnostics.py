@@ -10,8 +10,8 @@ on the run's own evaluation starts and with its evaluation planner:
   episode as the run did), from the exploration fit, with ``--draws`` other generator seeds, and
   the oracle's success rate on each refit model. Variants: ``as_run`` (the run's settings),
   ``lr_div10`` (a tenth of the refit learning rate) and ``one_refit`` (one refit, on the data of
-  the last refit episode). The data is fixed (the run's), so a spread between draws is the fit's
-  own variance, not the loop's.
+  the last refit episode), each scored with the oracle and with the run's learned reward. The data
+  is fixed (the run's), so a spread between draws is the fit's own variance, not the loop's.
 
 Usage:
     python benchmarks/refit_diagnostics.py RUN_DIR [RUN_DIR ...] [--draws 5]
@@ -90,8 +90,9 @@ def diagnose(run_dir: Path, draws: int) -> dict:
     if n0 + T * refit_episodes[-1] > len(buf):
         raise SystemExit(f"{run_dir}: its latest checkpoint holds {len(buf)} transitions, fewer than the refits read")
     redraws: dict[str, list[float]] = {}
+    learned_redraws: dict[str, list[float]] = {}
     for variant in VARIANTS:
-        redraws[variant] = []
+        redraws[variant], learned_redraws[variant] = [], []
         for draw in range(draws):
             dyn = E.trained_dynamics(cfg, run_dir, final=False)
             trainer = F.make_dynamics_trainer(cfg, dyn, torch.Generator().manual_seed(draw))
@@ -100,20 +101,26 @@ def diagnose(run_dir: Path, draws: int) -> dict:
                     group["lr"] = trainer.lr = float(cfg.dynamics.lr) / 10
             for k in (refit_episodes[-1:] if variant == "one_refit" else refit_episodes):
                 trainer.train(data[: n0 + T * k])
-            redraws[variant].append(success(E.oracle_reward(cfg), dyn.eval()))
+            dyn.eval()
+            redraws[variant].append(success(E.oracle_reward(cfg), dyn))
+            learned_redraws[variant].append(success(None, dyn))
     res = rio.read_results(run_dir)
     return {
         "run_dir": str(run_dir), "seed": int(cfg.seed), "config_hash": res.get("config_hash"),
         "commit": res.get("commit"), "eval_seed": eval_seed, "eval_rollouts": n,
         "refit_episodes": refit_episodes, "exploration_transitions": n0, "draws": draws,
         "run_success": res.get("eval/success_rate"), "run_return": res.get("eval/return"), "swap": swap,
-        "swap_return": swap_return, "redraws": redraws,
+        "swap_return": swap_return, "redraws": redraws, "learned_redraws": learned_redraws,
         "wall_clock_s": time.perf_counter() - t0,
     }
 
 
 def _pct(x: float) -> str:
     return f"{100 * x:.1f}"
+
+
+def _run_name(r: dict) -> str:
+    return f"`{Path(r['run_dir']).parent.name}/{Path(r['run_dir']).name}` ({r['seed']})"
 
 
 def render(record: dict, analysis: str | None = None) -> str:
@@ -133,16 +140,28 @@ def render(record: dict, analysis: str | None = None) -> str:
         "refits replayed offline on the run's own transitions from the exploration fit, with other generator "
         "seeds (draws 0, 1, ...), scored by the oracle: the spread is the fit's own variance.",
         "",
+        "### Swap",
+        "",
         "| run (seed) | run's success | learned, final dyn. | learned, exploration fit | oracle, final dyn. "
-        "| oracle, exploration fit | redraws as run | redraws, lr / 10 | redraws, one refit |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "| oracle, exploration fit |",
+        "|---|---|---|---|---|---|",
     ]
     for r in record["runs"]:
-        s, d = r["swap"], r["redraws"]
-        cells = [_pct(s[f"{a}_reward_{b}_dynamics"]) for a, b in SWAPS]
-        red = [" / ".join(_pct(x) for x in d[v]) + f" (mean {_pct(statistics.fmean(d[v]))})" for v in VARIANTS]
-        lines.append(f"| `{Path(r['run_dir']).parent.name}/{Path(r['run_dir']).name}` ({r['seed']}) | "
-                     f"{_pct(r['run_success'])} | " + " | ".join(cells + red) + " |")
+        cells = [_pct(r["swap"][f"{a}_reward_{b}_dynamics"]) for a, b in SWAPS]
+        lines.append(f"| {_run_name(r)} | {_pct(r['run_success'])} | " + " | ".join(cells) + " |")
+    lines += [
+        "",
+        "### Redraws of the refits",
+        "",
+        f"Per draw (generator seeds 0 to {record['runs'][0]['draws'] - 1}), then the mean.",
+        "",
+        "| run (seed) | scored with | as run | lr / 10 | one refit |",
+        "|---|---|---|---|---|",
+    ]
+    for r in record["runs"]:
+        for label, d in (("oracle", r["redraws"]), ("learned reward", r["learned_redraws"])):
+            red = [" / ".join(_pct(x) for x in d[v]) + f" (mean {_pct(statistics.fmean(d[v]))})" for v in VARIANTS]
+            lines.append(f"| {_run_name(r)} | {label} | " + " | ".join(red) + " |")
     lines += ["", "Each run's refit episodes, exploration transitions, commit and config hash are in the JSON.", ""]
     text = "\n".join(lines)
     if analysis:
@@ -180,7 +199,9 @@ def main(argv: list[str] | None = None) -> None:
         r = diagnose(run.resolve(), args.draws)
         runs.append(r)
         print(f"seed={r['seed']} " + " ".join(f"{k}={v:.3f}" for k, v in r["swap"].items()) + " "
-              + " ".join(f"redraw_{k}={statistics.fmean(v):.3f}" for k, v in r["redraws"].items()), flush=True)
+              + " ".join(f"redraw_{k}={statistics.fmean(v):.3f}" for k, v in r["redraws"].items()) + " "
+              + " ".join(f"learned_redraw_{k}={statistics.fmean(v):.3f}" for k, v in r["learned_redraws"].items()),
+              flush=True)
     record = {"schema": 1, "runs": runs, "wall_clock_s": time.perf_counter() - t0, "provenance": rio.provenance()}
     if not args.no_write:
         rio.write_json(RESULTS_JSON, record)

@@ -34,6 +34,7 @@ def test_diagnose_reads_the_run_and_replays_its_refits(refit_run, load_benchmark
     assert set(r["swap"]) == {f"{a}_reward_{b}_dynamics" for a, b in bench.SWAPS}
     assert all(0.0 <= v <= 1.0 for v in r["swap"].values())
     assert {k: len(v) for k, v in r["redraws"].items()} == dict.fromkeys(bench.VARIANTS, 2)
+    assert {k: len(v) for k, v in r["learned_redraws"].items()} == dict.fromkeys(bench.VARIANTS, 2)
     # the learned reward on the final dynamics is the run's own evaluation, replayed
     assert r["swap"]["learned_reward_final_dynamics"] == r["run_success"]
     assert r["swap_return"]["learned_reward_final_dynamics"] == pytest.approx(r["run_return"], rel=1e-5)

@@ -193,6 +193,9 @@ def validate_mop_rl(cfg: DictConfig) -> None:
     vh = OmegaConf.select(cfg, "train.dynamics_refit_val_horizon", default=None)
     require(vh is None or (isinstance(vh, int) and not isinstance(vh, bool) and vh >= 1),
             f"train.dynamics_refit_val_horizon must be null or an int >= 1, got {vh!r}")
+    rlr = OmegaConf.select(cfg, "train.dynamics_refit_lr", default=None)
+    require(rlr is None or (isinstance(rlr, (int, float)) and not isinstance(rlr, bool) and rlr > 0),
+            f"train.dynamics_refit_lr must be null or a number > 0, got {rlr!r}")
     check_int(cfg, "eval.every", 1)
     eps = OmegaConf.select(cfg, "eval.episodes")
     require(eps is not None and all(isinstance(e, int) and e >= 0 for e in eps),
@@ -307,15 +310,15 @@ def make_dynamics(cfg: DictConfig):
 
 
 def make_dynamics_trainer(cfg: DictConfig, model, generator: torch.Generator, progress=None,
-                          restart: bool = False, val_horizon: int | None = None):
-    """The :class:`~moprl.models.DynamicsTrainer` of ``cfg.dynamics`` (``restart`` and ``val_horizon``:
-    the online refits' options, ``train.dynamics_refit_*``)."""
+                          restart: bool = False, val_horizon: int | None = None, lr: float | None = None):
+    """The :class:`~moprl.models.DynamicsTrainer` of ``cfg.dynamics`` (``restart``, ``val_horizon`` and
+    ``lr``, ``None``: ``dynamics.lr``: the online refits' options, ``train.dynamics_refit_*``)."""
     from moprl.models import DynamicsTrainer
 
     d = cfg.dynamics
     return DynamicsTrainer(
         model,
-        lr=d.lr,
+        lr=d.lr if lr is None else lr,
         weight_decay=d.weight_decay,
         epochs=d.epochs,
         batch_size=d.batch_size,

@@ -71,6 +71,35 @@ def test_dynamics_refit_from_scratch_is_checked_and_left_out_of_the_hash():
         F.validate_mop_rl(_compose("train.dynamics_refit_from_scratch=sometimes"))
 
 
+@pytest.mark.parametrize("key, good, bads", [
+    ("train.dynamics_refit_val_horizon", "20", ("0", "1.5", "true")),
+    ("train.dynamics_refit_lr", "1e-4", ("0", "-1e-3", "fast", "true")),
+])
+def test_refit_options_are_checked_and_left_out_of_the_hash_while_null(key, good, bads):
+    from omegaconf import OmegaConf
+
+    from moprl_recipes.run_identity import config_hash
+
+    F.validate_mop_rl(_compose(f"{key}={good}"))
+    plain = OmegaConf.to_container(_compose(), resolve=True)
+    assert plain["train"].pop(key.split(".")[1]) is None
+    assert config_hash(_compose()) == config_hash(plain)  # the null key hashes as an absent one
+    assert config_hash(_compose()) != config_hash(_compose(f"{key}={good}"))
+    for bad in bads:
+        with pytest.raises(F.ConfigError, match=key):
+            F.validate_mop_rl(_compose(f"{key}={bad}"))
+
+
+def test_refit_lr_reaches_the_refits_trainer_only(tmp_path):
+    from moprl.models import DynamicsModel
+
+    cfg = _compose("train.dynamics_refit_lr=1e-4")
+    trainer = F.make_dynamics_trainer(cfg, DynamicsModel(2, 2, num_cells=8, depth=1), None,
+                                      lr=cfg.train.dynamics_refit_lr)
+    assert trainer.lr == 1e-4 and trainer.optimizer.param_groups[0]["lr"] == 1e-4
+    assert F.make_dynamics_trainer(cfg, DynamicsModel(2, 2, num_cells=8, depth=1), None).lr == cfg.dynamics.lr
+
+
 def test_to_episode_end_counts_env_steps_and_sets_the_planner():
     import pickle
 

@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import statistics
 import sys
-from decimal import ROUND_HALF_UP, Decimal
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -36,9 +35,7 @@ PLOT_NAME = "maze_lowdim_env_steps.png"
 ENV_STEPS = {"mop_rl": "exploration + training", "pebble": "unsupervised + training"}
 
 
-def _pct(x: float) -> str:
-    """A rate in % to one decimal, halves rounded up (13/16 -> 81.3, as the paper writes it)."""
-    return str(Decimal(repr(100 * x)).quantize(Decimal("0.1"), rounding=ROUND_HALF_UP))
+_pct = rio.pct
 
 
 def _spread(values: list) -> str:

@@ -115,8 +115,7 @@ def diagnose(run_dir: Path, draws: int) -> dict:
     }
 
 
-def _pct(x: float) -> str:
-    return f"{100 * x:.1f}"
+_pct = rio.pct  # Table I's rounding (halves up), so that a figure reads the same on both pages
 
 
 def _run_name(r: dict) -> str:
@@ -138,7 +137,8 @@ def render(record: dict, analysis: str | None = None) -> str:
         "evaluation planner. *Swap*: the run's learned reward or the ground-truth reward (oracle), planned on "
         "the run's final dynamics (after its online refits) or on its exploration fit. *Redraws*: the run's "
         "refits replayed offline on the run's own transitions from the exploration fit, with other generator "
-        "seeds (draws 0, 1, ...), scored by the oracle: the spread is the fit's own variance.",
+        "seeds (draws 0, 1, ...), scored with the oracle and with the run's learned reward: the data is the run's, so "
+        "the spread is the fit's own variance.",
         "",
         "### Swap",
         "",

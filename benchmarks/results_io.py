@@ -158,6 +158,13 @@ def split_label(split: Split, seeds: Sequence[int], eval_seed: int | None) -> st
 # ------------------------------------------------------------------------------------------- statistics
 
 
+def pct(x: float) -> str:
+    """A rate in % to one decimal, halves rounded up (13/16 -> 81.3, as the paper writes it)."""
+    from decimal import ROUND_HALF_UP, Decimal
+
+    return str(Decimal(repr(100 * x)).quantize(Decimal("0.1"), rounding=ROUND_HALF_UP))
+
+
 def summarize(values: Sequence[float], resamples: int = BOOTSTRAP_RESAMPLES, seed: int = BOOTSTRAP_SEED) -> dict:
     """Mean, sample std and the percentile bootstrap 95 % interval of the mean over seeds.
 

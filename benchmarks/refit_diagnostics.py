@@ -7,9 +7,9 @@ on the run's own evaluation starts and with its evaluation planner:
   planned on the run's final dynamics (after its refits) and on its exploration fit (the world's);
 * **redraws**: the run's refit procedure replayed offline on the run's own real transitions (the
   exploration data plus each training episode up to ``train.dynamics_update_until``, one refit per
-  episode as the run did), from the exploration fit, with ``--draws`` other generator seeds, and
-  the oracle's success rate on each refit model. Variants: ``as_run`` (the run's settings),
-  ``lr_div10`` (a tenth of the refit learning rate) and ``one_refit`` (one refit, on the data of
+  episode as the run did, with its ``train.dynamics_refit_*`` options), from the exploration fit,
+  with ``--draws`` other generator seeds, and the success rate on each refit model. Variants: ``as_run`` (the run's settings),
+  ``lr_div10`` (a tenth of the run's refit learning rate) and ``one_refit`` (one refit, on the data of
   the last refit episode), each scored with the oracle and with the run's learned reward. The data
   is fixed (the run's), so a spread between draws is the fit's own variance, not the loop's.
 
@@ -89,16 +89,18 @@ def diagnose(run_dir: Path, draws: int) -> dict:
     refit_episodes = [k for k in range(1, until + 1) if k % every == 0]
     if n0 + T * refit_episodes[-1] > len(buf):
         raise SystemExit(f"{run_dir}: its latest checkpoint holds {len(buf)} transitions, fewer than the refits read")
+    # the run's own refit options (the recipe's train.dynamics_refit_*)
+    run_lr = float(OmegaConf.select(cfg, "train.dynamics_refit_lr", default=None) or cfg.dynamics.lr)
+    run_refits = {"restart": bool(OmegaConf.select(cfg, "train.dynamics_refit_from_scratch", default=False)),
+                  "val_horizon": OmegaConf.select(cfg, "train.dynamics_refit_val_horizon", default=None)}
     redraws: dict[str, list[float]] = {}
     learned_redraws: dict[str, list[float]] = {}
     for variant in VARIANTS:
         redraws[variant], learned_redraws[variant] = [], []
         for draw in range(draws):
             dyn = E.trained_dynamics(cfg, run_dir, final=False)
-            trainer = F.make_dynamics_trainer(cfg, dyn, torch.Generator().manual_seed(draw))
-            if variant == "lr_div10":
-                for group in trainer.optimizer.param_groups:
-                    group["lr"] = trainer.lr = float(cfg.dynamics.lr) / 10
+            trainer = F.make_dynamics_trainer(cfg, dyn, torch.Generator().manual_seed(draw),
+                                              lr=run_lr / 10 if variant == "lr_div10" else run_lr, **run_refits)
             for k in (refit_episodes[-1:] if variant == "one_refit" else refit_episodes):
                 trainer.train(data[: n0 + T * k])
             dyn.eval()

@@ -65,8 +65,7 @@ def diagnose(run_dir: Path, draws: int) -> dict:
     n, T, eval_seed = int(cfg.eval.num_rollouts), int(cfg.domain.episode_length), int(cfg.eval.seed)
 
     def evaluate(reward_override=None, dynamics=None) -> dict[str, float]:
-        planner = E.rebuild_planner(cfg, run_dir, reward_override, dynamics)
-        planner.generator = torch.Generator().manual_seed(eval_seed)  # as MoPRL.evaluate seeds it
+        planner = E.rebuild_planner(cfg, run_dir, reward_override, dynamics, eval_seed=eval_seed)
         return evaluate_policy(make_env, planner, n, T, eval_seed, success_fn=domain.success_fn)[0]
 
     def success(reward_override=None, dynamics=None) -> float:
@@ -89,18 +88,14 @@ def diagnose(run_dir: Path, draws: int) -> dict:
     refit_episodes = [k for k in range(1, until + 1) if k % every == 0]
     if n0 + T * refit_episodes[-1] > len(buf):
         raise SystemExit(f"{run_dir}: its latest checkpoint holds {len(buf)} transitions, fewer than the refits read")
-    # the run's own refit options (the recipe's train.dynamics_refit_*)
-    run_lr = float(OmegaConf.select(cfg, "train.dynamics_refit_lr", default=None) or cfg.dynamics.lr)
-    run_refits = {"restart": bool(OmegaConf.select(cfg, "train.dynamics_refit_from_scratch", default=False)),
-                  "val_horizon": OmegaConf.select(cfg, "train.dynamics_refit_val_horizon", default=None)}
     redraws: dict[str, list[float]] = {}
     learned_redraws: dict[str, list[float]] = {}
     for variant in VARIANTS:
         redraws[variant], learned_redraws[variant] = [], []
         for draw in range(draws):
             dyn = E.trained_dynamics(cfg, run_dir, final=False)
-            trainer = F.make_dynamics_trainer(cfg, dyn, torch.Generator().manual_seed(draw),
-                                              lr=run_lr / 10 if variant == "lr_div10" else run_lr, **run_refits)
+            trainer = F.make_refit_trainer(cfg, dyn, torch.Generator().manual_seed(draw),
+                                           lr_divisor=10.0 if variant == "lr_div10" else 1.0)  # as the recipe refits
             for k in (refit_episodes[-1:] if variant == "one_refit" else refit_episodes):
                 trainer.train(data[: n0 + T * k])
             dyn.eval()

@@ -93,9 +93,11 @@ def trained_dynamics(cfg: DictConfig, run_dir: Path, final: bool = True):
     return dynamics.eval()
 
 
-def rebuild_planner(cfg: DictConfig, run_dir: Path, reward_override=None, dynamics_override=None):
+def rebuild_planner(cfg: DictConfig, run_dir: Path, reward_override=None, dynamics_override=None,
+                    eval_seed: int | None = None):
     """The trained planner of a finished run: its final dynamics (or ``dynamics_override``) and its
-    reward (or ``reward_override``).
+    reward (or ``reward_override``). With ``eval_seed`` its generator is seeded as ``MoPRL.evaluate``
+    seeds it for an evaluation from that seed, so that the run's own evaluation replays exactly.
 
     On a video-model world (``dynamics=latent_video``) it is the run's filtered planner (it reads the
     frames through the latent filter); plan with it in :func:`rebuild_env_fn`'s envs. Overrides are
@@ -121,6 +123,8 @@ def rebuild_planner(cfg: DictConfig, run_dir: Path, reward_override=None, dynami
     # the run's evaluation objective: no RND bonus unless eval.rnd_bonus (as MoPRL.evaluate plans)
     if not OmegaConf.select(cfg, "eval.rnd_bonus", default=True) and hasattr(model_env, "rnd_weight"):
         model_env.rnd_weight = 0.0
+    if eval_seed is not None and getattr(planner, "generator", None) is not None:
+        planner.generator = torch.Generator().manual_seed(int(eval_seed))
     return planner.eval()
 
 

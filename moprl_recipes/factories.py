@@ -309,10 +309,22 @@ def make_dynamics(cfg: DictConfig):
     )
 
 
+def make_refit_trainer(cfg: DictConfig, model, generator: torch.Generator, lr_divisor: float = 1.0):
+    """The trainer of the online dynamics refits: :func:`make_dynamics_trainer` with the run's
+    ``train.dynamics_refit_*`` options (``from_scratch``, ``val_horizon``, ``lr``, null: ``dynamics.lr``),
+    the learning rate divided by ``lr_divisor`` (a diagnostic's variant; 1 in the recipe)."""
+    lr = OmegaConf.select(cfg, "train.dynamics_refit_lr", default=None)
+    return make_dynamics_trainer(
+        cfg, model, generator,
+        restart=bool(OmegaConf.select(cfg, "train.dynamics_refit_from_scratch", default=False)),
+        val_horizon=OmegaConf.select(cfg, "train.dynamics_refit_val_horizon", default=None),
+        lr=float(cfg.dynamics.lr if lr is None else lr) / lr_divisor)
+
+
 def make_dynamics_trainer(cfg: DictConfig, model, generator: torch.Generator, progress=None,
                           restart: bool = False, val_horizon: int | None = None, lr: float | None = None):
     """The :class:`~moprl.models.DynamicsTrainer` of ``cfg.dynamics`` (``restart``, ``val_horizon`` and
-    ``lr``, ``None``: ``dynamics.lr``: the online refits' options, ``train.dynamics_refit_*``)."""
+    ``lr``, ``None``: ``dynamics.lr``: options of the online refits, see :func:`make_refit_trainer`)."""
     from moprl.models import DynamicsTrainer
 
     d = cfg.dynamics

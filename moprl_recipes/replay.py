@@ -93,9 +93,7 @@ def replay(run_dir: str | Path, episodes: int | None = None, seed: int | None = 
     torch.set_num_threads(int(cfg.threads if threads is None else threads))
 
     domain = F.make_domain(cfg)
-    planner = rebuild_planner(cfg, run.path)
-    if getattr(planner, "generator", None) is not None:  # seeded as MoPRL.evaluate seeds it: the run's figures
-        planner.generator = torch.Generator().manual_seed(seed)
+    planner = rebuild_planner(cfg, run.path, eval_seed=seed)  # seeded as MoPRL.evaluate seeds it: the run's figures
     out, rollout = evaluate_policy(rebuild_env_fn(cfg, planner), planner, episodes, int(cfg.domain.episode_length), seed,
                                    success_fn=domain.success_fn)
     res: dict[str, Any] = {**out, "episodes": episodes, "seed": seed, "checkpoint_episode": run.episode,

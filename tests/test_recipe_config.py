@@ -94,9 +94,9 @@ def test_refit_lr_reaches_the_refits_trainer_only(tmp_path):
     from moprl.models import DynamicsModel
 
     cfg = _compose("train.dynamics_refit_lr=1e-4")
-    trainer = F.make_dynamics_trainer(cfg, DynamicsModel(2, 2, num_cells=8, depth=1), None,
-                                      lr=cfg.train.dynamics_refit_lr)
+    trainer = F.make_refit_trainer(cfg, DynamicsModel(2, 2, num_cells=8, depth=1), None)
     assert trainer.lr == 1e-4 and trainer.optimizer.param_groups[0]["lr"] == 1e-4
+    assert F.make_refit_trainer(_compose(), DynamicsModel(2, 2, num_cells=8, depth=1), None).lr == cfg.dynamics.lr
     assert F.make_dynamics_trainer(cfg, DynamicsModel(2, 2, num_cells=8, depth=1), None).lr == cfg.dynamics.lr
 
 

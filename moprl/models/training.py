@@ -317,15 +317,22 @@ class DynamicsTrainer:
         return val_rows.nonzero().squeeze(1), (~val_rows).nonzero().squeeze(1), windows
 
     @torch.no_grad()
+    def _open_loop_sq(self, start: torch.Tensor, actions: torch.Tensor, targets: torch.Tensor,
+                      generator: torch.Generator | None = None) -> float:
+        """Summed squared error of the model's open-loop rollouts from ``start`` ``[B, obs]`` under
+        ``actions`` ``[B, H, act]`` against ``targets`` ``[B, H, obs]`` (original units)."""
+        s, sq = start.float(), 0.0
+        for t in range(actions.shape[1]):
+            s, _ = self.model.predict(s, actions[:, t].float(), generator=generator)
+            sq += float((s - targets[:, t].float()).pow(2).sum())
+        return sq
+
     def _open_loop_mse(self, obs, act, nxt, windows: torch.Tensor) -> float:
         """Mean squared ``H``-step open-loop error over ``windows`` (rows ``[W, H]``), original units."""
         total = 0.0
         for i in range(0, windows.shape[0], _EVAL_CHUNK):
             w = windows[i : i + _EVAL_CHUNK]
-            s = obs[w[:, 0]]
-            for t in range(w.shape[1]):
-                s, _ = self.model.predict(s, act[w[:, t]])
-                total += float((s - nxt[w[:, t]]).pow(2).sum())
+            total += self._open_loop_sq(obs[w[:, 0]], act[w], nxt[w])
         return total / (windows.numel() * self.model.obs_dim)
 
     def _restart(self) -> None:
@@ -390,10 +397,6 @@ class DynamicsTrainer:
         check_features(nxt, m.out_key, m.obs_dim, min_batch_dims=2)
         was_training = m.training
         m.eval()
-        s = obs[:, 0].float()
-        sq = 0.0
-        for t in range(horizon):
-            s, _ = m.predict(s, act[:, t].float(), generator=generator)
-            sq += float((s - nxt[:, t].float()).pow(2).sum())
+        sq = self._open_loop_sq(obs[:, 0], act[:, :horizon], nxt[:, :horizon], generator)
         m.train(was_training)
         return math.sqrt(sq / (obs.shape[0] * horizon * m.obs_dim))

@@ -144,12 +144,8 @@ def run(cfg: DictConfig) -> dict[str, Any]:
         T,
         rnd=rnd,
         dynamics=dynamics,
-        dynamics_trainer=(F.make_dynamics_trainer(
-            cfg, dynamics, gens["dynamics_refit"],
-            restart=bool(OmegaConf.select(cfg, "train.dynamics_refit_from_scratch", default=False)),
-            val_horizon=OmegaConf.select(cfg, "train.dynamics_refit_val_horizon", default=None),
-            lr=OmegaConf.select(cfg, "train.dynamics_refit_lr", default=None))
-            if cfg.train.dynamics_update_every else None),
+        dynamics_trainer=(F.make_refit_trainer(cfg, dynamics, gens["dynamics_refit"])
+                          if cfg.train.dynamics_update_every else None),
         dynamics_update_every=cfg.train.dynamics_update_every,
         dynamics_update_until=OmegaConf.select(cfg, "train.dynamics_update_until", default=None),
         m_keep=cfg.train.m_keep,

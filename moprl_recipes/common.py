@@ -20,13 +20,31 @@ from moprl_recipes.factories import ConfigError
 from moprl_recipes.run_identity import check_run_dir, config_hash, link_latest, resolve_run_dir
 
 
-def start_run(cfg: DictConfig, recipe: str, generators: list[str]) -> tuple[dict[str, torch.Generator], Path, Any]:
+#: ``train.loop_draw=k`` moves the online loop's seeds by ``k`` strides (far from the env seeds of
+#: exploration, ``seed + 1e6``, and of demos, ``seed + 2e6``)
+LOOP_DRAW_STRIDE = 100_000_000
+
+
+def loop_seed(cfg: DictConfig) -> int:
+    """The seed of the online loop's draws: ``seed``, or ``seed + k * LOOP_DRAW_STRIDE`` with ``train.loop_draw=k``.
+
+    The world (exploration and dynamics fit) is drawn from ``seed`` alone, so the draws of one
+    seed share one world and differ in the loop: t_keep, the planner's noise, the queries, the
+    labels, the refits and the training starts.
+    """
+    k = OmegaConf.select(cfg, "train.loop_draw", default=None)
+    return int(cfg.seed) + (int(k) * LOOP_DRAW_STRIDE if k else 0)
+
+
+def start_run(cfg: DictConfig, recipe: str, generators: list[str],
+              world_generators: tuple[str, ...] = ()) -> tuple[dict[str, torch.Generator], Path, Any]:
     """Checks the run folder, seeds torch once, sets the thread count, makes the logger and the named generators.
 
     The folder is ``cfg.run_dir``, or with ``run_dir: null`` one per config
     (:func:`~moprl_recipes.run_identity.resolve_run_dir`, with a ``latest`` link beside it);
     ``cfg.run_dir`` is set to it. A folder that holds another config's run is refused before
-    anything is written. Generator ``i`` of ``generators`` is seeded ``seed * 1000 + i``. The
+    anything is written. Generator ``i`` of ``generators`` is seeded ``s * 1000 + i``, where ``s``
+    is ``seed`` for the ``world_generators`` and :func:`loop_seed` for the others. The
     composed config is saved as ``config.yaml`` in the run folder.
 
     Returns:
@@ -43,7 +61,9 @@ def start_run(cfg: DictConfig, recipe: str, generators: list[str]) -> tuple[dict
     seed_everything(cfg.seed)
     warn_if_oversubscribed(cfg.threads)
     torch.set_num_threads(cfg.threads)
-    gens = {name: torch.Generator().manual_seed(cfg.seed * 1000 + i) for i, name in enumerate(generators)}
+    loop = loop_seed(cfg)
+    gens = {name: torch.Generator().manual_seed((cfg.seed if name in world_generators else loop) * 1000 + i)
+            for i, name in enumerate(generators)}
     run_dir.mkdir(parents=True, exist_ok=True)
     if derived:
         link_latest(run_dir)

@@ -196,6 +196,9 @@ def validate_mop_rl(cfg: DictConfig) -> None:
     rlr = OmegaConf.select(cfg, "train.dynamics_refit_lr", default=None)
     require(rlr is None or (isinstance(rlr, (int, float)) and not isinstance(rlr, bool) and rlr > 0),
             f"train.dynamics_refit_lr must be null or a number > 0, got {rlr!r}")
+    draw = OmegaConf.select(cfg, "train.loop_draw", default=None)
+    require(draw is None or (isinstance(draw, int) and not isinstance(draw, bool) and draw >= 1),
+            f"train.loop_draw must be null (the seed's own draw) or an int >= 1, got {draw!r}")
     check_int(cfg, "eval.every", 1)
     eps = OmegaConf.select(cfg, "eval.episodes")
     require(eps is not None and all(isinstance(e, int) and e >= 0 for e in eps),

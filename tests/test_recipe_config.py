@@ -74,8 +74,9 @@ def test_dynamics_refit_from_scratch_is_checked_and_left_out_of_the_hash():
 @pytest.mark.parametrize("key, good, bads", [
     ("train.dynamics_refit_val_horizon", "20", ("0", "1.5", "true")),
     ("train.dynamics_refit_lr", "1e-4", ("0", "-1e-3", "fast", "true")),
+    ("train.loop_draw", "2", ("0", "-1", "1.5", "true")),
 ])
-def test_refit_options_are_checked_and_left_out_of_the_hash_while_null(key, good, bads):
+def test_optional_train_options_are_checked_and_left_out_of_the_hash_while_null(key, good, bads):
     from omegaconf import OmegaConf
 
     from moprl_recipes.run_identity import config_hash

@@ -167,3 +167,31 @@ def test_two_users_train_at_once_on_one_world_and_each_reward_learns_only_its_ow
                           weights_only=True)["reward_model"] for u in ("A", "C")]
     assert rewards[0].keys() == rewards[1].keys()
     assert any(not torch.equal(rewards[0][k], rewards[1][k]) for k in rewards[0] if torch.is_tensor(rewards[0][k]))
+
+
+def test_loop_draws_share_the_seeds_world_and_differ_only_in_the_loop(tmp_path):
+    """``train.loop_draw=k``: the world of the seed unchanged; the loop's queries are another draw, and a repeat of
+    one draw gives the same run (so draws of one seed measure the loop's variance, not the world's)."""
+    from moprl.preferences.dataset import PreferenceDataset
+    from moprl_recipes.mop_rl.main import run
+
+    worlds = f"worlds_dir={tmp_path / 'worlds'}"
+    own = run(_compose(f"run_dir={tmp_path / 'own'}", worlds))
+    world = Path(own["world"])
+    before = _files(world)
+    draws = {k: run(_compose(f"run_dir={tmp_path / f'draw{k}_{i}'}", worlds, f"train.loop_draw={k}"))
+             for k, i in ((1, 0), (2, 0))}
+    again = run(_compose(f"run_dir={tmp_path / 'draw1_1'}", worlds, "train.loop_draw=1"))
+    assert {r["world"] for r in (*draws.values(), again)} == {str(world)} and _files(world) == before
+    assert own["loop_draw"] is None and draws[1]["loop_draw"] == 1
+    assert len({own["config_hash"], draws[1]["config_hash"], draws[2]["config_hash"]}) == 3
+
+    def pairs(name):
+        return PreferenceDataset(tmp_path / name / "preferences").as_tensordict()
+
+    mine, first, second, repeat = (pairs(n) for n in ("own", "draw1_0", "draw2_0", "draw1_1"))
+    assert len(mine) == len(first) == len(second) > 0
+    assert not torch.equal(mine["observation"], first["observation"])
+    assert not torch.equal(first["observation"], second["observation"])
+    assert torch.equal(first["observation"], repeat["observation"])
+    assert again["history"][-1]["eval/return"] == draws[1]["history"][-1]["eval/return"]

@@ -48,6 +48,7 @@ train:
   dynamics_update_until: null  # the last episode after which the dynamics is refit (null: the whole run)
   dynamics_refit_from_scratch: null  # true: each refit starts from fresh weights (null/false: fine-tunes the last fit)
   dynamics_refit_lr: null            # the refits' AdamW learning rate (null: dynamics.lr, the exploration fit's)
+  loop_draw: null           # k >= 1: the k-th other draw of the online loop on the same world (t_keep, planner noise, queries, labels, refits, training starts); null: the seed's own
   dynamics_refit_val_horizon: null   # H: refits validate on fixed whole trajectories by the H-step open-loop error, and keep the old weights unless it falls (null: one-step loss, a fresh split per refit)
 
 eval:

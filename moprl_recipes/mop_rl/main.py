@@ -35,6 +35,7 @@ from moprl_recipes import plots
 from moprl_recipes.common import (
     cli,
     finish_logger,
+    loop_seed,
     resume_or_start,
     seed_everything,
     set_aside,
@@ -89,7 +90,8 @@ def run(cfg: DictConfig) -> dict[str, Any]:
     F.validate_mop_rl(cfg)
     adopt_world_settings(cfg)  # world=PATH: the run's exploration and dynamics are the world's
     gens, run_dir, logger = start_run(
-        cfg, "mop_rl", ["dynamics", "reward", "planner", "query", "labeler", "t_keep", "dynamics_refit"])
+        cfg, "mop_rl", ["dynamics", "reward", "planner", "query", "labeler", "t_keep", "dynamics_refit"],
+        world_generators=("dynamics",))
     if not cfg.resume:  # a fresh run: an earlier run's labels and checkpoints in this folder are kept aside, unread
         set_aside(run_dir, ("preferences", "audit", "checkpoints", "labeling/pending"))
     t_start = time.perf_counter()
@@ -108,7 +110,7 @@ def run(cfg: DictConfig) -> dict[str, Any]:
         link.unlink(missing_ok=True)
         link.symlink_to(world.path)
     # from here on the run draws the same numbers whether it made its world or found it made
-    seed_everything(cfg.seed * 1000 + 999)
+    seed_everything(loop_seed(cfg) * 1000 + 999)
 
     probe_env = make_env(seed=cfg.seed)
     latent = LW.is_latent(cfg)
@@ -161,7 +163,7 @@ def run(cfg: DictConfig) -> dict[str, Any]:
         checkpoint_dir=run_dir / "checkpoints",
         generator=gens["t_keep"],
         success_fn=domain.success_fn,
-        env_seed=cfg.seed,
+        env_seed=loop_seed(cfg),
         **F.make_collector_settings(cfg),
         audit=AuditLog(run_dir / "audit"),  # the labeler's ground truth, for diagnostics only
         wait_for_labels=OmegaConf.select(cfg, "labeler.wait", default=True),
@@ -224,6 +226,7 @@ def run(cfg: DictConfig) -> dict[str, Any]:
             "num_labels": algo.num_labels,
             "episodes": algo.episode,
             "seed": cfg.seed,
+            "loop_draw": OmegaConf.select(cfg, "train.loop_draw", default=None),
             "config_hash": config_hash(cfg),
             "commit": commit,
             "run_dir": str(run_dir),

@@ -85,6 +85,7 @@ nav:
       - Maze domain reference: results/maze_reference.md
       - Maze-LowDim Table I: results/maze_lowdim.md
       - "Maze-LowDim: the reward or the refit dynamics?": results/maze_refits.md
+      - "Maze-LowDim: the world's draw against the loop's draw": results/maze_loop_draws.md
       - Maze-LowDim with imperfect labelers: results/maze_labelers.md
       - "Maze-LowDim with imperfect labelers (2026-12-23 config)": results/maze_labelers_2026-12-23.md
       - "Maze-LowDim with imperfect labelers (2026-12-17 config)": results/maze_labelers_2026-12-17.md

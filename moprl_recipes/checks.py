@@ -16,7 +16,7 @@ import math
 
 from omegaconf import DictConfig, OmegaConf
 
-__all__ = ["ConfigError", "check_bool", "check_choice", "check_int", "check_num", "require"]
+__all__ = ["ConfigError", "check_bool", "check_choice", "check_int", "check_num", "check_optional", "require"]
 
 
 class ConfigError(ValueError):
@@ -49,6 +49,16 @@ def check_num(cfg: DictConfig, path: str, minimum: float | None = 0.0, strict: b
     if minimum is not None:
         ok = v > minimum if strict else v >= minimum
         require(ok and not math.isnan(v), f"{path} must be {'>' if strict else '>='} {minimum}, got {v}")
+
+
+def check_optional(check, cfg: DictConfig, path: str, *args, **kwargs) -> None:
+    """``path`` is null (or unset), or passes ``check(cfg, path, *args, **kwargs)``."""
+    if OmegaConf.select(cfg, path, default=None) is None:
+        return
+    try:
+        check(cfg, path, *args, **kwargs)
+    except ConfigError as err:
+        raise ConfigError(f"{err} (or null)") from None
 
 
 def check_choice(cfg: DictConfig, path: str, choices) -> None:

@@ -19,7 +19,6 @@ from moprl_recipes import factories as F
 from moprl_recipes.factories import ConfigError
 from moprl_recipes.run_identity import check_run_dir, config_hash, link_latest, resolve_run_dir
 
-
 #: ``train.loop_draw=k`` moves the online loop's seeds by ``k`` strides (far from the env seeds of
 #: exploration, ``seed + 1e6``, and of demos, ``seed + 2e6``)
 LOOP_DRAW_STRIDE = 100_000_000

@@ -122,17 +122,17 @@ def render(record: dict, analysis: str | None = None) -> str:
              "means over their draws. The interval is the "
              f"{rio.STATS_RECORD['interval']} over seeds (the seeds' means resampled; "
              f"{rio.BOOTSTRAP_RESAMPLES:,} resamples, generator seed {rio.BOOTSTRAP_SEED}).", ""]
-    for c in CHECKPOINTS:
-        lines += [f"## Success after {c} training rollouts", "",
-                  "| setting | runs | mean over runs | runs at 100 % | within-seed std | between-seed std | "
-                  "mean over seeds [95 % interval] |", "|---|---|---|---|---|---|---|"]
-        for name, s in settings.items():
+    lines += ["## Success by setting", "",
+              "| setting | training rollouts | runs | mean over runs | runs at 100 % | within-seed std | "
+              "between-seed std | mean over seeds [95 % interval] |", "|---|---|---|---|---|---|---|---|"]
+    for name, s in settings.items():
+        for c in CHECKPOINTS:
             st = setting_stats(s["runs"], c)
             o = st["over_seeds"]
             ci = "" if o["ci95"] is None else f" [{rio.pct(o['ci95'][0])}, {rio.pct(o['ci95'][1])}]"
-            lines.append(f"| {name} | {st['runs']} | {_pct(st['mean'])} | {st['perfect_runs']} | "
+            lines.append(f"| {name} | {c} | {st['runs']} | {_pct(st['mean'])} | {st['perfect_runs']} | "
                          f"{_pct(st['within_seed_std'])} | {_pct(st['between_seed_std'])} | {_pct(o['mean'])}{ci} |")
-        lines.append("")
+    lines.append("")
     lines += ["## Each run (success at 18 / 24 / 30 rollouts, %)", ""]
     for name, s in settings.items():
         draws = sorted({r["loop_draw"] for r in s["runs"]})
@@ -146,7 +146,8 @@ def render(record: dict, analysis: str | None = None) -> str:
         commits = sorted({(r.get("commit") or "unknown")[:10] for r in s["runs"]})
         over = sorted({o for r in s["runs"] for o in r["overrides"]})
         lines += ["", f"Settings beside the defaults: {', '.join(f'`{o}`' for o in over) or 'none'}. "
-                  f"Commits: {', '.join(f'`{c}`' for c in commits)}. {rio.provenance_text(s.get('provenance'))}.", ""]
+                  f"The runs' commits: {', '.join(f'`{c}`' for c in commits)}. Registered with "
+                  f"{rio.provenance_text(s.get('provenance'))}.", ""]
     names = list(settings)
     if len(names) > 1:
         lines += ["## Settings compared seed by seed", "",

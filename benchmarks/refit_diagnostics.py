@@ -15,6 +15,7 @@ on the run's own evaluation starts and with its evaluation planner:
 
 Usage:
     python benchmarks/refit_diagnostics.py RUN_DIR [RUN_DIR ...] [--draws 5]
+    python benchmarks/refit_diagnostics.py RUN_DIR --draws 2 --add   # beside the runs already in the JSON
     python benchmarks/refit_diagnostics.py --render     # the page from the committed JSON only
 
 Writes ``docs/results/maze_refits.json`` and the page ``docs/results/maze_refits.md`` (the dated
@@ -105,7 +106,7 @@ def diagnose(run_dir: Path, draws: int) -> dict:
     return {
         "run_dir": str(run_dir), "seed": int(cfg.seed), "config_hash": res.get("config_hash"),
         "commit": res.get("commit"), "eval_seed": eval_seed, "eval_rollouts": n,
-        "refit_episodes": refit_episodes, "exploration_transitions": n0, "draws": draws,
+        "loop_draw": int(res.get("loop_draw") or 0), "refit_episodes": refit_episodes, "exploration_transitions": n0, "draws": draws,
         "run_success": res.get("eval/success_rate"), "run_return": res.get("eval/return"), "swap": swap,
         "swap_return": swap_return, "redraws": redraws, "learned_redraws": learned_redraws,
         "wall_clock_s": time.perf_counter() - t0,
@@ -116,7 +117,8 @@ _pct = rio.pct  # Table I's rounding (halves up), so that a figure reads the sam
 
 
 def _run_name(r: dict) -> str:
-    return f"`{Path(r['run_dir']).parent.name}/{Path(r['run_dir']).name}` ({r['seed']})"
+    draw = f", loop draw {r['loop_draw']}" if r.get("loop_draw") else ""
+    return f"`{Path(r['run_dir']).parent.name}/{Path(r['run_dir']).name}` ({r['seed']}{draw})"
 
 
 def render(record: dict, analysis: str | None = None) -> str:
@@ -150,7 +152,7 @@ def render(record: dict, analysis: str | None = None) -> str:
         "",
         "### Redraws of the refits",
         "",
-        f"Per draw (generator seeds 0 to {record['runs'][0]['draws'] - 1}), then the mean.",
+        "Per draw (generator seeds 0, 1, ...), then the mean.",
         "",
         "| run (seed) | scored with | as run | lr / 10 | one refit |",
         "|---|---|---|---|---|",
@@ -176,6 +178,8 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--draws", type=int, default=5, help="generator seeds per redraw variant")
     parser.add_argument("--render", action="store_true", help="only rewrite the page from the results file")
     parser.add_argument("--no-write", action="store_true", help="print only")
+    parser.add_argument("--add", action="store_true",
+                        help="keep the results file's other runs (a run folder diagnosed again is replaced)")
     args = parser.parse_args(argv)
     if args.render:
         write_page(json.loads(RESULTS_JSON.read_text()))
@@ -199,6 +203,9 @@ def main(argv: list[str] | None = None) -> None:
               + " ".join(f"redraw_{k}={statistics.fmean(v):.3f}" for k, v in r["redraws"].items()) + " "
               + " ".join(f"learned_redraw_{k}={statistics.fmean(v):.3f}" for k, v in r["learned_redraws"].items()),
               flush=True)
+    if args.add and RESULTS_JSON.exists():
+        again = {r["run_dir"] for r in runs}
+        runs = [r for r in json.loads(RESULTS_JSON.read_text())["runs"] if r["run_dir"] not in again] + runs
     record = {"schema": 1, "runs": runs, "wall_clock_s": time.perf_counter() - t0, "provenance": rio.provenance()}
     if not args.no_write:
         rio.write_json(RESULTS_JSON, record)

@@ -41,6 +41,13 @@ def test_diagnose_reads_the_run_and_replays_its_refits(refit_run, load_benchmark
     assert r["swap_return"]["oracle_reward_final_dynamics"] != pytest.approx(r["run_return"], rel=1e-5)
     page = (tmp_path / "maze_refits.md").read_text()
     assert page == bench.render(record) and refit_run.name in page
+    # --add keeps the file's other runs and replaces a folder diagnosed again
+    other = {**r, "run_dir": "/elsewhere/seed8", "seed": 8, "loop_draw": 2}
+    (tmp_path / "maze_refits.json").write_text(json.dumps({**record, "runs": [other, r]}))
+    bench.main([str(refit_run), "--draws", "1", "--add"])
+    runs = json.loads((tmp_path / "maze_refits.json").read_text())["runs"]
+    assert [x["run_dir"] for x in runs] == ["/elsewhere/seed8", r["run_dir"]] and runs[1]["draws"] == 1
+    assert "(8, loop draw 2)" in (tmp_path / "maze_refits.md").read_text()
 
 
 def test_refuses_a_run_without_refits_and_a_folder_without_results(tmp_path, load_benchmark):

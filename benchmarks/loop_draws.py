@@ -94,7 +94,9 @@ def setting_stats(runs: list[dict], c: int) -> dict:
               if multi else None)
     values = [x for v in by_seed.values() for x in v]
     return {"runs": len(values), "mean": statistics.fmean(values) if values else None,
-            "perfect_runs": sum(x == 1.0 for x in values), "seed_means": {str(s): m for s, m in means.items()},
+            "perfect_runs": sum(x == 1.0 for x in values),
+            "five_perfect": (sum(x == 1.0 for x in values) / len(values)) ** 5 if values else None,
+            "seed_means": {str(s): m for s, m in means.items()},
             "within_seed_std": within,
             "between_seed_std": statistics.stdev(means.values()) if len(means) > 1 else None,
             "over_seeds": rio.summarize(list(means.values()))}
@@ -121,17 +123,20 @@ def render(record: dict, analysis: str | None = None) -> str:
              "(the loop's spread on one world). *Between-seed std*: the sample standard deviation of the seeds' "
              "means over their draws. The interval is the "
              f"{rio.STATS_RECORD['interval']} over seeds (the seeds' means resampled; "
-             f"{rio.BOOTSTRAP_RESAMPLES:,} resamples, generator seed {rio.BOOTSTRAP_SEED}).", ""]
+             f"{rio.BOOTSTRAP_RESAMPLES:,} resamples, generator seed {rio.BOOTSTRAP_SEED}). *Five runs all at "
+             "100 %*: the share of runs at 100 % to the fifth power, the chance that five runs (Table I's five "
+             "held-out seeds, each run once) all reach 100 % if each were a run like these, drawn independently.", ""]
     lines += ["## Success by setting", "",
-              "| setting | training rollouts | runs | mean over runs | runs at 100 % | within-seed std | "
-              "between-seed std | mean over seeds [95 % interval] |", "|---|---|---|---|---|---|---|---|"]
+              "| setting | training rollouts | runs | mean over runs | runs at 100 % | five runs all at 100 % | "
+              "within-seed std | between-seed std | mean over seeds [95 % interval] |",
+              "|---|---|---|---|---|---|---|---|---|"]
     for name, s in settings.items():
         for c in CHECKPOINTS:
             st = setting_stats(s["runs"], c)
             o = st["over_seeds"]
             ci = "" if o["ci95"] is None else f" [{rio.pct(o['ci95'][0])}, {rio.pct(o['ci95'][1])}]"
             lines.append(f"| {name} | {c} | {st['runs']} | {_pct(st['mean'])} | {st['perfect_runs']} | "
-                         f"{_pct(st['within_seed_std'])} | {_pct(st['between_seed_std'])} | {_pct(o['mean'])}{ci} |")
+                         f"{_pct(st['five_perfect'])} | {_pct(st['within_seed_std'])} | {_pct(st['between_seed_std'])} | {_pct(o['mean'])}{ci} |")
     lines.append("")
     lines += ["## Each run (success at 18 / 24 / 30 rollouts, %)", ""]
     for name, s in settings.items():

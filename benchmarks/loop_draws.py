@@ -190,8 +190,16 @@ def final_lines(record: dict) -> list[str]:
 
 
 def add_runs(record: dict, setting: str, records: list[dict]) -> dict:
-    """Registers ``records`` under ``setting``, replacing its earlier run of the same seed and draw."""
+    """Registers ``records`` under ``setting``, replacing its earlier run of the same seed and draw.
+
+    Raises:
+        Refused: the runs of one setting would differ in their settings (beside the seed and the draw).
+    """
     s = record["settings"].setdefault(setting, {"runs": []})
+    kinds = {tuple(r["overrides"]) for r in [*s["runs"], *records]}
+    if len(kinds) > 1:
+        raise rio.Refused(f"setting {setting!r} would hold runs of different settings: "
+                          + " / ".join(", ".join(k) or "the defaults" for k in sorted(kinds)))
     keep = {(r["seed"], r["loop_draw"]) for r in records}
     s["runs"] = sorted([r for r in s["runs"] if (r["seed"], r["loop_draw"]) not in keep] + records,
                        key=lambda r: (r["seed"], r["loop_draw"]))

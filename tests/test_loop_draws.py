@@ -36,6 +36,9 @@ def test_draws_of_one_seed_run_on_its_world_and_land_on_the_page(bench, tmp_path
     # registering a folder again replaces its seed and draw, it does not add a third run
     bench.main(["--setting", "tiny", "--runs", str(tmp_path / "runs" / "tiny" / "d1" / "seed0")])
     assert len(json.loads((tmp_path / "draws.json").read_text())["settings"]["tiny"]["runs"]) == 2
+    with pytest.raises(SystemExit, match="different settings"):  # another setting's folder under this name
+        bench.add_runs(json.loads((tmp_path / "draws.json").read_text()), "tiny",
+                       [{**runs[0], "overrides": ["train.m_keep=5"]}])
 
 
 def _run(seed, draw, s):

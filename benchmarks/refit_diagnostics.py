@@ -116,6 +116,15 @@ def diagnose(run_dir: Path, draws: int) -> dict:
 _pct = rio.pct  # Table I's rounding (halves up), so that a figure reads the same on both pages
 
 
+def _earlier_commits(record: dict) -> str:
+    """The other commits the diagnostic ran at, for runs kept from earlier invocations (``--add``)."""
+    latest = (record["provenance"] or {}).get("commit")
+    other = sorted({c for r in record["runs"] if (c := (r.get("diagnostic_provenance") or {}).get("commit"))
+                    and c != latest})
+    return (" Runs kept from earlier invocations were diagnosed at " + ", ".join(f"`{c[:10]}`" for c in other)
+            + " (each run's `diagnostic_provenance` in the JSON).") if other else ""
+
+
 def _run_name(r: dict) -> str:
     draw = f", loop draw {r['loop_draw']}" if r.get("loop_draw") else ""
     return f"`{Path(r['run_dir']).parent.name}/{Path(r['run_dir']).name}` ({r['seed']}{draw})"
@@ -130,7 +139,8 @@ def render(record: dict, analysis: str | None = None) -> str:
         f"Written by `benchmarks/refit_diagnostics.py` on {prov['date'][:10]} into `maze_refits.json`, committed "
         "beside this page; every figure below is in that file.",
         "",
-        f"Provenance: {rio.provenance_text(prov)}.",
+        f"Provenance (the latest invocation): {rio.provenance_text(prov)}."
+        + _earlier_commits(record),
         "",
         "Success rates (%) over each run's own evaluation starts (its `eval.seed`, 16 rollouts), with its "
         "evaluation planner. *Swap*: the run's learned reward or the ground-truth reward (oracle), planned on "
@@ -203,10 +213,16 @@ def main(argv: list[str] | None = None) -> None:
               + " ".join(f"redraw_{k}={statistics.fmean(v):.3f}" for k, v in r["redraws"].items()) + " "
               + " ".join(f"learned_redraw_{k}={statistics.fmean(v):.3f}" for k, v in r["learned_redraws"].items()),
               flush=True)
+    prov = rio.provenance()
+    for r in runs:
+        r["diagnostic_provenance"] = prov
     if args.add and RESULTS_JSON.exists():
         again = {r["run_dir"] for r in runs}
-        runs = [r for r in json.loads(RESULTS_JSON.read_text())["runs"] if r["run_dir"] not in again] + runs
-    record = {"schema": 1, "runs": runs, "wall_clock_s": time.perf_counter() - t0, "provenance": rio.provenance()}
+        before = json.loads(RESULTS_JSON.read_text())
+        kept = [{"diagnostic_provenance": before.get("provenance"), **r} for r in before["runs"]
+                if r["run_dir"] not in again]
+        runs = kept + runs
+    record = {"schema": 1, "runs": runs, "wall_clock_s": time.perf_counter() - t0, "provenance": prov}
     if not args.no_write:
         rio.write_json(RESULTS_JSON, record)
         write_page(record)

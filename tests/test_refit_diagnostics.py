@@ -48,6 +48,7 @@ def test_diagnose_reads_the_run_and_replays_its_refits(refit_run, load_benchmark
     runs = json.loads((tmp_path / "maze_refits.json").read_text())["runs"]
     assert [x["run_dir"] for x in runs] == ["/elsewhere/seed8", r["run_dir"]] and runs[1]["draws"] == 1
     assert "(8, loop draw 2)" in (tmp_path / "maze_refits.md").read_text()
+    assert all(x["diagnostic_provenance"]["commit"] == record["provenance"]["commit"] for x in runs)
 
 
 def test_refuses_a_run_without_refits_and_a_folder_without_results(tmp_path, load_benchmark):

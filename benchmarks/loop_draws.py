@@ -103,11 +103,16 @@ def setting_stats(runs: list[dict], c: int) -> dict:
 
 
 def paired(a: list[dict], b: list[dict], c: int) -> dict:
-    """``b`` minus ``a`` at checkpoint ``c``, seed by seed (the seeds both hold), bootstrapped over those seeds."""
-    ma, mb = setting_stats(a, c)["seed_means"], setting_stats(b, c)["seed_means"]
-    seeds = sorted(set(ma) & set(mb), key=int)
-    diffs = [mb[s] - ma[s] for s in seeds]
-    return {"seeds": [int(s) for s in seeds], "diffs": diffs, **rio.summarize(diffs)}
+    """``b`` minus ``a`` at checkpoint ``c``, seed by seed over the draws both ran (the same worlds and the same
+    loop seeds), bootstrapped over those seeds."""
+    def by(runs):
+        return {(r["seed"], r["loop_draw"]): r["success"][str(c)] for r in runs if str(c) in r["success"]}
+
+    ra, rb = by(a), by(b)
+    common = sorted(set(ra) & set(rb))
+    seeds = sorted({s for s, _ in common})
+    diffs = [statistics.fmean(rb[k] - ra[k] for k in common if k[0] == s) for s in seeds]
+    return {"seeds": seeds, "pairs": len(common), "diffs": diffs, **rio.summarize(diffs)}
 
 
 def render(record: dict, analysis: str | None = None) -> str:
@@ -156,17 +161,17 @@ def render(record: dict, analysis: str | None = None) -> str:
     names = list(settings)
     if len(names) > 1:
         lines += ["## Settings compared seed by seed", "",
-                  f"Each setting against **{names[0]}**: per seed, the difference of the means over its draws; "
-                  "the interval is over seeds.", "",
-                  "| setting | checkpoint | seeds | per-seed difference (points) | mean [95 % interval] |",
-                  "|---|---|---|---|---|"]
+                  f"Each setting against **{names[0]}** on the same seeds and loop draws: per seed, the mean "
+                  "difference over the draws both ran; the interval is over seeds.", "",
+                  "| setting | checkpoint | seeds | runs paired | per-seed difference (points) | mean [95 % interval] |",
+                  "|---|---|---|---|---|---|"]
         for name in names[1:]:
             for c in CHECKPOINTS:
                 p = paired(settings[names[0]]["runs"], settings[name]["runs"], c)
                 if not p["seeds"]:
                     continue
                 ci = "" if p["ci95"] is None else f" [{rio.pct(p['ci95'][0])}, {rio.pct(p['ci95'][1])}]"
-                lines.append(f"| {name} | {c} | {', '.join(map(str, p['seeds']))} | "
+                lines.append(f"| {name} | {c} | {', '.join(map(str, p['seeds']))} | {p['pairs']} | "
                              f"{' / '.join(rio.pct(d) for d in p['diffs'])} | {rio.pct(p['mean'])}{ci} |")
         lines.append("")
     text = "\n".join(lines)

@@ -52,11 +52,11 @@ def test_within_and_between_seed_spread_and_the_paired_comparison(bench):
     assert st["seed_means"] == {"0": 0.75, "1": 1.0}
     assert st["within_seed_std"] == pytest.approx(math.sqrt(0.125 / 2))  # pooled: (0.125 + 0) / (1 + 1)
     assert st["between_seed_std"] == pytest.approx(math.sqrt(2 * 0.125 ** 2))
-    b = [_run(0, 0, 1.0), _run(0, 1, 1.0), _run(1, 0, 0.5), _run(1, 1, 0.5), _run(2, 0, 1.0)]
-    p = bench.paired(a, b, 1)
-    assert p["seeds"] == [0, 1] and p["diffs"] == pytest.approx([0.25, -0.5])  # seed 2 is not in both
+    b = [_run(0, 0, 1.0), _run(0, 1, 1.0), _run(1, 0, 0.5), _run(1, 2, 0.0), _run(2, 0, 1.0)]
+    p = bench.paired(a, b, 1)  # paired on (seed, draw): seed 1's draw 2 and seed 2 are not in both
+    assert p["seeds"] == [0, 1] and p["pairs"] == 3 and p["diffs"] == pytest.approx([0.25, -0.5])
     text = bench.render({"schema": 1, "settings": {"A": {"runs": a}, "B": {"runs": b}}}, "## Analysis (2026-12-24)")
-    assert "| B | 1 | 0, 1 | 25.0 / -50.0 |" in text and text.rstrip().endswith("## Analysis (2026-12-24)")
+    assert "| B | 1 | 0, 1 | 3 | 25.0 / -50.0 |" in text and text.rstrip().endswith("## Analysis (2026-12-24)")
 
 
 def test_a_held_out_seed_is_refused(bench, tmp_path):

@@ -35,7 +35,7 @@ PAGES = {
     "video_model_quality": ("video_model_quality", ("video_model_quality",)),
     "maze_image": ("maze_image_table", ("maze_image", "video_model_quality")),
     "maze_refits": ("refit_diagnostics", ("maze_refits", "maze_lowdim")),
-    "maze_loop_draws": ("loop_draws", ("maze_loop_draws", "maze_lowdim")),
+    "maze_loop_draws": ("loop_draws", ("maze_loop_draws", "maze_lowdim", "maze_refits")),
 }
 
 #: Figures an analysis may state that its pages do not show, each with why.

@@ -25,6 +25,7 @@ page ``docs/results/maze_loop_draws.md``, with the dated analysis of
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import math
 import statistics
@@ -60,13 +61,20 @@ def record_of(run_dir: Path) -> dict:
     return rec
 
 
+@functools.cache
+def _defaults(seed: int):
+    """The recipe's default config for ``seed`` as the table composes it (once per seed)."""
+    from benchmarks.maze_lowdim_table import compose_mop_rl
+
+    return compose_mop_rl(seed, list(CHECKPOINTS), [], Path("run"))  # run_dir is not part of a setting
+
+
 def _non_default(res: dict) -> list[str]:
     """The run's settings that differ from the recipe's defaults for its seed (the setting as it ran)."""
-    from benchmarks.maze_lowdim_table import compose_mop_rl
     from moprl_recipes.run_identity import config_differences
 
-    base = compose_mop_rl(int(res["seed"]), list(CHECKPOINTS), [], Path(res["run_dir"]))
-    return [f"{k}={new}" for k, _, new in config_differences(base, res["config"]) if k not in ("train.loop_draw", "world")]
+    return [f"{k}={new}" for k, _, new in config_differences(_defaults(int(res["seed"])), res["config"])
+            if k not in ("train.loop_draw", "world")]
 
 
 def _pct(x: float | None) -> str:

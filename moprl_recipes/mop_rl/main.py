@@ -110,7 +110,8 @@ def run(cfg: DictConfig) -> dict[str, Any]:
         link.unlink(missing_ok=True)
         link.symlink_to(world.path)
     # from here on the run draws the same numbers whether it made its world or found it made
-    seed_everything(loop_seed(cfg) * 1000 + 999)
+    loop = loop_seed(cfg)  # the seed's own, or train.loop_draw's: the online loop's draws
+    seed_everything(loop * 1000 + 999)
 
     probe_env = make_env(seed=cfg.seed)
     latent = LW.is_latent(cfg)
@@ -163,7 +164,7 @@ def run(cfg: DictConfig) -> dict[str, Any]:
         checkpoint_dir=run_dir / "checkpoints",
         generator=gens["t_keep"],
         success_fn=domain.success_fn,
-        env_seed=loop_seed(cfg),
+        env_seed=loop,
         **F.make_collector_settings(cfg),
         audit=AuditLog(run_dir / "audit"),  # the labeler's ground truth, for diagnostics only
         wait_for_labels=OmegaConf.select(cfg, "labeler.wait", default=True),

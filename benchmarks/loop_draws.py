@@ -120,7 +120,9 @@ def paired(a: list[dict], b: list[dict], c: int) -> dict:
     common = sorted(set(ra) & set(rb))
     seeds = sorted({s for s, _ in common})
     diffs = [statistics.fmean(rb[k] - ra[k] for k in common if k[0] == s) for s in seeds]
-    return {"seeds": seeds, "pairs": len(common), "diffs": diffs, **rio.summarize(diffs)}
+    return {"seeds": seeds, "pairs": len(common), "diffs": diffs,
+            "perfect": sum(rb[k] == 1.0 for k in common), "perfect_reference": sum(ra[k] == 1.0 for k in common),
+            **rio.summarize(diffs)}
 
 
 def render(record: dict, analysis: str | None = None) -> str:
@@ -170,9 +172,11 @@ def render(record: dict, analysis: str | None = None) -> str:
     if len(names) > 1:
         lines += ["## Settings compared seed by seed", "",
                   f"Each setting against **{names[0]}** on the same seeds and loop draws: per seed, the mean "
-                  "difference over the draws both ran; the interval is over seeds.", "",
-                  "| setting | checkpoint | seeds | runs paired | per-seed difference (points) | mean [95 % interval] |",
-                  "|---|---|---|---|---|---|"]
+                  "difference over the draws both ran; the interval is over seeds. *Runs at 100 %*: of the paired "
+                  "runs, the setting's and the reference's.", "",
+                  "| setting | checkpoint | seeds | runs paired | runs at 100 % (setting / reference) "
+                  "| per-seed difference (points) | mean [95 % interval] |",
+                  "|---|---|---|---|---|---|---|"]
         for name in names[1:]:
             for c in CHECKPOINTS:
                 p = paired(settings[names[0]]["runs"], settings[name]["runs"], c)
@@ -180,7 +184,7 @@ def render(record: dict, analysis: str | None = None) -> str:
                     continue
                 ci = "" if p["ci95"] is None else f" [{rio.pct(p['ci95'][0])}, {rio.pct(p['ci95'][1])}]"
                 lines.append(f"| {name} | {c} | {', '.join(map(str, p['seeds']))} | {p['pairs']} | "
-                             f"{' / '.join(rio.pct(d) for d in p['diffs'])} | {rio.pct(p['mean'])}{ci} |")
+                             f"{p['perfect']} / {p['perfect_reference']} | {' / '.join(rio.pct(d) for d in p['diffs'])} | {rio.pct(p['mean'])}{ci} |")
         lines.append("")
     text = "\n".join(lines)
     if analysis:

@@ -55,8 +55,10 @@ def test_within_and_between_seed_spread_and_the_paired_comparison(bench):
     b = [_run(0, 0, 1.0), _run(0, 1, 1.0), _run(1, 0, 0.5), _run(1, 2, 0.0), _run(2, 0, 1.0)]
     p = bench.paired(a, b, 1)  # paired on (seed, draw): seed 1's draw 2 and seed 2 are not in both
     assert p["seeds"] == [0, 1] and p["pairs"] == 3 and p["diffs"] == pytest.approx([0.25, -0.5])
+    assert (p["perfect"], p["perfect_reference"]) == (2, 2)  # the three pairs: B 1.0, 1.0, 0.5; A 1.0, 0.5, 1.0
+
     text = bench.render({"schema": 1, "settings": {"A": {"runs": a}, "B": {"runs": b}}}, "## Analysis (2026-12-24)")
-    assert "| B | 1 | 0, 1 | 3 | 25.0 / -50.0 |" in text and text.rstrip().endswith("## Analysis (2026-12-24)")
+    assert "| B | 1 | 0, 1 | 3 | 2 / 2 | 25.0 / -50.0 |" in text and text.rstrip().endswith("## Analysis (2026-12-24)")
 
 
 def test_a_held_out_seed_is_refused(bench, tmp_path):

@@ -31,12 +31,16 @@ import statistics
 import sys
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
 from benchmarks import results_io as rio  # noqa: E402
+
+if TYPE_CHECKING:
+    from tensordict import TensorDictBase
 
 RESULTS_JSON = ROOT / "docs" / "results" / "maze_refits.json"
 RESULTS_MD = ROOT / "docs" / "results" / "maze_refits.md"
@@ -65,19 +69,22 @@ def diagnose(run_dir: Path, draws: int) -> dict:
     domain, make_env = F.make_domain(cfg), F.make_env_fn(cfg)
     n, T, eval_seed = int(cfg.eval.num_rollouts), int(cfg.domain.episode_length), int(cfg.eval.seed)
 
-    def evaluate(reward_override=None, dynamics=None) -> dict[str, float]:
+    learned_reward = E.trained_reward(cfg, run_dir)[0]
+
+    def evaluate(reward_override=None, dynamics=None) -> tuple[dict[str, float], TensorDictBase]:
         planner = E.rebuild_planner(cfg, run_dir, reward_override, dynamics, eval_seed=eval_seed)
-        return evaluate_policy(make_env, planner, n, T, eval_seed, success_fn=domain.success_fn)[0]
+        return evaluate_policy(make_env, planner, n, T, eval_seed, success_fn=domain.success_fn)
 
     def success(reward_override=None, dynamics=None) -> float:
-        return evaluate(reward_override, dynamics)["eval/success_rate"]
+        return evaluate(reward_override, dynamics)[0]["eval/success_rate"]
 
-    swap, swap_return = {}, {}
+    swap, swap_return, swap_learned_return = {}, {}, {}
     for reward, dyn in SWAPS:
-        out = evaluate(E.oracle_reward(cfg) if reward == "oracle" else None,
-                       E.trained_dynamics(cfg, run_dir, final=dyn == "final"))
+        out, rollouts = evaluate(E.oracle_reward(cfg) if reward == "oracle" else None,
+                                 E.trained_dynamics(cfg, run_dir, final=dyn == "final"))
         swap[f"{reward}_reward_{dyn}_dynamics"] = out["eval/success_rate"]
         swap_return[f"{reward}_reward_{dyn}_dynamics"] = out["eval/return"]
+        swap_learned_return[f"{reward}_reward_{dyn}_dynamics"] = learned_return(learned_reward, rollouts)
 
     explored = F.make_transitions_buffer(F.transitions_capacity(cfg))
     load_replay_buffer(run_dir / "world" / "exploration_buffer", explored)
@@ -108,9 +115,22 @@ def diagnose(run_dir: Path, draws: int) -> dict:
         "commit": res.get("commit"), "eval_seed": eval_seed, "eval_rollouts": n,
         "loop_draw": int(res.get("loop_draw") or 0), "refit_episodes": refit_episodes, "exploration_transitions": n0, "draws": draws,
         "run_success": res.get("eval/success_rate"), "run_return": res.get("eval/return"), "swap": swap,
-        "swap_return": swap_return, "redraws": redraws, "learned_redraws": learned_redraws,
+        "swap_return": swap_return, "swap_learned_return": swap_learned_return, "redraws": redraws, "learned_redraws": learned_redraws,
         "wall_clock_s": time.perf_counter() - t0,
     }
+
+
+def learned_return(reward, rollouts: TensorDictBase) -> float:
+    """The learned reward's (ensemble mean) return of real rollouts ``[n, T]``, averaged over the rollouts: what
+    the run's own reward says of what a planner did in the real env, no ground truth needed."""
+    import torch
+
+    from moprl import keys
+
+    action = rollouts.get(keys.ACTION) if getattr(reward, "action_dim", None) is not None else None
+    with torch.no_grad():
+        members = reward.members(rollouts.get(keys.NEXT_OBS).float(), action)
+    return float(members.float().mean(-1).sum(-1).mean())
 
 
 _pct = rio.pct  # Table I's rounding (halves up), so that a figure reads the same on both pages
@@ -158,6 +178,26 @@ def render(record: dict, analysis: str | None = None) -> str:
     for r in record["runs"]:
         cells = [_pct(r["swap"][f"{a}_reward_{b}_dynamics"]) for a, b in SWAPS]
         lines.append(f"| {_run_name(r)} | {_pct(r['run_success'])} | " + " | ".join(cells) + " |")
+    picked = [r for r in record["runs"] if r.get("swap_learned_return")]
+    if picked:
+        lines += [
+            "",
+            "### The learned reward's own verdict on the real rollouts",
+            "",
+            "The learned reward's return (its ensemble mean, summed over the episode, averaged over the rollouts) "
+            "of the real rollouts that the learned reward's planner made on each model: no ground truth goes "
+            "into it. *Picks*: the model of the higher return, and its success.",
+            "",
+            "| run (seed) | learned return, final dyn. | learned return, exploration fit | success, final dyn. "
+            "| success, exploration fit | picks |",
+            "|---|---|---|---|---|---|",
+        ]
+        for r in picked:
+            ret = [r["swap_learned_return"][f"learned_reward_{d}_dynamics"] for d in ("final", "exploration")]
+            suc = [r["swap"][f"learned_reward_{d}_dynamics"] for d in ("final", "exploration")]
+            k = 0 if ret[0] >= ret[1] else 1
+            lines.append(f"| {_run_name(r)} | {ret[0]:.1f} | {ret[1]:.1f} | {_pct(suc[0])} | {_pct(suc[1])} | "
+                         f"{('final dynamics', 'exploration fit')[k]} ({_pct(suc[k])}) |")
     lines += [
         "",
         "### Redraws of the refits",

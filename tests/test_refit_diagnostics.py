@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 
 import pytest
 from hydra import compose, initialize_config_dir
@@ -39,8 +40,12 @@ def test_diagnose_reads_the_run_and_replays_its_refits(refit_run, load_benchmark
     assert r["swap"]["learned_reward_final_dynamics"] == r["run_success"]
     assert r["swap_return"]["learned_reward_final_dynamics"] == pytest.approx(r["run_return"], rel=1e-5)
     assert r["swap_return"]["oracle_reward_final_dynamics"] != pytest.approx(r["run_return"], rel=1e-5)
+    # the learned reward's return of each swap's real rollouts, one per swap, and its table on the page
+    learned = r["swap_learned_return"]
+    assert set(learned) == set(r["swap"]) and all(math.isfinite(v) for v in learned.values())
     page = (tmp_path / "maze_refits.md").read_text()
     assert page == bench.render(record) and refit_run.name in page
+    assert "The learned reward's own verdict" in page
     # --add keeps the file's other runs and replaces a folder diagnosed again
     other = {**r, "run_dir": "/elsewhere/seed8", "seed": 8, "loop_draw": 2}
     (tmp_path / "maze_refits.json").write_text(json.dumps({**record, "runs": [other, r]}))

@@ -33,6 +33,8 @@ TRUNCATED = "truncated"
 PIXELS = "pixels"
 #: The true low-dimensional state, written by pixel envs for evaluation only.
 STATE = "state"
+#: A simulator's physics state (for planning on the true simulator, a reference only).
+SIM_STATE = "sim_state"
 NEXT_OBS = (NEXT, OBS)
 NEXT_REWARD = (NEXT, REWARD)
 NEXT_DONE = (NEXT, DONE)

@@ -39,6 +39,7 @@ __all__ = [
     "oracle_reward",
     "policy_stats",
     "rebuild_env_fn",
+    "random_reference",
     "rebuild_planner",
     "record_episode",
     "references",
@@ -146,7 +147,19 @@ def references(cfg: DictConfig, run_dir: Path) -> dict[str, float]:
     with online dynamics refits also ``oracle_exploration_model``, the oracle on the exploration fit)."""
     make_env = F.make_env_fn(cfg)
     n, T, seed = cfg.eval.num_rollouts, cfg.domain.episode_length, cfg.eval.seed
-    probe = make_env(seed=0)
+    rand = random_reference(cfg)
+    planner = rebuild_planner(cfg, run_dir, reward_override=oracle_reward(cfg))
+    oracle, _ = evaluate_policy(make_env, planner, n, T, seed)
+    out = {"random": rand["return"], "oracle": oracle["eval/return"]}
+    if OmegaConf.select(cfg, "train.dynamics_update_every", default=0):  # also on the model before the refits
+        planner = rebuild_planner(cfg, run_dir, oracle_reward(cfg), trained_dynamics(cfg, run_dir, final=False))
+        out["oracle_exploration_model"] = evaluate_policy(make_env, planner, n, T, seed)[0]["eval/return"]
+    return out
+
+
+def random_reference(cfg: DictConfig) -> dict[str, float]:
+    """:func:`policy_stats` of uniform random actions (drawn after ``torch.manual_seed(cfg.seed)``)."""
+    probe = F.make_env_fn(cfg)(seed=0)
     spec = probe.action_spec
     probe.close()
     torch.manual_seed(cfg.seed)
@@ -154,14 +167,7 @@ def references(cfg: DictConfig, run_dir: Path) -> dict[str, float]:
     def random_policy(td):  # uniform actions for the whole [n] batch
         return td.set(keys.ACTION, spec.rand(td.batch_size))
 
-    rand, _ = evaluate_policy(make_env, random_policy, n, T, seed)
-    planner = rebuild_planner(cfg, run_dir, reward_override=oracle_reward(cfg))
-    oracle, _ = evaluate_policy(make_env, planner, n, T, seed)
-    out = {"random": rand["eval/return"], "oracle": oracle["eval/return"]}
-    if OmegaConf.select(cfg, "train.dynamics_update_every", default=0):  # also on the model before the refits
-        planner = rebuild_planner(cfg, run_dir, oracle_reward(cfg), trained_dynamics(cfg, run_dir, final=False))
-        out["oracle_exploration_model"] = evaluate_policy(make_env, planner, n, T, seed)[0]["eval/return"]
-    return out
+    return policy_stats(cfg, random_policy)
 
 
 def policy_stats(cfg: DictConfig, policy) -> dict[str, float]:

@@ -24,6 +24,15 @@ from moprl_recipes.run_identity import check_run_dir, config_hash, link_latest, 
 LOOP_DRAW_STRIDE = 100_000_000
 
 
+#: The MoP-RL recipe's generators, in order (generator ``i`` is seeded ``s * 1000 + i``; see :func:`start_run`).
+MOP_RL_GENERATORS = ("dynamics", "reward", "planner", "query", "labeler", "t_keep", "dynamics_refit")
+
+
+def world_generator(cfg: DictConfig) -> torch.Generator:
+    """The ``dynamics`` generator of a MoP-RL run of ``cfg``, as :func:`start_run` seeds it (from ``seed``)."""
+    return torch.Generator().manual_seed(int(cfg.seed) * 1000 + MOP_RL_GENERATORS.index("dynamics"))
+
+
 def loop_seed(cfg: DictConfig) -> int:
     """The seed of the online loop's draws: ``seed``, or ``seed + k * LOOP_DRAW_STRIDE`` with ``train.loop_draw=k``.
 

@@ -34,7 +34,8 @@ from moprl_recipes import latent_world as LW
 from moprl_recipes import state_domains as SD
 from moprl_recipes.run_identity import WORLD_KEYS, subset_hash
 
-__all__ = ["adopt_world_settings", "explore_and_fit_dynamics", "resolve_world", "world_dir", "world_subset"]
+__all__ = ["adopt_world_settings", "build_world", "explore_and_fit_dynamics", "resolve_world", "world_dir",
+           "world_subset"]
 
 #: the settings a world carries into a run that uses it
 _CARRIED = ("exploration", "dynamics")
@@ -166,6 +167,26 @@ def explore_and_fit_dynamics(cfg: DictConfig, make_env, transitions, gen, logger
         return world.dynamics, world.env_steps, world
     finally:
         probe.close()
+
+
+def build_world(cfg: DictConfig, logger=None) -> tuple[World, Any]:
+    """The world a MoP-RL run of ``cfg`` makes or finds, without the run: seeded as the run seeds it
+    (:func:`~moprl_recipes.common.seed_everything` and the run's ``dynamics`` generator), so a later run
+    of the same settings finds the same world. For benchmarks that study worlds.
+
+    Returns:
+        ``(world, transitions)``: the world and a buffer holding its exploration data.
+    """
+    import torch
+
+    from moprl_recipes.common import seed_everything, world_generator
+
+    seed_everything(cfg.seed)
+    torch.set_num_threads(cfg.threads)
+    transitions = F.make_transitions_buffer(F.transitions_capacity(cfg))
+    _, _, world = explore_and_fit_dynamics(cfg, F.make_env_fn(cfg, count_steps=False), transitions,
+                                           world_generator(cfg), logger)
+    return world, transitions
 
 
 def _make(cfg: DictConfig, folder: Path, make_env, transitions, gen, logger, domain, probe) -> World:

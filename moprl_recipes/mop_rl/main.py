@@ -33,6 +33,7 @@ from moprl_recipes import factories as F
 from moprl_recipes import latent_world as LW
 from moprl_recipes import plots
 from moprl_recipes.common import (
+    MOP_RL_GENERATORS,
     cli,
     finish_logger,
     loop_seed,
@@ -90,7 +91,7 @@ def run(cfg: DictConfig) -> dict[str, Any]:
     F.validate_mop_rl(cfg)
     adopt_world_settings(cfg)  # world=PATH: the run's exploration and dynamics are the world's
     gens, run_dir, logger = start_run(
-        cfg, "mop_rl", ["dynamics", "reward", "planner", "query", "labeler", "t_keep", "dynamics_refit"],
+        cfg, "mop_rl", list(MOP_RL_GENERATORS),
         world_generators=("dynamics",))
     if not cfg.resume:  # a fresh run: an earlier run's labels and checkpoints in this folder are kept aside, unread
         set_aside(run_dir, ("preferences", "audit", "checkpoints", "labeling/pending"))

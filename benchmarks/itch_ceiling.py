@@ -101,7 +101,7 @@ def _f(x, nd=2) -> str:
     return "–" if x is None else f"{x:.{nd}f}"
 
 
-def render(data: dict) -> str:
+def render(data: dict, analysis: str | None = None) -> str:
     lines = ["# Itch: the task's ceiling", "",
              "Written by `benchmarks/itch_ceiling.py` from `itch_ceiling.json` (committed beside this page); "
              "every figure below is in that file.", ""]
@@ -128,10 +128,15 @@ def render(data: dict) -> str:
         if per:
             lines += ["Per start (true-simulator CEM): " + "; ".join(
                 f"horizon {h}: " + ", ".join(_f(v, 1) for v in vals) for h, vals in per) + ".", ""]
-    analysis = data.get("analysis")
     if analysis:
-        lines += [analysis.strip(), ""]
+        lines += [analysis.strip("\n"), ""]
     return "\n".join(lines)
+
+
+def analysis_text(out: Path) -> str | None:
+    """The dated hand-written analysis (``benchmarks/analysis/<page>.md``) of the committed page only."""
+    path = ROOT / "benchmarks" / "analysis" / "itch_ceiling.md"
+    return path.read_text() if out.resolve() == OUT_JSON.resolve() and path.exists() else None
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -146,7 +151,7 @@ def main(argv: list[str] | None = None) -> None:
     md.parent.mkdir(parents=True, exist_ok=True)
     if args.render:
         with rio.locked_json(args.out) as data:
-            md.write_text(render(data))
+            md.write_text(render(data, analysis_text(args.out)))
         return
     if args.eval_seed not in (rio.TUNING_EVAL_SEED, rio.HELDOUT_EVAL_SEED):
         raise SystemExit(f"--eval-seed must be {rio.TUNING_EVAL_SEED} (tuning) or {rio.HELDOUT_EVAL_SEED} (held-out)")
@@ -161,7 +166,7 @@ def main(argv: list[str] | None = None) -> None:
                       "population": int(cfg.planner.population), "elites": int(cfg.planner.elites)}}
     with rio.locked_json(args.out, default={"eval_seeds": {}}) as data:
         data["eval_seeds"][str(args.eval_seed)] = rec
-        md.write_text(render(data))
+        md.write_text(render(data, analysis_text(args.out)))
     best = max(r["return"] for r in measured["sim_cem"].values())
     print(f"itch_scripted_return={measured['scripted']['return']:.2f} itch_sim_cem_return={best:.2f} "
           f"itch_ceiling_return={measured['ceiling']['return']:.2f}")

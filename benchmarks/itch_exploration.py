@@ -145,7 +145,7 @@ def _mean(xs):
     return statistics.fmean(xs) if xs else None
 
 
-def render(data: dict) -> str:
+def render(data: dict, analysis: str | None = None) -> str:
     def f(x, nd=3):
         return "–" if x is None else f"{x:.{nd}f}"
 
@@ -186,9 +186,15 @@ def render(data: dict) -> str:
         lines.append(f"- **{name}**: `{' '.join(s['overrides']) or '(none)'}`; command `{s['provenance'].get('command')}`; "
                      f"{rio.provenance_text(s['provenance'])}.")
     lines.append("")
-    if data.get("analysis"):
-        lines += [data["analysis"].strip(), ""]
+    if analysis:
+        lines += [analysis.strip("\n"), ""]
     return "\n".join(lines)
+
+
+def analysis_text(out: Path) -> str | None:
+    """The dated hand-written analysis (``benchmarks/analysis/<page>.md``) of the committed page only."""
+    path = ROOT / "benchmarks" / "analysis" / "itch_exploration.md"
+    return path.read_text() if out.resolve() == OUT_JSON.resolve() and path.exists() else None
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -206,7 +212,7 @@ def main(argv: list[str] | None = None) -> None:
     md.parent.mkdir(parents=True, exist_ok=True)
     if args.render:
         with rio.locked_json(args.out) as data:
-            md.write_text(render(data))
+            md.write_text(render(data, analysis_text(args.out)))
         return
     if not args.setting:
         raise SystemExit("--setting NAME is required (or --render)")
@@ -234,7 +240,7 @@ def main(argv: list[str] | None = None) -> None:
             s["provenance"] = prov
             s["test_set"] = {"episodes": args.test_episodes, "noise": args.test_noise}
             s["runs"][str(seed)] = rec
-            md.write_text(render(data))
+            md.write_text(render(data, analysis_text(args.out)))
     norm = _mean([r["oracle_task_normalized"] for r in results.values()])
     contact = _mean([r["coverage"]["contact_fraction"] for r in results.values()])
     print(f"oracle_task_normalized={'nan' if norm is None else f'{norm:.3f}'} contact_fraction={contact:.4f}")

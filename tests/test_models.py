@@ -589,3 +589,19 @@ class TestCollectRandom:
         for bad in (0, 1.5, True):
             with pytest.raises(ValueError, match="repeat"):
                 HeldRandomPolicy(Bounded(-1.0, 1.0, shape=(2,)), repeat=bad)
+
+
+def test_dynamics_with_a_constant_input_feature_stays_finite_on_new_values():
+    """Exploration that never touched the itch leaves the force at 0 in every sample: a contact later
+    must not be divided by a near-zero std (the predictions stay on the data's scale)."""
+    from moprl.models import DynamicsModel
+
+    g = torch.Generator().manual_seed(0)
+    obs = torch.cat([torch.randn(200, 3, generator=g) * 0.05, torch.zeros(200, 1)], -1)
+    act = torch.rand(200, 3, generator=g) * 2 - 1
+    model = DynamicsModel(4, 3, num_cells=16, depth=1)
+    model.fit_normalizer(obs, act, obs + 0.01 * torch.nn.functional.pad(act, (0, 1)))
+    probe = obs[:5].clone()
+    probe[:, 3] = 5.0  # a contact force never seen in the data
+    nxt, _ = model.predict(probe, act[:5])
+    assert torch.isfinite(nxt).all() and (nxt[:, :3] - probe[:, :3]).abs().max() < 1.0

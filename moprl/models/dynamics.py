@@ -204,7 +204,10 @@ class DynamicsModel(ConfigCheckpoint, TensorDictModuleBase):
         self.out_key, self.std_key = out_key, std_key
         self.in_keys = [obs_key, action_key]
         self.out_keys = [out_key, std_key]
-        self.input_normalizer = Normalizer(obs_dim + action_dim)
+        # an input constant in the data (the itch force when exploration never touched the itch) keeps its
+        # own scale, so a new value of it is not blown up by a near-zero std; a constant target keeps
+        # min_std (the model then predicts that the feature does not change, as the data says)
+        self.input_normalizer = Normalizer(obs_dim + action_dim, constant_std=1.0)
         self.target_normalizer = Normalizer(obs_dim)
         self.net = MLPEnsemble(
             obs_dim + action_dim,

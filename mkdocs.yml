@@ -95,4 +95,6 @@ nav:
       - Maze-Image Table II: results/maze_image.md
       - Itch and Hopper: results/itch_hopper.md
       - Itch along longer runs: results/itch_budget.md
+      - "Itch: the task's ceiling": results/itch_ceiling.md
+      - "Itch: exploration coverage and the oracle": results/itch_exploration.md
       - Pendulum from preferences (TorchRL SAC): results/pendulum_preferences.md

@@ -97,6 +97,21 @@ def measure(cfg, horizons: list[int]) -> dict:
     return out
 
 
+def ceiling_for(eval_seed: int, episode_length: int, num_rollouts: int, path: Path = OUT_JSON) -> dict | None:
+    """The committed ceiling on these eval starts (``None`` if none was measured with this episode length and
+    number of eval rollouts): ``{"return", "source", "scripted", "sim_cem", "commit"}``."""
+    import json
+
+    if not path.exists():
+        return None
+    rec = json.loads(path.read_text())["eval_seeds"].get(str(eval_seed))
+    if rec is None or rec["config"]["episode_length"] != episode_length or rec["config"]["num_rollouts"] != num_rollouts:
+        return None
+    m = rec["measured"]
+    return {"return": m["ceiling"]["return"], "source": m["ceiling"]["source"], "scripted": m["scripted"]["return"],
+            "sim_cem": max(r["return"] for r in m["sim_cem"].values()), "commit": rec["provenance"].get("commit")}
+
+
 def _f(x, nd=2) -> str:
     return "–" if x is None else f"{x:.{nd}f}"
 

@@ -39,7 +39,14 @@ Usage:
     python benchmarks/state_domains.py --seeds 0 1 --hopper-seeds 0 1 --reuse
     # the page in docs/results/itch_hopper.md (see its command line)
 
-Final line: ``itch_normalized=A hopper_backflip_rate=B``.
+The itch headline is normalised against the task, not only against our oracle:
+``(ours - random) / (ceiling - random)``, where the ceiling is the better of the scripted
+controller and CEM with the true reward on the true simulator on the same eval starts
+(``benchmarks/itch_ceiling.py``, ``docs/results/itch_ceiling.json``); the oracle is scored the same way.
+With ``--keep-hopper`` the Hopper rows are taken from the committed JSON as they are (not rerun).
+
+Final line: ``itch_task_normalized=A itch_oracle_task_normalized=B itch_normalized=C hopper_backflip_rate=D``
+(and ``hopper_oracle_rate=E`` when the Hopper seeds ran here).
 """
 
 from __future__ import annotations
@@ -205,16 +212,45 @@ def render(res: dict, analysis: str | None = None) -> str:
         f"{it['episodes']} training rollouts, {it['queries']} queries, {len(it['seeds'])} seeds, "
         f"{it['eval_rollouts']} eval rollouts of {it['horizon']} steps per seed on the true env.",
         "",
-        "| seed | random actions | MoP-RL (ours) | oracle (CEM + true reward on the learned model) | normalised |",
-        "|---|---|---|---|---|",
     ]
-    for s in it["seeds"]:
-        lines.append(f"| {s['seed']} | {s['random']:.2f} | {s['ours']:.2f} | {s['oracle']:.2f} | {s['normalized']:.3f} |")
-    lines += [
-        f"| **mean** | {it['random_mean']:.2f} | {it['ours_mean']:.2f} ± {it['ours_std']:.2f} | "
-        f"{it['oracle_mean']:.2f} | **{it['normalized']:.3f}** |",
-        "",
-    ]
+    ceil = it.get("ceiling")
+    if ceil:
+        lines += [
+            "| seed | random actions | MoP-RL (ours) | oracle (CEM + true reward on the learned model) | normalised "
+            "(ours / oracle) | ours / ceiling | oracle / ceiling |",
+            "|---|---|---|---|---|---|---|",
+        ]
+
+        def task(x: float, r: float) -> float:
+            return (x - r) / (ceil["return"] - r)
+
+        for s in it["seeds"]:
+            lines.append(f"| {s['seed']} | {s['random']:.2f} | {s['ours']:.2f} | {s['oracle']:.2f} | {s['normalized']:.3f} "
+                         f"| {task(s['ours'], s['random']):.3f} | {task(s['oracle'], s['random']):.3f} |")
+        lines += [
+            f"| **mean** | {it['random_mean']:.2f} | {it['ours_mean']:.2f} ± {it['ours_std']:.2f} | "
+            f"{it['oracle_mean']:.2f} | {it['normalized']:.3f} | **{it['task_normalized']:.3f}** | "
+            f"**{it['oracle_task_normalized']:.3f}** |",
+            "",
+            f"**Against the task** (the headline): the ceiling is {ceil['return']:.2f}, the better of the scripted "
+            f"controller ({ceil['scripted']:.2f}) and CEM with the true reward on the true simulator "
+            f"({ceil['sim_cem']:.2f}) on the same eval starts ([itch_ceiling.md](itch_ceiling.md)). Ours reaches "
+            f"{it['task_normalized']:.3f} of its gain over random actions and the oracle {it['oracle_task_normalized']:.3f} "
+            "(goals: 0.7 and 0.8).",
+            "",
+        ]
+    else:
+        lines += [
+            "| seed | random actions | MoP-RL (ours) | oracle (CEM + true reward on the learned model) | normalised |",
+            "|---|---|---|---|---|",
+        ]
+        for s in it["seeds"]:
+            lines.append(f"| {s['seed']} | {s['random']:.2f} | {s['ours']:.2f} | {s['oracle']:.2f} | {s['normalized']:.3f} |")
+        lines += [
+            f"| **mean** | {it['random_mean']:.2f} | {it['ours_mean']:.2f} ± {it['ours_std']:.2f} | "
+            f"{it['oracle_mean']:.2f} | **{it['normalized']:.3f}** |",
+            "",
+        ]
     if it.get("pebble"):
         pb = it["pebble"]
         lines += [
@@ -260,6 +296,9 @@ def render(res: dict, analysis: str | None = None) -> str:
         "",
         "## Hopper: backflip rate",
         "",
+        *([f"Not rerun with the itch rows: the Hopper rows below are those of the committed run of "
+           f"{hp['kept_from']['date']} ({rio.provenance_text(hp['kept_from'].get('provenance'))}), command "
+           f"`{hp['kept_from']['command']}`.", ""] if hp.get("kept_from") else []),
         f"{hp['episodes']} training rollouts, {hp['queries']} queries, {len(hp['seeds'])} seed(s), "
         f"{hp['eval_rollouts']} eval episodes per seed on the true env: backflip rate "
         f"**{hp['backflip_rate']:.3f}** (mean over seeds).",
@@ -332,12 +371,16 @@ def main() -> None:
                    help="a recipe config override for the itch runs only (repeatable)")
     p.add_argument("--hopper-override", action="append", default=[], metavar="KEY=VALUE",
                    help="a recipe config override for the Hopper runs only (repeatable), e.g. dynamics.epochs=40")
+    p.add_argument("--keep-hopper", action="store_true",
+                   help="take the Hopper rows (and coverage) from the committed itch_hopper.json instead of running them")
     p.add_argument("--out", type=Path, default=RESULTS_MD)
     p.add_argument("--runs", type=Path, default=ROOT / "runs" / "state_domains")
     p.add_argument("--video", type=Path, default=VIDEO, help="the GIF of one Hopper eval episode (under docs/)")
     args = p.parse_args()
-    if not args.no_write and not (args.seeds and args.hopper_seeds):
-        p.error("the results page needs itch and Hopper seeds; pass --no-write to run only one domain")
+    if args.keep_hopper:
+        args.hopper_seeds = []
+    if not args.no_write and not (args.seeds and (args.hopper_seeds or args.keep_hopper)):
+        p.error("the results page needs itch and Hopper seeds (or --keep-hopper); pass --no-write to run only one domain")
     torch.set_num_threads(1)
     t_start = time.perf_counter()
 
@@ -397,10 +440,10 @@ def main() -> None:
                   f"env_steps={r['env_steps']}").values()]
 
     # ---- hopper, per seed: backflip rate; a video of the seed that flipped most --------------
-    def hopper_run(hcfg, _run_dir: Path, seed: int) -> dict:
+    def hopper_run(hcfg, run_dir: Path, seed: int) -> dict:
         res = run(hcfg)
         return {"seed": seed, "backflip_rate": res["eval/success_rate"], "return": res["eval/return"],
-                "queries": res["num_queries"]}
+                "queries": res["num_queries"], "oracle_rate": ET.references(hcfg, run_dir).get("oracle_success")}
 
     hopper_runs = run_seeds(
         args.hopper_seeds, args.runs, "hopper_seed", lambda seed, d: compose_cfg("hopper", seed, d, hop_ov),
@@ -410,7 +453,6 @@ def main() -> None:
     if args.no_write:
         return
     cfg, itch0, _ = itch_runs[args.seeds[0]]
-    hcfg, first, _ = hopper_runs[args.hopper_seeds[0]]
     ours_m = statistics.mean(s["ours"] for s in seeds)
     rand_m = statistics.mean(s["random"] for s in seeds)
     orc_m = statistics.mean(s["oracle"] for s in seeds)
@@ -420,6 +462,13 @@ def main() -> None:
             "queries": cfg.train.max_queries, "eval_rollouts": cfg.eval.num_rollouts,
             "horizon": cfg.domain.episode_length, "reference": ET.scripted_reference(cfg)}
 
+    from benchmarks.itch_ceiling import ceiling_for
+
+    ceil = ceiling_for(int(cfg.eval.seed), int(cfg.domain.episode_length), int(cfg.eval.num_rollouts))
+    if ceil is not None:
+        itch["ceiling"] = ceil
+        itch["task_normalized"] = (ours_m - rand_m) / (ceil["return"] - rand_m)
+        itch["oracle_task_normalized"] = (orc_m - rand_m) / (ceil["return"] - rand_m)
     if pebble:
         by_seed = {x["seed"]: x for x in seeds}
         for r in pebble:
@@ -434,25 +483,41 @@ def main() -> None:
                           "unsup": args.pebble_unsup, "queries": pebble[0]["queries"]}
     itch["env_steps"] = json.loads((itch0 / "results.json").read_text())["env_steps"]
 
-    video_seed = max(hseeds, key=lambda h: h["backflip_rate"])["seed"]  # the seed that flipped most often
-    video_cfg, video_dir, _ = hopper_runs[video_seed]
-    hopper = {"seeds": hseeds, "backflip_rate": statistics.mean(h["backflip_rate"] for h in hseeds),
-              "return": statistics.mean(h["return"] for h in hseeds), "episodes": hcfg.train.num_episodes,
-              "queries": hseeds[0]["queries"], "eval_rollouts": hcfg.eval.num_rollouts,
-              "video": {**record_video(video_cfg, video_dir, args.video), "seed": video_seed}}
-    print(f"hopper: backflip_rate={hopper['backflip_rate']:.3f} video={hopper['video']}", flush=True)
+    if args.keep_hopper:  # the committed Hopper rows, as they are
+        kept = json.loads(args.out.with_suffix(".json").read_text())
+        hopper = dict(kept["hopper"])  # rows kept before keep where they were first measured
+        hopper.setdefault("kept_from", {"date": kept["date"], "command": kept["command"],
+                                        "provenance": kept.get("provenance")})
+        hop_cov = kept["coverage"]["hopper"]
+    else:
+        hcfg, first, _ = hopper_runs[args.hopper_seeds[0]]
+        video_seed = max(hseeds, key=lambda h: h["backflip_rate"])["seed"]  # the seed that flipped most often
+        video_cfg, video_dir, _ = hopper_runs[video_seed]
+        hopper = {"seeds": hseeds, "backflip_rate": statistics.mean(h["backflip_rate"] for h in hseeds),
+                  "return": statistics.mean(h["return"] for h in hseeds), "episodes": hcfg.train.num_episodes,
+                  "queries": hseeds[0]["queries"], "eval_rollouts": hcfg.eval.num_rollouts,
+                  "video": {**record_video(video_cfg, video_dir, args.video), "seed": video_seed}}
+        rates = [h["oracle_rate"] for h in hseeds if h.get("oracle_rate") is not None]
+        if rates:
+            hopper["oracle_rate"] = statistics.mean(rates)
+        print(f"hopper: backflip_rate={hopper['backflip_rate']:.3f} video={hopper['video']}", flush=True)
+        hop_cov = {"trajectories": hcfg.exploration.num_trajectories, "seed": args.hopper_seeds[0],
+                   **ET.coverage(hcfg, first)}
 
     # ---- coverage ----------------------------------------------------------------------------
     cov = {"itch": {"trajectories": cfg.exploration.num_trajectories, "seed": args.seeds[0],
-                    **ET.coverage(cfg, itch0)},
-           "hopper": {"trajectories": hcfg.exploration.num_trajectories, "seed": args.hopper_seeds[0],
-                      **ET.coverage(hcfg, first)}}
-    final = f"itch_normalized={itch['normalized']:.3f} hopper_backflip_rate={hopper['backflip_rate']:.3f}"
+                    **ET.coverage(cfg, itch0)}, "hopper": hop_cov}
+    final = (" ".join(f"{k}={itch[v]:.3f}" for k, v in (("itch_task_normalized", "task_normalized"),
+                                                         ("itch_oracle_task_normalized", "oracle_task_normalized"))
+                      if v in itch)
+             + f" itch_normalized={itch['normalized']:.3f} hopper_backflip_rate={hopper['backflip_rate']:.3f}"
+             + (f" hopper_oracle_rate={hopper['oracle_rate']:.3f}" if "oracle_rate" in hopper else "")).strip()
 
     note = ("The paper's budgets are the domain configs' defaults (`python benchmarks/state_domains.py "
             "--paper-budget`); this run used: " +
-            (" ".join(itch_ov[2:]) + " (itch); " + " ".join(hop_ov[2:]) + " (hopper)." if not args.paper_budget
-             else "the full budgets."))
+            (" ".join(itch_ov[2:]) + " (itch); " + (" ".join(hop_ov[2:]) + " (hopper)." if not args.keep_hopper else
+                                                    "the Hopper rows are the committed ones (see below).")
+             if not args.paper_budget else "the full budgets."))
     res = {"itch": itch, "hopper": hopper, "coverage": cov, "final_line": final, "budget_note": note,
            "date": time.strftime("%Y-%m-%d"), "wall_clock_min": (time.perf_counter() - t_start) / 60,
            "command": rio.command_line(), "eval_seed": int(cfg.eval.seed), "provenance": rio.provenance(),

@@ -144,13 +144,16 @@ def rebuild_env_fn(cfg: DictConfig, planner):
 
 def references(cfg: DictConfig, run_dir: Path) -> dict[str, float]:
     """The true return of random actions and of the oracle on the run's eval starts (``random``, ``oracle``;
-    with online dynamics refits also ``oracle_exploration_model``, the oracle on the exploration fit)."""
+    ``oracle_success`` where the domain has a success rule; with online dynamics refits also
+    ``oracle_exploration_model``, the oracle on the exploration fit)."""
     make_env = F.make_env_fn(cfg)
     n, T, seed = cfg.eval.num_rollouts, cfg.domain.episode_length, cfg.eval.seed
     rand = random_reference(cfg)
     planner = rebuild_planner(cfg, run_dir, reward_override=oracle_reward(cfg))
-    oracle, _ = evaluate_policy(make_env, planner, n, T, seed)
+    oracle, _ = evaluate_policy(make_env, planner, n, T, seed, success_fn=F.make_domain(cfg).success_fn)
     out = {"random": rand["return"], "oracle": oracle["eval/return"]}
+    if "eval/success_rate" in oracle:
+        out["oracle_success"] = oracle["eval/success_rate"]
     if OmegaConf.select(cfg, "train.dynamics_update_every", default=0):  # also on the model before the refits
         planner = rebuild_planner(cfg, run_dir, oracle_reward(cfg), trained_dynamics(cfg, run_dir, final=False))
         out["oracle_exploration_model"] = evaluate_policy(make_env, planner, n, T, seed)[0]["eval/return"]

@@ -26,6 +26,8 @@ PAGES = {
     "maze_reference": ("maze_reference", ("maze_reference",)),
     "itch_hopper": ("state_domains", ("itch_hopper", "itch_budget")),
     "itch_budget": ("itch_budget", ("itch_budget", "itch_hopper")),
+    "itch_ceiling": ("itch_ceiling", ("itch_ceiling",)),
+    "itch_exploration": ("itch_exploration", ("itch_exploration", "itch_ceiling", "itch_hopper")),
     "pendulum_preferences": ("pendulum_preferences", ("pendulum_preferences",)),
     "maze_labelers": ("maze_labelers", ("maze_labelers",)),
     "maze_labelers_2026-12-17": ("maze_labelers", ("maze_labelers_2026-12-17",)),
@@ -44,6 +46,8 @@ WHITELIST = {
     "maze_reference": set(),
     "itch_hopper": {"0.9", "0.8"},  # the goals for the itch score and the Hopper backflip rate
     "itch_budget": set(),
+    "itch_ceiling": set(),
+    "itch_exploration": {"0.8"},  # the goal for the oracle's share of the ceiling's gain
     "pendulum_preferences": set(),
     "maze_labelers": set(),
     "maze_labelers_2026-12-17": set(),

@@ -84,8 +84,16 @@ def validate_web_labeler(cfg: DictConfig) -> None:
 def validate_mop_rl(cfg: DictConfig) -> None:
     """Checks the MoP-RL config up front, with one clear error per problem."""
     validate_common(cfg, labelers=("synthetic", "web"))
-    check_choice(cfg, "exploration.method", {"random", "rnd_sac"})
-    if cfg.exploration.method == "rnd_sac":
+    check_choice(cfg, "exploration.method", {"random", "rnd_sac", "model_rnd"})
+    if cfg.exploration.method == "model_rnd":
+        for p in ("random_trajectories", "refit_every", "rnd_steps", "rnd_batch_size", "horizon", "iterations",
+                  "population", "elites"):
+            check_int(cfg, f"exploration.{p}", 1)
+        require(2 <= cfg.exploration.elites <= cfg.exploration.population,
+                "exploration.elites must be in [2, exploration.population]")
+        require(cfg.exploration.random_trajectories < cfg.exploration.num_trajectories,
+                "exploration.random_trajectories must be below exploration.num_trajectories (else nothing is planned)")
+    elif cfg.exploration.method == "rnd_sac":
         for p in ("batch_size", "random_trajectories", "num_cells", "depth", "rnd_num_cells", "rnd_out_dim",
                   "rnd_steps_per_trajectory"):
             check_int(cfg, f"exploration.{p}", 1)

@@ -1,0 +1,130 @@
+"""The itch studies of #25: the task ceiling (scripted controller against CEM on the true simulator), the
+exploration study (coverage, open-loop error, oracle), the model-based RND explorer, and the itch
+headline normalised against the ceiling."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+import torch
+from hydra import compose, initialize_config_dir
+
+from moprl import keys
+from moprl_recipes import factories as F
+
+ROOT = Path(__file__).resolve().parents[1]
+CONF = str(ROOT / "moprl_recipes" / "conf")
+TINY_PLANNER = ["--override", "planner.population=16", "--override", "planner.elites=4",
+                "--override", "planner.iterations=2", "--override", "eval.num_rollouts=2"]
+
+
+@pytest.fixture(autouse=True)
+def one_thread():
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
+def test_itch_ceiling_is_the_better_of_scripted_and_true_simulator_cem(tmp_path, load_benchmark):
+    ceiling = load_benchmark("itch_ceiling")
+    out = tmp_path / "itch_ceiling.json"
+    ceiling.main(["--horizons", "2", "--out", str(out), *TINY_PLANNER, "--override", "domain.env.horizon=12"])
+    rec = json.loads(out.read_text())["eval_seeds"]["10000"]
+    m = rec["measured"]
+    assert m["scripted"]["scratch_fraction"] > 0.3 and m["random"]["scratch_fraction"] == 0.0
+    cem = m["sim_cem"]["2"]
+    assert len(cem["per_start"]) == 2 and cem["return"] > m["random"]["return"] + 10.0  # it plans onto the itch
+    assert m["ceiling"]["return"] == max(cem["return"], m["scripted"]["return"])
+    assert out.with_suffix(".md").read_text() == ceiling.render(json.loads(out.read_text()))
+    # the state-domains page takes this ceiling only for the same episode length and number of eval starts
+    assert ceiling.ceiling_for(10000, 12, 2, path=out)["return"] == m["ceiling"]["return"]
+    assert ceiling.ceiling_for(10000, 40, 2, path=out) is None and ceiling.ceiling_for(20000, 12, 2, path=out) is None
+    with pytest.raises(SystemExit, match="eval-seed"):
+        ceiling.main(["--eval-seed", "3", "--out", str(out)])
+
+
+def test_itch_page_headline_is_against_the_task_ceiling(tmp_path, load_benchmark):
+    sd = load_benchmark("state_domains")
+    res = json.loads((ROOT / "docs" / "results" / "itch_hopper.json").read_text())
+    it = res["itch"]
+    it["ceiling"] = {"return": 350.0, "source": "scripted", "scripted": 350.0, "sim_cem": 340.0, "commit": None}
+    it["task_normalized"] = (it["ours_mean"] - it["random_mean"]) / (350.0 - it["random_mean"])
+    it["oracle_task_normalized"] = (it["oracle_mean"] - it["random_mean"]) / (350.0 - it["random_mean"])
+    page = sd.render(res)
+    assert "| ours / ceiling | oracle / ceiling |" in page
+    assert f"**{it['task_normalized']:.3f}** | **{it['oracle_task_normalized']:.3f}** |" in page
+    assert "the better of the scripted controller (350.00) and CEM with the true reward on the true simulator (340.00)" in page
+    # Hopper rows kept from the committed run say so
+    res["hopper"]["kept_from"] = {"date": "2026-12-14", "command": "python benchmarks/state_domains.py", "provenance": None}
+    assert "Not rerun with the itch rows" in sd.render(res)
+
+
+def _itch_cfg(*overrides: str):
+    with initialize_config_dir(config_dir=CONF, version_base="1.3"):
+        return compose("mop_rl", overrides=["domain=itch", "domain.env.horizon=10", "dynamics.epochs=2",
+                                            "dynamics.num_cells=16", "dynamics.depth=1", "threads=1",
+                                            "progress=false", *overrides])
+
+
+def test_model_rnd_config_is_checked_up_front():
+    from moprl_recipes.checks import ConfigError
+
+    with pytest.raises(ConfigError, match="random_trajectories must be below"):
+        F.validate_mop_rl(_itch_cfg("exploration=model_rnd", "exploration.num_trajectories=5",
+                                    "exploration.random_trajectories=5"))
+    with pytest.raises(ConfigError, match="elites"):
+        F.validate_mop_rl(_itch_cfg("exploration=model_rnd", "exploration.elites=1"))
+    F.validate_mop_rl(_itch_cfg("exploration=model_rnd"))
+
+
+def test_model_rnd_world_is_seeded_and_plans_after_its_random_trajectories(tmp_path):
+    from moprl_recipes.worlds import build_world
+
+    ov = ["exploration=model_rnd", "exploration.num_trajectories=6", "exploration.random_trajectories=2",
+          "exploration.refit_every=2", "exploration.population=16", "exploration.elites=4",
+          "exploration.iterations=2", "exploration.horizon=3", f"worlds_dir={tmp_path / 'a'}"]
+    world, data = build_world(_itch_cfg(*ov))
+    assert world.env_steps == 6 * 10 and len(data) == 60
+    again, data2 = build_world(_itch_cfg(*ov[:-1], f"worlds_dir={tmp_path / 'b'}"))  # made afresh elsewhere
+    assert torch.equal(data[:].get(keys.NEXT_OBS), data2[:].get(keys.NEXT_OBS))
+    rand, data3 = build_world(_itch_cfg(*ov[:-1], "exploration.random_trajectories=5", f"worlds_dir={tmp_path / 'c'}"))
+    # the first two trajectories are the same uniform draws; the planned ones differ from random ones
+    assert torch.equal(data[:20].get(keys.ACTION), data3[:20].get(keys.ACTION))
+    assert not torch.equal(data[20:40].get(keys.ACTION), data3[20:40].get(keys.ACTION))
+
+
+def test_model_rnd_refuses_a_planner_on_other_parts():
+    from moprl.envs import ItchScratchEnv
+    from moprl.models import DynamicsModel, DynamicsTrainer, RNDBonus
+    from moprl.pretrain.model_exploration import collect_model_rnd, novelty_planner
+
+    dyn, other = DynamicsModel(4, 3, num_cells=8, depth=1), DynamicsModel(4, 3, num_cells=8, depth=1)
+    rnd = RNDBonus(4, num_cells=8, depth=1, out_dim=4)
+    env = ItchScratchEnv(horizon=4)
+    planner = novelty_planner(other, rnd, env.action_spec, horizon=2, iterations=1, population=4, elites=2)
+    with pytest.raises(ValueError, match="must plan on the dynamics"):
+        collect_model_rnd(env, 3, dyn, DynamicsTrainer(dyn, epochs=1), rnd, planner, max_steps=4)
+    with pytest.raises(ValueError, match="refit_every"):
+        collect_model_rnd(env, 3, other, DynamicsTrainer(other, epochs=1), rnd, planner, max_steps=4, refit_every=0)
+
+
+def test_itch_exploration_study_reports_coverage_error_and_oracle(tmp_path, load_benchmark):
+    study = load_benchmark("itch_exploration")
+    out = tmp_path / "itch_exploration.json"
+    args = ["--setting", "tiny random", "--seeds", "0", "--worlds", str(tmp_path / "w"), "--out", str(out),
+            "--test-episodes", "2", "--override", "exploration=random", "--override", "exploration.num_trajectories=4",
+            "--override", "dynamics.epochs=2", "--override", "domain.env.horizon=12", *TINY_PLANNER]
+    study.main(args)
+    rec = json.loads(out.read_text())["settings"]["tiny random"]["runs"]["0"]
+    assert rec["env_steps"] == 4 * 12 and rec["transitions"] == 48
+    assert 0.0 <= rec["coverage"]["contact_fraction"] <= 1.0 and "tip_contact_fraction" in rec["coverage"]
+    assert set(rec["open_loop"]) == {"pos_cm_1", "force_n_1", "pos_cm_10", "force_n_10"}  # 40 > the 12-step episodes
+    assert rec["open_loop"]["pos_cm_1"] > 0.0 and isinstance(rec["oracle"]["return"], float)
+    assert out.with_suffix(".md").read_text() == study.render(json.loads(out.read_text()))
+    with pytest.raises(SystemExit, match="was run with"):
+        study.main([a if a != "exploration.num_trajectories=4" else "exploration.num_trajectories=5" for a in args])
+    with pytest.raises(SystemExit, match="tuning seeds only"):
+        study.main(["--setting", "x", "--seeds", "100", "--out", str(out)])

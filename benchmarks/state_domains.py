@@ -352,7 +352,8 @@ def main() -> None:
     p.add_argument("--hopper-explore", type=int, default=300, help="RND-SAC trajectories (paper: 5000)")
     p.add_argument("--hopper-episodes", type=int, default=8)
     p.add_argument("--hopper-queries", type=int, default=40)
-    p.add_argument("--updates-per-step", type=float, default=0.25, help="RND-SAC updates per env step (authors: 1)")
+    p.add_argument("--updates-per-step", type=float, default=0.25,
+                   help="RND-SAC updates per env step (authors: 1); not set when an override picks another explorer")
     p.add_argument("--planner", default="horizon=8",
                    help="itch CEM overrides (default: the config's 5 iterations, 200 / 20, with a horizon of 8; "
                         "paper: the whole remaining episode)")
@@ -390,8 +391,14 @@ def main() -> None:
     common: list[str] = [f"eval.num_rollouts={args.eval_rollouts}", "resume=false"]
     itch_budget: list[str] = []
     hop_budget: list[str] = []
+    def rnd_sac(overrides: list[str]) -> bool:  # the domain files' explorer, unless an override picks another
+        return not any(o.startswith("exploration=") and o != "exploration=rnd_sac" for o in overrides)
+
     if not args.paper_budget:
-        common += [f"exploration.updates_per_step={args.updates_per_step}"]
+        if rnd_sac(args.override + args.itch_override):
+            itch_budget += [f"exploration.updates_per_step={args.updates_per_step}"]
+        if rnd_sac(args.override + args.hopper_override):
+            hop_budget += [f"exploration.updates_per_step={args.updates_per_step}"]
         itch_budget += [f"planner.{kv}" for kv in args.planner.split(",") if kv]
         itch_budget += [f"dynamics.epochs={args.dynamics_epochs}"]
         hop_budget += [f"planner.{kv}" for kv in args.hopper_planner.split(",") if kv]

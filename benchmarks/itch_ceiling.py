@@ -148,12 +148,6 @@ def render(data: dict, analysis: str | None = None) -> str:
     return "\n".join(lines)
 
 
-def analysis_text(out: Path) -> str | None:
-    """The dated hand-written analysis (``benchmarks/analysis/<page>.md``) of the committed page only."""
-    path = ROOT / "benchmarks" / "analysis" / "itch_ceiling.md"
-    return path.read_text() if out.resolve() == OUT_JSON.resolve() and path.exists() else None
-
-
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--eval-seed", type=int, default=rio.TUNING_EVAL_SEED)
@@ -166,7 +160,7 @@ def main(argv: list[str] | None = None) -> None:
     md.parent.mkdir(parents=True, exist_ok=True)
     if args.render:
         with rio.locked_json(args.out) as data:
-            md.write_text(render(data, analysis_text(args.out)))
+            md.write_text(render(data, rio.committed_analysis(args.out, OUT_JSON)))
         return
     if args.eval_seed not in (rio.TUNING_EVAL_SEED, rio.HELDOUT_EVAL_SEED):
         raise SystemExit(f"--eval-seed must be {rio.TUNING_EVAL_SEED} (tuning) or {rio.HELDOUT_EVAL_SEED} (held-out)")
@@ -181,7 +175,7 @@ def main(argv: list[str] | None = None) -> None:
                       "population": int(cfg.planner.population), "elites": int(cfg.planner.elites)}}
     with rio.locked_json(args.out, default={"eval_seeds": {}}) as data:
         data["eval_seeds"][str(args.eval_seed)] = rec
-        md.write_text(render(data, analysis_text(args.out)))
+        md.write_text(render(data, rio.committed_analysis(args.out, OUT_JSON)))
     best = max(r["return"] for r in measured["sim_cem"].values())
     print(f"itch_scripted_return={measured['scripted']['return']:.2f} itch_sim_cem_return={best:.2f} "
           f"itch_ceiling_return={measured['ceiling']['return']:.2f}")

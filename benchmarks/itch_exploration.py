@@ -191,12 +191,6 @@ def render(data: dict, analysis: str | None = None) -> str:
     return "\n".join(lines)
 
 
-def analysis_text(out: Path) -> str | None:
-    """The dated hand-written analysis (``benchmarks/analysis/<page>.md``) of the committed page only."""
-    path = ROOT / "benchmarks" / "analysis" / "itch_exploration.md"
-    return path.read_text() if out.resolve() == OUT_JSON.resolve() and path.exists() else None
-
-
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--setting", help="the setting's name on the page")
@@ -212,7 +206,7 @@ def main(argv: list[str] | None = None) -> None:
     md.parent.mkdir(parents=True, exist_ok=True)
     if args.render:
         with rio.locked_json(args.out) as data:
-            md.write_text(render(data, analysis_text(args.out)))
+            md.write_text(render(data, rio.committed_analysis(args.out, OUT_JSON)))
         return
     if not args.setting:
         raise SystemExit("--setting NAME is required (or --render)")
@@ -240,7 +234,7 @@ def main(argv: list[str] | None = None) -> None:
             s["provenance"] = prov
             s["test_set"] = {"episodes": args.test_episodes, "noise": args.test_noise}
             s["runs"][str(seed)] = rec
-            md.write_text(render(data, analysis_text(args.out)))
+            md.write_text(render(data, rio.committed_analysis(args.out, OUT_JSON)))
     norm = _mean([r["oracle_task_normalized"] for r in results.values()])
     contact = _mean([r["coverage"]["contact_fraction"] for r in results.values()])
     print(f"oracle_task_normalized={'nan' if norm is None else f'{norm:.3f}'} contact_fraction={contact:.4f}")

@@ -319,6 +319,13 @@ def locked_json(path: Path, default: dict | None = None) -> Iterator[dict]:
             fcntl.flock(lock, fcntl.LOCK_UN)
 
 
+def committed_analysis(out: Path, committed: Path) -> str | None:
+    """The dated hand-written analysis of a page (``benchmarks/analysis/<page>.md``), for the committed
+    results file only (``out`` is ``committed``); a page written elsewhere (a test, a trial) gets none."""
+    path = ROOT / "benchmarks" / "analysis" / f"{Path(committed).stem}.md"
+    return path.read_text() if Path(out).resolve() == Path(committed).resolve() and path.exists() else None
+
+
 def write_json(path: Path, data: dict) -> None:
     """``data`` as indented JSON (keys in insertion order), through a temporary file and ``os.replace``."""
     path = Path(path)

@@ -20,12 +20,7 @@ TINY_PLANNER = ["--override", "planner.population=16", "--override", "planner.el
                 "--override", "planner.iterations=2", "--override", "eval.num_rollouts=2"]
 
 
-@pytest.fixture(autouse=True)
-def one_thread():
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
+pytestmark = pytest.mark.usefixtures("one_thread")  # tests/conftest.py
 
 
 def test_itch_ceiling_is_the_better_of_scripted_and_true_simulator_cem(tmp_path, load_benchmark):

@@ -149,6 +149,14 @@ def render(data: dict, analysis: str | None = None) -> str:
     def f(x, nd=3):
         return "–" if x is None else f"{x:.{nd}f}"
 
+    def err(x):  # a diverged open-loop error reads as 1.7e+18, not as 19 digits
+        return "–" if x is None else f"{x:.1e}" if abs(x) >= 1e4 else f"{x:.2f}"
+
+    ceil = data.get("ceiling")
+
+    def share(oracle):  # the oracle's gain over random actions as a fraction of the ceiling's
+        return None if ceil is None or oracle is None else (oracle - ceil["random"]) / (ceil["return"] - ceil["random"])
+
     lines = ["# Itch: exploration coverage, open-loop error and the oracle", "",
              "Written by `benchmarks/itch_exploration.py` from `itch_exploration.json` (committed beside this "
              "page); every figure below is in that file. Means over the seeds listed; tuning seeds only.", "",
@@ -156,6 +164,9 @@ def render(data: dict, analysis: str | None = None) -> str:
              "is its gain over random actions as a fraction of the task ceiling's (`itch_ceiling.md`), the "
              "#25 goal being at least 0.8. Open-loop errors are on noisy scripted trajectories "
              "(`test_set` in the script).", "",
+             *([f"Ceiling {ceil['return']:.2f} ({'the scripted controller' if ceil['source'] == 'scripted' else 'true-simulator CEM'}), "
+                f"random actions {ceil['random']:.2f}, on the same eval starts.", ""] if ceil else
+               ["No ceiling was measured on these eval starts yet (`benchmarks/itch_ceiling.py`).", ""]),
              "| setting | seeds | env steps | itch contact | itch zone | scratch | tip contact | explore (s) | fit (s) "
              "| pos err 1 / 10 / 40 (cm) | force err 1 / 10 / 40 (N) | oracle return | oracle scratch | oracle / ceiling |",
              "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
@@ -172,14 +183,14 @@ def render(data: dict, analysis: str | None = None) -> str:
                 vals.append(v)
             return _mean(vals)
 
-        ol = lambda kind: " / ".join(f(mean(("open_loop", f"{kind}_{h}")), 2) for h in HORIZONS)  # noqa: E731
+        ol = lambda kind: " / ".join(err(mean(("open_loop", f"{kind}_{h}"))) for h in HORIZONS)  # noqa: E731
         lines.append(
             f"| {name} | {seeds} | {f(mean(('env_steps',)), 0)} | {f(mean(('coverage', 'contact_fraction')), 4)} | "
             f"{f(mean(('coverage', 'itch_zone_fraction')), 4)} | {f(mean(('coverage', 'scratch_fraction')), 4)} | "
             f"{f(mean(('coverage', 'tip_contact_fraction')), 4)} | {f(mean(('time_s', 'exploration')), 0)} | "
             f"{f(mean(('time_s', 'dynamics_fit')), 0)} | {ol('pos_cm')} | {ol('force_n')} | "
             f"{f(mean(('oracle', 'return')), 2)} | {f(mean(('oracle', 'scratch_fraction')), 3)} | "
-            f"{f(mean(('oracle_task_normalized',)), 3)} |")
+            f"{f(share(mean(('oracle', 'return'))), 3)} |")
     lines += ["", "Settings (recipe overrides on top of the page's reduced budget "
               f"`{' '.join(DEFAULT_OVERRIDES)}`):", ""]
     for name, s in data["settings"].items():
@@ -206,6 +217,7 @@ def main(argv: list[str] | None = None) -> None:
     md.parent.mkdir(parents=True, exist_ok=True)
     if args.render:
         with rio.locked_json(args.out) as data:
+            data["ceiling"] = ceiling(rio.TUNING_EVAL_SEED)
             md.write_text(render(data, rio.committed_analysis(args.out, OUT_JSON)))
         return
     if not args.setting:
@@ -221,10 +233,6 @@ def main(argv: list[str] | None = None) -> None:
         cfg = compose_cfg("itch", seed, Path("/nonexistent-run-dir"), overrides)
         test = test_set(cfg, args.test_episodes, args.test_noise)
         rec = measure(cfg, test)
-        ceil = ceiling(rio.TUNING_EVAL_SEED)
-        rec["oracle_task_normalized"] = None if ceil is None else round(
-            (rec["oracle"]["return"] - ceil["random"]) / (ceil["return"] - ceil["random"]), 4)
-        rec["ceiling"] = ceil
         results[str(seed)] = rec
         print(json.dumps({"seed": seed, **rec}), file=sys.stderr, flush=True)
         with rio.locked_json(args.out, default={"settings": {}}) as data:
@@ -234,8 +242,11 @@ def main(argv: list[str] | None = None) -> None:
             s["provenance"] = prov
             s["test_set"] = {"episodes": args.test_episodes, "noise": args.test_noise}
             s["runs"][str(seed)] = rec
+            data["ceiling"] = ceiling(rio.TUNING_EVAL_SEED)
             md.write_text(render(data, rio.committed_analysis(args.out, OUT_JSON)))
-    norm = _mean([r["oracle_task_normalized"] for r in results.values()])
+    ceil = ceiling(rio.TUNING_EVAL_SEED)
+    norm = None if ceil is None else _mean([(r["oracle"]["return"] - ceil["random"]) / (ceil["return"] - ceil["random"])
+                                            for r in results.values()])
     contact = _mean([r["coverage"]["contact_fraction"] for r in results.values()])
     print(f"oracle_task_normalized={'nan' if norm is None else f'{norm:.3f}'} contact_fraction={contact:.4f}")
 

@@ -37,6 +37,8 @@ Usage:
     python benchmarks/state_domains.py --seeds 1 --hopper-seeds 1 --no-write &
     python benchmarks/state_domains.py --seeds 0 --hopper-seeds 0 --no-write; wait
     python benchmarks/state_domains.py --seeds 0 1 --hopper-seeds 0 1 --reuse
+    # only the page from its JSON (a superseded page: --out docs/results/itch_hopper_<date>.md)
+    python benchmarks/state_domains.py --render
     # the page in docs/results/itch_hopper.md (see its command line)
 
 The itch headline is normalised against the task, not only against our oracle:
@@ -70,6 +72,7 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 from benchmarks import results_io as rio  # noqa: E402
+from benchmarks.state_domains_page import analysis_path, render, write_md  # noqa: E402,F401  (the page)
 
 CONF = str(ROOT / "moprl_recipes" / "conf")
 RESULTS_MD = ROOT / "docs" / "results" / "itch_hopper.md"
@@ -168,172 +171,45 @@ def write_cached(run_dir: Path, cfg, result: dict) -> None:
                                                    "result": result})
 
 
-def analysis_path(page: Path) -> Path:
-    """The dated hand-written analysis appended to ``page``: ``benchmarks/analysis/<page stem>.md``."""
-    return ROOT / "benchmarks" / "analysis" / f"{page.stem}.md"
+def _flat(d: dict, prefix: str = "") -> dict:
+    out = {}
+    for k, v in d.items():
+        if isinstance(v, dict):
+            out |= _flat(v, f"{prefix}{k}.")
+        else:
+            out[f"{prefix}{k}"] = v
+    return out
 
 
-def write_md(res: dict, path: Path) -> None:
-    """Writes :func:`render` of ``res`` (as loaded from the page's JSON) to ``path``, with the analysis beside it."""
-    extra = analysis_path(path)
-    path.write_text(render(res, extra.read_text() if extra.exists() else None))
+def lever_record(name: str, runs: Path, base: dict) -> dict:
+    """A lever's finished itch runs (``runs/itch_seed<seed>``, made by this script with other overrides)
+    beside the page's own rows ``base`` (``{seed: (cfg, run_dir, outcome)}``).
 
-
-def render(res: dict, analysis: str | None = None) -> str:
-    """The itch and Hopper page, from its results JSON alone (the dated ``analysis`` appended as it is)."""
-    it, hp = res["itch"], res["hopper"]
-    prov = res.get("provenance")
-    paper = res.get("paper", {})
-    itch_seeds = [s["seed"] for s in it["seeds"]]
-    hop_seeds = [h["seed"] for h in hp["seeds"]]
-    eval_seed = res.get("eval_seed")
-    splits = {rio.split_of(s) for s in itch_seeds + hop_seeds}
-    split = "held-out" if splits == {"heldout"} else "tuning" if splits == {"tuning"} else "mixed"
-    lines = [
-        "# Itch scratching and Hopper backflip",
-        "",
-        f"Written by `benchmarks/state_domains.py` on {res['date']} ({res['wall_clock_min']:.1f} min) into "
-        "`itch_hopper.json`, committed beside this page; every figure below is in that file. Command:",
-        "",
-        f"```bash\n{res['command']}\n```",
-        "",
-        f"Provenance: {rio.provenance_text(prov)}.",
-        "",
-        f"**Seeds: {split}.** Itch seeds {', '.join(map(str, itch_seeds))}, Hopper seeds "
-        f"{', '.join(map(str, hop_seeds))}; evaluation starts from "
-        + ("`eval.seed` (not recorded in this file)" if eval_seed is None else f"`eval.seed={eval_seed}`")
-        + (". The itch and Hopper defaults were tuned on these seeds, so nothing here is held out "
-           "(`docs/benchmarks.md`, \"Seeds: tuning and held-out\")." if split == "tuning" else "."),
-        "",
-        "**Budget: reduced, not the paper's.** " + res["budget_note"],
-        "",
-        "## Itch: average true return per episode",
-        "",
-        f"{it['episodes']} training rollouts, {it['queries']} queries, {len(it['seeds'])} seeds, "
-        f"{it['eval_rollouts']} eval rollouts of {it['horizon']} steps per seed on the true env.",
-        "",
-    ]
-    ceil = it.get("ceiling")
-    if ceil:
-        lines += [
-            "| seed | random actions | MoP-RL (ours) | oracle (CEM + true reward on the learned model) | normalised "
-            "(ours / oracle) | ours / ceiling | oracle / ceiling |",
-            "|---|---|---|---|---|---|---|",
-        ]
-
-        def task(x: float, r: float) -> float:
-            return (x - r) / (ceil["return"] - r)
-
-        for s in it["seeds"]:
-            lines.append(f"| {s['seed']} | {s['random']:.2f} | {s['ours']:.2f} | {s['oracle']:.2f} | {s['normalized']:.3f} "
-                         f"| {task(s['ours'], s['random']):.3f} | {task(s['oracle'], s['random']):.3f} |")
-        lines += [
-            f"| **mean** | {it['random_mean']:.2f} | {it['ours_mean']:.2f} ± {it['ours_std']:.2f} | "
-            f"{it['oracle_mean']:.2f} | {it['normalized']:.3f} | **{it['task_normalized']:.3f}** | "
-            f"**{it['oracle_task_normalized']:.3f}** |",
-            "",
-            f"**Against the task** (the headline): the ceiling is {ceil['return']:.2f}, the better of the scripted "
-            f"controller ({ceil['scripted']:.2f}) and CEM with the true reward on the true simulator "
-            f"({ceil['sim_cem']:.2f}) on the same eval starts ([itch_ceiling.md](itch_ceiling.md)). Ours reaches "
-            f"{it['task_normalized']:.3f} of its gain over random actions and the oracle {it['oracle_task_normalized']:.3f} "
-            "(goals: 0.7 and 0.8).",
-            "",
-        ]
-    else:
-        lines += [
-            "| seed | random actions | MoP-RL (ours) | oracle (CEM + true reward on the learned model) | normalised |",
-            "|---|---|---|---|---|",
-        ]
-        for s in it["seeds"]:
-            lines.append(f"| {s['seed']} | {s['random']:.2f} | {s['ours']:.2f} | {s['oracle']:.2f} | {s['normalized']:.3f} |")
-        lines += [
-            f"| **mean** | {it['random_mean']:.2f} | {it['ours_mean']:.2f} ± {it['ours_std']:.2f} | "
-            f"{it['oracle_mean']:.2f} | **{it['normalized']:.3f}** |",
-            "",
-        ]
-    if it.get("pebble"):
-        pb = it["pebble"]
-        lines += [
-            f"**PEBBLE** ({pb['rollouts']} training rollouts after {pb['unsup']} unsupervised ones, "
-            f"{pb['queries']} queries, the same eval starts), seeds {', '.join(str(r['seed']) for r in pb['seeds'])}:",
-            "",
-            "| seed | PEBBLE return | real env steps | normalised (with that seed's random and oracle) |",
-            "|---|---|---|---|",
-            *[f"| {r['seed']} | {r['pebble']:.2f} | {r['env_steps']} | {r['normalized']:.3f} |" for r in pb["seeds"]],
-            f"| **mean** | {pb['mean']:.2f} ± {pb['std']:.2f} | | **{pb['normalized']:.3f}** |",
-            "",
-            f"MoP-RL used {it['env_steps']} real env steps per seed (exploration + training).",
-            "",
-        ]
-    if it.get("reference"):
-        ref = it["reference"]
-
-        def share(mean: float) -> float:  # of the ceiling's gain over random actions, in %
-            return 100 * (mean - it["random_mean"]) / (ref["return"] - it["random_mean"])
-
-        lines += [
-            f"**Task ceiling**: the scripted reference controller (`moprl.envs.ItchReachController`, which reads "
-            f"the true state) returns {ref['return']:.2f} on the same eval starts and earns the scratch bonus on "
-            f"{100 * ref['scratch_fraction']:.0f} % of the steps. The oracle reaches "
-            f"{share(it['oracle_mean']):.0f} % of its gain over random actions, and ours {share(it['ours_mean']):.0f} %.",
-            "",
-        ]
-    refit = [s for s in it["seeds"] if "oracle_exploration_model" in s]
-    if refit:  # train.dynamics_update_every > 0: the oracle column plans on the refit models
-        lines += [
-            "The dynamics was refit online (`train.dynamics_update_every`), so the oracle column plans on each "
-            "run's final model. The oracle on the exploration fit, per seed: "
-            + ", ".join(f"{s['seed']}: {s['oracle_exploration_model']:.2f}" for s in refit) + ".",
-            "",
-        ]
-    lines += [
-        "The normalised score is (ours − random) / (oracle − random) of the seed means; ± is the population",
-        "standard deviation over seeds. Returns sum the",
-        "per-step reward `-|d| - 0.01|a| + 10·[|d| < 0.025 and 0 < f < 10 N]` over the episode; our MuJoCo",
-        "task is not the authors' pybullet one, so the paper's "
-        + (f"{paper['itch_return']:g}".replace("-", "−") if "itch_return" in paper else "return")
-        + " is not comparable in absolute terms.",
-        "",
-        "## Hopper: backflip rate",
-        "",
-        *([f"Not rerun with the itch rows: the Hopper rows below are those of the committed run of "
-           f"{hp['kept_from']['date']} ({rio.provenance_text(hp['kept_from'].get('provenance'))}), command "
-           f"`{hp['kept_from']['command']}`.", ""] if hp.get("kept_from") else []),
-        f"{hp['episodes']} training rollouts, {hp['queries']} queries, {len(hp['seeds'])} seed(s), "
-        f"{hp['eval_rollouts']} eval episodes per seed on the true env: backflip rate "
-        f"**{hp['backflip_rate']:.3f}** (mean over seeds).",
-        "",
-        "| seed | backflip rate | mean true return |",
-        "|---|---|---|",
-        *[f"| {h['seed']} | {h['backflip_rate']:.3f} | {h['return']:.2f} |" for h in hp["seeds"]],
-        "",
-        f"Rendered episode of seed {hp['video']['seed']} (the seed with the highest backflip rate; "
-        f"{hp['video']['rotations']} full backward rotation(s)):",
-        "",
-        f"![Hopper episode](../{Path(hp['video']['video']).relative_to('docs')})"
-        if hp["video"]["video"].startswith("docs/") else f"Video: `{hp['video']['video']}`",
-        "",
-        "## Exploration coverage: RND-SAC against random actions",
-        "",
-        "The RND-SAC rows are the exploration data of the first seed's run; the random rows are the same",
-        "number of uniform-action trajectories. One grid spans both data sets (10 bins per dimension).",
-        "The time of a row from a run made before the recipe logged `time/exploration_s` is shown as `–`.",
-        "",
-        "| domain | explorer | trajectories | occupied cells | per-dim std | per-dim 1–99 % range | extra | time (s) |",
-        "|---|---|---|---|---|---|---|---|",
-    ]
-    for dom in ("itch", "hopper"):
-        cov = res["coverage"][dom]
-        for name in ("random", "rnd_sac"):
-            c = cov[name]
-            extra = ", ".join(f"{k}={c[k]}" for k in ("contact_fraction", "max_rotations") if k in c)
-            lines.append(f"| {dom} | {name} | {cov['trajectories']} | {c['cells']} | {c['std']} | "
-                         f"{c['range_1_99']} | {extra} | {'–' if c['seconds'] is None else c['seconds']} |")
-    lines += ["", f"Final line: `{res['final_line']}`", ""]
-    text = "\n".join(lines)
-    if analysis:
-        text += "\n" + analysis.strip("\n") + "\n"
-    return text
+    The lever's config difference is read from its saved configs, so the page says what changed without
+    trusting a label. Only the page's seeds count; a seed the lever has not finished is left out.
+    """
+    seeds, diff = [], None
+    for seed, (cfg, _, mine) in base.items():
+        path = runs / f"itch_seed{seed}" / "benchmark_result.json"
+        if not path.exists():
+            continue
+        saved = json.loads(path.read_text())
+        then, now = _flat(saved["config"]), _flat(OmegaConf.to_container(cfg, resolve=True))
+        d = {k: then.get(k) for k in sorted(set(then) | set(now))
+             if k not in ("run_dir", "worlds_dir") and then.get(k) != now.get(k)}
+        if diff is not None and d != diff:
+            raise SystemExit(f"--lever {name}: seed {seed}'s run differs from the page's in {d}, "
+                             f"the earlier seeds' in {diff}")
+        diff = d
+        r = saved["result"]
+        seeds.append({"seed": seed, "ours": r["ours"], "oracle": r["oracle"], "random": r["random"],
+                      "default_ours": mine["ours"], "default_oracle": mine["oracle"]})
+    if not seeds:
+        raise SystemExit(f"--lever {name}: no finished itch run of the page's seeds under {runs}")
+    return {"name": name, "runs": str(runs), "difference": diff, "seeds": seeds,
+            **{f"{k}_mean": statistics.mean(x[k] for x in seeds)
+               for k in ("ours", "oracle", "random", "default_ours", "default_oracle")},
+            "seeds_better": sum(x["ours"] > x["default_ours"] for x in seeds)}
 
 
 def main() -> None:
@@ -372,12 +248,19 @@ def main() -> None:
                    help="a recipe config override for the itch runs only (repeatable)")
     p.add_argument("--hopper-override", action="append", default=[], metavar="KEY=VALUE",
                    help="a recipe config override for the Hopper runs only (repeatable), e.g. dynamics.epochs=40")
+    p.add_argument("--lever", action="append", default=[], metavar="NAME=RUNS",
+                   help="a lever's finished itch runs (this script's --runs folder of another config), shown beside "
+                        "the page's rows for the seeds it has (repeatable)")
     p.add_argument("--keep-hopper", action="store_true",
                    help="take the Hopper rows (and coverage) from the committed itch_hopper.json instead of running them")
     p.add_argument("--out", type=Path, default=RESULTS_MD)
+    p.add_argument("--render", action="store_true", help="only rewrite --out from its JSON (runs nothing)")
     p.add_argument("--runs", type=Path, default=ROOT / "runs" / "state_domains")
     p.add_argument("--video", type=Path, default=VIDEO, help="the GIF of one Hopper eval episode (under docs/)")
     args = p.parse_args()
+    if args.render:  # only the page, from its committed JSON
+        write_md(json.loads(args.out.with_suffix(".json").read_text()), args.out)
+        return
     if args.keep_hopper:
         args.hopper_seeds = []
     if not args.no_write and not (args.seeds and (args.hopper_seeds or args.keep_hopper)):
@@ -489,6 +372,14 @@ def main() -> None:
                           "normalized": (p_mean - p_rand) / (p_orc - p_rand), "rollouts": args.pebble_rollouts,
                           "unsup": args.pebble_unsup, "queries": pebble[0]["queries"]}
     itch["env_steps"] = json.loads((itch0 / "results.json").read_text())["env_steps"]
+    levers = []
+    for spec in args.lever:
+        name, sep, path = spec.rpartition("=")
+        if not sep or not name:
+            p.error(f"--lever takes NAME=RUNS, got {spec!r}")
+        levers.append(lever_record(name, Path(path), itch_runs))
+    if levers:
+        itch["levers"] = levers
 
     if args.keep_hopper:  # the committed Hopper rows, as they are
         kept = json.loads(args.out.with_suffix(".json").read_text())

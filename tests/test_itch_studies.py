@@ -57,6 +57,33 @@ def test_itch_page_headline_is_against_the_task_ceiling(tmp_path, load_benchmark
     assert "Not rerun with the itch rows" in sd.render(res)
 
 
+def test_itch_page_shows_a_lever_beside_its_rows_with_the_config_difference_read_from_its_runs(tmp_path, load_benchmark):
+    sd = load_benchmark("state_domains")
+    base, ov = {}, ["domain.env.horizon=40"]
+    for seed in (0, 1):  # the page's rows
+        cfg = sd.compose_cfg("itch", seed, tmp_path / "page" / f"itch_seed{seed}", ov)
+        base[seed] = (cfg, None, {"ours": 10.0 * (seed + 1), "oracle": 100.0, "random": -8.0})
+    lever = tmp_path / "lever"
+    cfg0 = sd.compose_cfg("itch", 0, lever / "itch_seed0", [*ov, "dynamics.ensemble_size=5"])
+    (lever / "itch_seed0").mkdir(parents=True)
+    sd.write_cached(lever / "itch_seed0", cfg0, {"ours": 30.0, "oracle": 200.0, "random": -8.0})  # seed 1 unfinished
+    rec = sd.lever_record("TS", lever, base)
+    assert rec["difference"] == {"dynamics.ensemble_size": 5}
+    assert [x["seed"] for x in rec["seeds"]] == [0] and rec["seeds_better"] == 1
+    assert rec["default_ours_mean"] == 10.0 and rec["oracle_mean"] == 200.0
+    res = json.loads((ROOT / "docs" / "results" / "itch_hopper.json").read_text())
+    res["itch"]["levers"] = [rec]
+    assert "| TS | `dynamics.ensemble_size=5` | 0 | 30.00 | 10.00 | 200.00 |" in sd.render(res)
+    # a lever whose seeds disagree on what changed, or that has no finished seed, is refused
+    cfg1 = sd.compose_cfg("itch", 1, lever / "itch_seed1", [*ov, "dynamics.ensemble_size=3"])
+    (lever / "itch_seed1").mkdir()
+    sd.write_cached(lever / "itch_seed1", cfg1, {"ours": 30.0, "oracle": 200.0, "random": -8.0})
+    with pytest.raises(SystemExit, match="differs from the page's"):
+        sd.lever_record("TS", lever, base)
+    with pytest.raises(SystemExit, match="no finished itch run"):
+        sd.lever_record("TS", tmp_path / "nothing", base)
+
+
 def _itch_cfg(*overrides: str):
     with initialize_config_dir(config_dir=CONF, version_base="1.3"):
         return compose("mop_rl", overrides=["domain=itch", "domain.env.horizon=10", "dynamics.epochs=2",

@@ -25,7 +25,8 @@ PAGES = {
     "maze_lowdim": ("maze_lowdim_table", ("maze_lowdim",)),
     "maze_reference": ("maze_reference", ("maze_reference",)),
     "itch_hopper": ("state_domains", ("itch_hopper", "itch_budget")),
-    "itch_budget": ("itch_budget", ("itch_budget", "itch_hopper")),
+    "itch_hopper_2026-12-14": ("state_domains", ("itch_hopper_2026-12-14", "itch_budget")),
+    "itch_budget": ("itch_budget", ("itch_budget", "itch_hopper", "itch_hopper_2026-12-14")),
     "itch_ceiling": ("itch_ceiling", ("itch_ceiling",)),
     "itch_exploration": ("itch_exploration", ("itch_exploration", "itch_ceiling", "itch_hopper")),
     "pendulum_preferences": ("pendulum_preferences", ("pendulum_preferences",)),
@@ -45,6 +46,7 @@ WHITELIST = {
     "maze_lowdim": set(),
     "maze_reference": set(),
     "itch_hopper": {"0.9", "0.8"},  # the goals for the itch score and the Hopper backflip rate
+    "itch_hopper_2026-12-14": {"0.9", "0.8"},
     "itch_budget": set(),
     "itch_ceiling": set(),
     "itch_exploration": {"0.8"},  # the goal for the oracle's share of the ceiling's gain

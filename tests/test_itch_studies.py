@@ -10,6 +10,7 @@ from pathlib import Path
 import pytest
 import torch
 from hydra import compose, initialize_config_dir
+from tensordict import TensorDict
 
 from moprl import keys
 from moprl_recipes import factories as F
@@ -82,6 +83,32 @@ def test_itch_page_shows_a_lever_beside_its_rows_with_the_config_difference_read
         sd.lever_record("TS", lever, base)
     with pytest.raises(SystemExit, match="no finished itch run"):
         sd.lever_record("TS", tmp_path / "nothing", base)
+
+
+def test_itch_demonstrator_is_the_reference_made_worse_but_far_better_than_random():
+    from moprl.domains import make_domain
+    from moprl.pretrain import NoisyDemonstrator, collect_demos
+
+    itch = make_domain("itch", horizon=30)
+    ref = itch.reference_policy()
+    quiet = itch.demonstrator(noise_std=0.0, gain=1.0)
+    obs = torch.tensor([[0.03, -0.02, 0.1, 0.0], [0.0, 0.0, 0.004, 1.0]])
+    td = lambda: TensorDict({keys.OBS: obs.clone()}, [2])  # noqa: E731
+    assert torch.equal(quiet(td())[keys.ACTION], ref(td())[keys.ACTION])  # no noise: the controller itself
+    noisy = itch.demonstrator(noise_std=0.5, gain=0.5, generator=torch.Generator().manual_seed(0))
+    act = noisy(td())[keys.ACTION]
+    assert act.abs().max() <= 1.0 and not torch.equal(act, ref(td())[keys.ACTION])
+    returns = {}
+    from torchrl.envs.utils import RandomPolicy
+
+    for name, policy in (("reference", ref), ("demo", noisy), ("random", RandomPolicy(itch.make_env().action_spec))):
+        demos = collect_demos(lambda: itch.make_env(seed=0), policy, num_demos=4, seed=3)
+        returns[name] = float(demos["next", "reward"].sum(-2).mean())
+    assert returns["random"] + 20 < returns["demo"] < returns["reference"], returns
+    with pytest.raises(ValueError, match="noise_std"):
+        NoisyDemonstrator(ref, noise_std=-1.0)
+    with pytest.raises(ValueError, match="low must be below high"):
+        NoisyDemonstrator(ref, noise_std=0.1, low=1.0, high=-1.0)
 
 
 def _itch_cfg(*overrides: str):

@@ -4,9 +4,10 @@ The real env is :class:`~moprl.envs.ItchScratchEnv` (a scratcher tip above a
 forearm; the state is the tip's offset from the itch and the contact force at
 the itch). The ground truth is :func:`~moprl.envs.ground_truth.itch_reward`;
 the task has no success rule, so evaluation reports the average true return.
-There is no scripted demonstrator; the reference controller
-(:class:`~moprl.envs.ItchReachController`, which reads the true state) is the
-task's ceiling on the results page. The labeling page shows the tip's path
+The reference controller (:class:`~moprl.envs.ItchReachController`, which
+reads the true state) is the task's ceiling on the results page; the scripted
+demonstrator of D-REX's demos is that controller with another gain and
+Gaussian action noise (:class:`~moprl.pretrain.NoisyDemonstrator`). The labeling page shows the tip's path
 relative to the itch and the contact force over time.
 
 Examples:
@@ -64,6 +65,15 @@ class ItchScratch(Domain):
         return {"contact_fraction": float((nxt[..., 3] > 0).float().mean()),
                 "scratch_fraction": float(itch_scratching(nxt).float().mean()),
                 "distance": float(nxt[..., -10:, :3].norm(dim=-1).mean())}
+
+    def demonstrator(self, *, noise_std: float, gain: float, generator: torch.Generator | None = None):
+        """:class:`~moprl.envs.ItchReachController` with ``gain`` (the reference uses 1: it reaches its
+        target in one step when close), plus Gaussian action noise of ``noise_std`` in action units,
+        clipped to the action bound of 1."""
+        from moprl.pretrain.demos import NoisyDemonstrator
+
+        ctrl = ItchReachController(gain=gain, step_size=self.params.get("step_size", STEP_SIZE))
+        return NoisyDemonstrator(ctrl, noise_std=noise_std, low=-1.0, high=1.0, generator=generator)
 
     def reference_policy(self) -> ItchReachController:
         """:class:`~moprl.envs.ItchReachController` with the env's step size."""

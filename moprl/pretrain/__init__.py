@@ -3,7 +3,13 @@
 from __future__ import annotations
 
 from moprl.pretrain.bc import BCEnsemble, train_bc
-from moprl.pretrain.demos import ScriptedMazeDemonstrator, collect_demos, load_demos, save_demos
+from moprl.pretrain.demos import (
+    NoisyDemonstrator,
+    ScriptedMazeDemonstrator,
+    collect_demos,
+    load_demos,
+    save_demos,
+)
 from moprl.pretrain.drex import (
     EpsilonGreedy,
     drex_rollouts,
@@ -19,6 +25,7 @@ __all__ = [
     "EpsilonGreedy",
     "HeldRandomPolicy",
     "HeldRandomWarmup",
+    "NoisyDemonstrator",
     "ScriptedMazeDemonstrator",
     "collect_demos",
     "collect_random",

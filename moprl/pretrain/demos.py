@@ -3,8 +3,9 @@
 Two sources of demonstrations feed model-based D-REX (:mod:`moprl.pretrain.drex`):
 
 * :class:`ScriptedMazeDemonstrator`, a deliberately *suboptimal* scripted
-  demonstrator for the maze, driven through the real env by
-  :func:`collect_demos`;
+  demonstrator for the maze, and :class:`NoisyDemonstrator`, any reference
+  controller made worse with action noise (the itch domain's), driven through
+  the real env by :func:`collect_demos`;
 * a user's own demonstrations, saved by :func:`save_demos` and read back by
   :func:`load_demos`, which checks them against the env's specs.
 
@@ -56,6 +57,7 @@ from moprl.models.normalizer import atomic_save
 
 __all__ = [
     "DEMOS_FORMAT",
+    "NoisyDemonstrator",
     "ScriptedMazeDemonstrator",
     "collect_demos",
     "demo_trajectories",
@@ -155,6 +157,66 @@ class ScriptedMazeDemonstrator(TensorDictModuleBase):
         if pos is None:
             raise KeyError(f"ScriptedMazeDemonstrator needs key {self.obs_key!r}")
         tensordict.set(self.action_key, self.action(pos))
+        return tensordict
+
+
+class NoisyDemonstrator(TensorDictModuleBase):
+    """A reference controller made a deliberately imperfect demonstrator by Gaussian action noise.
+
+    ``action = clip(controller(td)[action_key] + noise_std * N(0, I), low, high)``, the noise drawn
+    from ``generator`` (the global generator when ``None``). The controller reads the true state, so
+    this stands in for a person giving demos; it is not a learning component. A domain returns one
+    from :meth:`~moprl.domains.Domain.demonstrator` (the itch domain wraps
+    :class:`~moprl.envs.ItchReachController` with a lower gain).
+
+    Args:
+        controller: a TensorDict policy that writes ``action_key``.
+        noise_std: the std of the noise, in action units; 0 gives the controller itself.
+        low: the action's lower bound (a number or a tensor broadcastable to the action).
+        high: the action's upper bound.
+        generator: the generator of the noise.
+        action_key: the action key the controller writes.
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> from moprl.envs import ItchReachController
+        >>> demo = NoisyDemonstrator(ItchReachController(), noise_std=0.0, low=-1.0, high=1.0)
+        >>> demo(TensorDict({"observation": torch.tensor([0.0, 0.0, 0.15, 0.0])}, []))["action"]
+        tensor([ 0.,  0., -1.])
+    """
+
+    def __init__(
+        self,
+        controller: Callable[[TensorDictBase], TensorDictBase],
+        noise_std: float,
+        low: float | torch.Tensor = -1.0,
+        high: float | torch.Tensor = 1.0,
+        generator: torch.Generator | None = None,
+        action_key: NestedKey = keys.ACTION,
+    ) -> None:
+        super().__init__()
+        if not callable(controller):
+            raise ValueError(f"controller must be a TensorDict policy, got {type(controller).__name__}")
+        if not (isinstance(noise_std, (int, float)) and not isinstance(noise_std, bool) and noise_std >= 0):
+            raise ValueError(f"noise_std must be a number >= 0, got {noise_std!r}")
+        if generator is not None and not isinstance(generator, torch.Generator):
+            raise ValueError(f"generator must be a torch.Generator or None, got {type(generator).__name__}")
+        self.controller, self.noise_std, self.generator = controller, float(noise_std), generator
+        self.low, self.high = torch.as_tensor(low, dtype=torch.float32), torch.as_tensor(high, dtype=torch.float32)
+        if bool((self.low >= self.high).any()):
+            raise ValueError(f"low must be below high, got low={low!r} high={high!r}")
+        self.action_key = action_key
+        self.in_keys = list(getattr(controller, "in_keys", [keys.OBS]))
+        self.out_keys = [action_key]
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        """Write the controller's action plus noise, clipped to the bounds."""
+        act = self.controller(tensordict).get(self.action_key)
+        if self.noise_std > 0:
+            act = act + self.noise_std * torch.randn(act.shape, generator=self.generator, dtype=act.dtype,
+                                                     device=act.device)
+        tensordict.set(self.action_key, torch.max(torch.min(act, self.high.to(act)), self.low.to(act)))
         return tensordict
 
 

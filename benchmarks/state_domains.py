@@ -47,6 +47,12 @@ controller and CEM with the true reward on the true simulator on the same eval s
 (``benchmarks/itch_ceiling.py``, ``docs/results/itch_ceiling.json``); the oracle is scored the same way.
 With ``--keep-hopper`` the Hopper rows are taken from the committed JSON as they are (not rerun).
 
+Seeds: every domain's seeds are of one split (``benchmarks/results_io.py``); a seed's evaluation
+starts from its split's ``eval.seed`` (10000 for tuning seeds, 20000 for the held-out seeds
+100-104) unless an override sets it, and a mix of splits or the wrong eval seed is refused before
+anything runs. The held-out itch page is written with ``--out docs/results/itch_heldout.md``
+(its ceiling: ``benchmarks/itch_ceiling.py --eval-seed 20000``).
+
 Final line: ``itch_task_normalized=A itch_oracle_task_normalized=B itch_normalized=C hopper_backflip_rate=D``
 (and ``hopper_oracle_rate=E`` when the Hopper seeds ran here).
 """
@@ -252,7 +258,8 @@ def main() -> None:
                    help="a lever's finished itch runs (this script's --runs folder of another config), shown beside "
                         "the page's rows for the seeds it has (repeatable)")
     p.add_argument("--keep-hopper", action="store_true",
-                   help="take the Hopper rows (and coverage) from the committed itch_hopper.json instead of running them")
+                   help="take the Hopper rows (and coverage) from --out's committed JSON (itch_hopper.json when "
+                        "--out is a new page) instead of running them")
     p.add_argument("--out", type=Path, default=RESULTS_MD)
     p.add_argument("--render", action="store_true", help="only rewrite --out from its JSON (runs nothing)")
     p.add_argument("--runs", type=Path, default=ROOT / "runs" / "state_domains")
@@ -304,8 +311,18 @@ def main() -> None:
         out = {"seed": seed, "ours": ours, **ET.references(cfg, run_dir)}
         return out | {"normalized": (ours - out["random"]) / (out["oracle"] - out["random"])}
 
+    def split_ov(seed: int, ov: list[str]) -> list[str]:  # evaluation starts from the seed's split's eval seed
+        return ov if any(o.startswith("eval.seed=") for o in ov) else [*ov, f"eval.seed={rio.eval_seed_for(seed)}"]
+
+    for domain, dseeds, ov in (("itch", args.seeds, itch_ov), ("hopper", args.hopper_seeds, hop_ov)):
+        for seed in dseeds:  # one split per domain, from its split's eval starts (refused before anything runs)
+            rio.check_split(dseeds, compose_cfg(domain, seed, args.runs / "check", split_ov(seed, ov)).eval.seed)
+    if args.pebble_seeds:
+        rio.check_split(args.pebble_seeds)
+
     itch_runs = run_seeds(
-        args.seeds, args.runs, "itch_seed", lambda seed, d: compose_cfg("itch", seed, d, itch_ov), itch_run,
+        args.seeds, args.runs, "itch_seed", lambda seed, d: compose_cfg("itch", seed, d, split_ov(seed, itch_ov)),
+        itch_run,
         args.reuse, lambda r: (f"itch seed {r['seed']}: ours={r['ours']:.2f} random={r['random']:.2f} "
                                f"oracle={r['oracle']:.2f} normalized={r['normalized']:.3f}"))
     seeds = [r for _, _, r in itch_runs.values()]
@@ -324,7 +341,7 @@ def main() -> None:
         return {"seed": seed, "pebble": res["eval/return"], "queries": res["num_queries"], "env_steps": res["env_steps"]}
 
     pebble = [r for _, _, r in run_seeds(
-        args.pebble_seeds, args.runs, "itch_pebble_seed", lambda seed, d: compose_pebble_cfg(seed, d, pebble_ov),
+        args.pebble_seeds, args.runs, "itch_pebble_seed", lambda seed, d: compose_pebble_cfg(seed, d, split_ov(seed, pebble_ov)),
         pebble_run, args.reuse,
         lambda r: f"itch PEBBLE seed {r['seed']}: return={r['pebble']:.2f} queries={r['queries']} "
                   f"env_steps={r['env_steps']}").values()]
@@ -336,7 +353,7 @@ def main() -> None:
                 "queries": res["num_queries"], "oracle_rate": ET.references(hcfg, run_dir).get("oracle_success")}
 
     hopper_runs = run_seeds(
-        args.hopper_seeds, args.runs, "hopper_seed", lambda seed, d: compose_cfg("hopper", seed, d, hop_ov),
+        args.hopper_seeds, args.runs, "hopper_seed", lambda seed, d: compose_cfg("hopper", seed, d, split_ov(seed, hop_ov)),
         hopper_run, args.reuse,
         lambda r: f"hopper seed {r['seed']}: backflip_rate={r['backflip_rate']:.3f} return={r['return']:.2f}")
     hseeds = [r for _, _, r in hopper_runs.values()]
@@ -382,7 +399,8 @@ def main() -> None:
         itch["levers"] = levers
 
     if args.keep_hopper:  # the committed Hopper rows, as they are
-        kept = json.loads(args.out.with_suffix(".json").read_text())
+        source = args.out if args.out.with_suffix(".json").exists() else RESULTS_MD  # a new page: the main page's
+        kept = json.loads(source.with_suffix(".json").read_text())
         hopper = dict(kept["hopper"])  # rows kept before keep where they were first measured
         hopper.setdefault("kept_from", {"date": kept["date"], "command": kept["command"],
                                         "provenance": kept.get("provenance")})

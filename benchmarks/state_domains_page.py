@@ -60,8 +60,13 @@ def render(res: dict, analysis: str | None = None) -> str:
     itch_seeds = [s["seed"] for s in it["seeds"]]
     hop_seeds = [h["seed"] for h in hp["seeds"]]
     eval_seed = res.get("eval_seed")
-    splits = {rio.split_of(s) for s in itch_seeds + hop_seeds}
-    split = "held-out" if splits == {"heldout"} else "tuning" if splits == {"tuning"} else "mixed"
+    def split_name(seeds: list[int]) -> str:
+        splits = {rio.split_of(s) for s in seeds}
+        return "held-out" if splits == {"heldout"} else "tuning" if splits == {"tuning"} else "mixed"
+
+    split = split_name(itch_seeds + hop_seeds)
+    if split == "mixed":  # e.g. held-out itch rows beside the kept (tuning) Hopper rows
+        split = f"itch {split_name(itch_seeds)}, Hopper {split_name(hop_seeds)}"
     lines = [
         *page_head(res, "Itch scratching and Hopper backflip"),
         f"Written by `benchmarks/state_domains.py` on {res['date']} ({res['wall_clock_min']:.1f} min) into "
@@ -76,7 +81,9 @@ def render(res: dict, analysis: str | None = None) -> str:
         f"{', '.join(map(str, hop_seeds))}; evaluation starts from "
         + ("`eval.seed` (not recorded in this file)" if eval_seed is None else f"`eval.seed={eval_seed}`")
         + (". The itch and Hopper defaults were tuned on these seeds, so nothing here is held out "
-           "(`docs/benchmarks.md`, \"Seeds: tuning and held-out\")." if split == "tuning" else "."),
+           "(`docs/benchmarks.md`, \"Seeds: tuning and held-out\")." if split == "tuning" else
+           " for the itch rows. The Hopper rows are tuning seeds from their own eval starts, so only the itch rows "
+           "are held out." if split.startswith("itch held-out") else "."),
         "",
         "**Budget: reduced, not the paper's.** " + res["budget_note"],
         "",

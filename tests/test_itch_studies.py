@@ -85,6 +85,28 @@ def test_itch_page_shows_a_lever_beside_its_rows_with_the_config_difference_read
         sd.lever_record("TS", tmp_path / "nothing", base)
 
 
+def test_itch_page_refuses_mixed_splits_and_wrong_eval_starts_before_running(tmp_path, load_benchmark, monkeypatch):
+    sd = load_benchmark("state_domains")
+    from benchmarks import results_io as rio
+
+    base = ["state_domains.py", "--keep-hopper", "--no-write", "--pebble-seeds", "--runs", str(tmp_path)]
+    for extra, match in ((["--seeds", "0", "100"], "mix tuning and held-out"),
+                         (["--seeds", "100", "--itch-override", "eval.seed=10000"], "eval.seed=20000 only"),
+                         (["--seeds", "1", "--itch-override", "eval.seed=20000"], "kept for the held-out seeds")):
+        monkeypatch.setattr("sys.argv", [*base, *extra])
+        with pytest.raises(rio.Refused, match=match):
+            sd.main()
+    assert not any(tmp_path.iterdir())  # refused before any run folder was made
+    # a held-out itch page beside the kept (tuning) Hopper rows says which rows are held out
+    res = json.loads((ROOT / "docs" / "results" / "itch_hopper.json").read_text())
+    res["itch"]["seeds"] = res["itch"]["seeds"][:5]
+    for i, s in enumerate(res["itch"]["seeds"]):
+        s["seed"] = 100 + i
+    res["eval_seed"] = rio.HELDOUT_EVAL_SEED
+    page = sd.render(res)
+    assert "**Seeds: itch held-out, Hopper tuning.**" in page and "only the itch rows are held out" in page
+
+
 def test_itch_demonstrator_is_the_reference_made_worse_but_far_better_than_random():
     from moprl.domains import make_domain
     from moprl.pretrain import NoisyDemonstrator, collect_demos

@@ -94,6 +94,7 @@ nav:
       - Maze-Image video model quality: results/video_model_quality.md
       - Maze-Image Table II: results/maze_image.md
       - Itch and Hopper: results/itch_hopper.md
+      - "Itch and Hopper: held-out seeds": results/itch_heldout.md
       - "Itch and Hopper (2026-12-14 config)": results/itch_hopper_2026-12-14.md
       - Itch along longer runs: results/itch_budget.md
       - "Itch: the task's ceiling": results/itch_ceiling.md

@@ -376,6 +376,8 @@ def main() -> None:
         itch["ceiling"] = ceil
         itch["task_normalized"] = (ours_m - rand_m) / (ceil["return"] - rand_m)
         itch["oracle_task_normalized"] = (orc_m - rand_m) / (ceil["return"] - rand_m)
+        for key, col in (("task_summary", "ours"), ("oracle_task_summary", "oracle")):  # per seed, over seeds
+            itch[key] = rio.summarize([(s[col] - s["random"]) / (ceil["return"] - s["random"]) for s in seeds])
     if pebble:
         by_seed = {x["seed"]: x for x in seeds}
         for r in pebble:
@@ -413,9 +415,11 @@ def main() -> None:
                   "return": statistics.mean(h["return"] for h in hseeds), "episodes": hcfg.train.num_episodes,
                   "queries": hseeds[0]["queries"], "eval_rollouts": hcfg.eval.num_rollouts,
                   "video": {**record_video(video_cfg, video_dir, args.video), "seed": video_seed}}
+        hopper["rate_summary"] = rio.summarize([h["backflip_rate"] for h in hseeds])
         rates = [h["oracle_rate"] for h in hseeds if h.get("oracle_rate") is not None]
         if rates:
             hopper["oracle_rate"] = statistics.mean(rates)
+            hopper["oracle_rate_summary"] = rio.summarize(rates)
         print(f"hopper: backflip_rate={hopper['backflip_rate']:.3f} video={hopper['video']}", flush=True)
         hop_cov = {"trajectories": hcfg.exploration.num_trajectories, "seed": args.hopper_seeds[0],
                    **ET.coverage(hcfg, first)}
@@ -437,7 +441,7 @@ def main() -> None:
     res = {"itch": itch, "hopper": hopper, "coverage": cov, "final_line": final, "budget_note": note,
            "date": time.strftime("%Y-%m-%d"), "wall_clock_min": (time.perf_counter() - t_start) / 60,
            "command": rio.command_line(), "eval_seed": int(cfg.eval.seed), "provenance": rio.provenance(),
-           "paper": PAPER}
+           "paper": PAPER, "file": args.out.with_suffix(".json").name}
     args.out.parent.mkdir(parents=True, exist_ok=True)
     text = json.dumps(res, indent=2, default=str) + "\n"
     args.out.with_suffix(".json").write_text(text)

@@ -41,6 +41,14 @@ def lever_lines(it: dict) -> list[str]:
     return lines
 
 
+def interval(summary: dict, nd: int = 3) -> str:
+    """``mean (95 % interval lo–hi, std s)`` of a :func:`benchmarks.results_io.summarize` record."""
+    if summary.get("ci95") is None:
+        return f"{summary['mean']:.{nd}f}"
+    lo, hi = summary["ci95"]
+    return f"{summary['mean']:.{nd}f} (95 % interval {lo:.{nd}f}–{hi:.{nd}f}, std {summary['std']:.{nd}f})"
+
+
 def analysis_path(page: Path) -> Path:
     """The dated hand-written analysis appended to ``page``: ``benchmarks/analysis/<page stem>.md``."""
     return ROOT / "benchmarks" / "analysis" / f"{page.stem}.md"
@@ -68,7 +76,8 @@ def render(res: dict, analysis: str | None = None) -> str:
     if split == "mixed":  # e.g. held-out itch rows beside the kept (tuning) Hopper rows
         split = f"itch {split_name(itch_seeds)}, Hopper {split_name(hop_seeds)}"
     lines = [
-        *page_head(res, "Itch scratching and Hopper backflip"),
+        *page_head(res, "Itch scratching and Hopper backflip"
+                   + (" on held-out seeds" if all(rio.split_of(s) == "heldout" for s in itch_seeds) else "")),
         f"Written by `benchmarks/state_domains.py` on {res['date']} ({res['wall_clock_min']:.1f} min) into "
         f"`{results_name(res, 'itch_hopper.json')}`, committed beside this page; every figure below is in that file. "
         "Command:",
@@ -119,6 +128,9 @@ def render(res: dict, analysis: str | None = None) -> str:
             "(goals: 0.7 and 0.8).",
             "",
         ]
+        if it.get("task_summary"):
+            lines += ["Over seeds (each seed's own random actions against the ceiling): ours "
+                      f"{interval(it['task_summary'])}, the oracle {interval(it['oracle_task_summary'])}.", ""]
     else:
         lines += [
             "| seed | random actions | MoP-RL (ours) | oracle (CEM + true reward on the learned model) | normalised |",
@@ -182,11 +194,19 @@ def render(res: dict, analysis: str | None = None) -> str:
            f"`{hp['kept_from']['command']}`.", ""] if hp.get("kept_from") else []),
         f"{hp['episodes']} training rollouts, {hp['queries']} queries, {len(hp['seeds'])} seed(s), "
         f"{hp['eval_rollouts']} eval episodes per seed on the true env: backflip rate "
-        f"**{hp['backflip_rate']:.3f}** (mean over seeds).",
+        f"**{hp['backflip_rate']:.3f}** (mean over seeds)"
+        + (f", the oracle (CEM + true reward on the same learned models) **{hp['oracle_rate']:.3f}**"
+           if "oracle_rate" in hp else "") + " (goals: 0.8, and 0.9 for the oracle).",
         "",
-        "| seed | backflip rate | mean true return |",
-        "|---|---|---|",
-        *[f"| {h['seed']} | {h['backflip_rate']:.3f} | {h['return']:.2f} |" for h in hp["seeds"]],
+        *([f"Over seeds: backflip rate {interval(hp['rate_summary'])}"
+           + (f", the oracle {interval(hp['oracle_rate_summary'])}" if "oracle_rate_summary" in hp else "") + ".", ""]
+          if "rate_summary" in hp else []),
+        *(["| seed | backflip rate | oracle's backflip rate | mean true return |", "|---|---|---|---|",
+           *[f"| {h['seed']} | {h['backflip_rate']:.3f} | {h['oracle_rate']:.3f} | {h['return']:.2f} |"
+             for h in hp["seeds"]]]
+          if all(h.get("oracle_rate") is not None for h in hp["seeds"]) else
+          ["| seed | backflip rate | mean true return |", "|---|---|---|",
+           *[f"| {h['seed']} | {h['backflip_rate']:.3f} | {h['return']:.2f} |" for h in hp["seeds"]]]),
         "",
         f"Rendered episode of seed {hp['video']['seed']} (the seed with the highest backflip rate; "
         f"{hp['video']['rotations']} full backward rotation(s)):",

@@ -24,11 +24,12 @@ ANALYSES = Path(__file__).resolve().parents[1] / "benchmarks" / "analysis"  # th
 PAGES = {
     "maze_lowdim": ("maze_lowdim_table", ("maze_lowdim",)),
     "maze_reference": ("maze_reference", ("maze_reference",)),
-    "itch_hopper": ("state_domains", ("itch_hopper", "itch_budget")),
+    "itch_hopper": ("state_domains", ("itch_hopper", "itch_heldout", "itch_budget")),
+    "itch_heldout": ("state_domains", ("itch_heldout", "itch_hopper", "itch_ceiling")),
     "itch_hopper_2026-12-14": ("state_domains", ("itch_hopper_2026-12-14", "itch_budget")),
     "itch_budget": ("itch_budget", ("itch_budget", "itch_hopper", "itch_hopper_2026-12-14")),
     "itch_ceiling": ("itch_ceiling", ("itch_ceiling",)),
-    "itch_exploration": ("itch_exploration", ("itch_exploration", "itch_ceiling", "itch_hopper")),
+    "itch_exploration": ("itch_exploration", ("itch_exploration", "itch_ceiling", "itch_hopper", "itch_heldout")),
     "pendulum_preferences": ("pendulum_preferences", ("pendulum_preferences",)),
     "maze_labelers": ("maze_labelers", ("maze_labelers",)),
     "maze_labelers_2026-12-17": ("maze_labelers", ("maze_labelers_2026-12-17",)),
@@ -47,6 +48,7 @@ WHITELIST = {
     "maze_reference": set(),
     "itch_hopper": {"0.9", "0.8"},  # the goals for the itch score and the Hopper backflip rate
     "itch_hopper_2026-12-14": {"0.9", "0.8"},
+    "itch_heldout": {"0.9", "0.8"},  # the goals for the Hopper oracle and MoP-RL
     "itch_budget": set(),
     "itch_ceiling": set(),
     "itch_exploration": {"0.8"},  # the goal for the oracle's share of the ceiling's gain

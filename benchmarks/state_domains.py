@@ -187,16 +187,26 @@ def _flat(d: dict, prefix: str = "") -> dict:
     return out
 
 
-def lever_record(name: str, runs: Path, base: dict) -> dict:
-    """A lever's finished itch runs (``runs/itch_seed<seed>``, made by this script with other overrides)
+#: per domain: the run folders' prefix and the outcome fields a lever is compared on (the first decides
+#: "better"), as the page's rows record them
+LEVER_FIELDS = {"itch": ("itch_seed", ("ours", "oracle", "random")),
+                "hopper": ("hopper_seed", ("backflip_rate", "oracle_rate", "return"))}
+
+
+def lever_record(name: str, runs: Path, base: dict, domain: str = "itch") -> dict:
+    """A lever's finished runs (``runs/<domain>_seed<seed>``, made by this script with other overrides)
     beside the page's own rows ``base`` (``{seed: (cfg, run_dir, outcome)}``).
 
     The lever's config difference is read from its saved configs, so the page says what changed without
-    trusting a label. Only the page's seeds count; a seed the lever has not finished is left out.
+    trusting a label. Only the page's seeds count; a seed the lever has not finished is left out. The
+    record holds, per seed and as means, each of the domain's fields (:data:`LEVER_FIELDS`) for the lever
+    and (``default_<field>``) for the page, and ``seeds_better``: the seeds where the lever's first field
+    beats the page's.
     """
+    prefix, fields = LEVER_FIELDS[domain]
     seeds, diff = [], None
     for seed, (cfg, _, mine) in base.items():
-        path = runs / f"itch_seed{seed}" / "benchmark_result.json"
+        path = runs / f"{prefix}{seed}" / "benchmark_result.json"
         if not path.exists():
             continue
         saved = json.loads(path.read_text())
@@ -208,14 +218,13 @@ def lever_record(name: str, runs: Path, base: dict) -> dict:
                              f"the earlier seeds' in {diff}")
         diff = d
         r = saved["result"]
-        seeds.append({"seed": seed, "ours": r["ours"], "oracle": r["oracle"], "random": r["random"],
-                      "default_ours": mine["ours"], "default_oracle": mine["oracle"]})
+        seeds.append({"seed": seed, **{k: r[k] for k in fields}, **{f"default_{k}": mine[k] for k in fields}})
     if not seeds:
-        raise SystemExit(f"--lever {name}: no finished itch run of the page's seeds under {runs}")
-    return {"name": name, "runs": str(runs), "difference": diff, "seeds": seeds,
-            **{f"{k}_mean": statistics.mean(x[k] for x in seeds)
-               for k in ("ours", "oracle", "random", "default_ours", "default_oracle")},
-            "seeds_better": sum(x["ours"] > x["default_ours"] for x in seeds)}
+        raise SystemExit(f"--lever {name}: no finished {domain} run of the page's seeds under {runs}")
+    means = {f"{p}{k}_mean": statistics.mean(x[f"{p}{k}"] for x in seeds)
+             for k in fields for p in ("", "default_") if all(x[f"{p}{k}"] is not None for x in seeds)}
+    return {"name": name, "runs": str(runs), "difference": diff, "seeds": seeds, **means,
+            "seeds_better": sum(x[fields[0]] > x[f"default_{fields[0]}"] for x in seeds)}
 
 
 def main() -> None:
@@ -257,6 +266,8 @@ def main() -> None:
     p.add_argument("--lever", action="append", default=[], metavar="NAME=RUNS",
                    help="a lever's finished itch runs (this script's --runs folder of another config), shown beside "
                         "the page's rows for the seeds it has (repeatable)")
+    p.add_argument("--hopper-lever", action="append", default=[], metavar="NAME=RUNS",
+                   help="as --lever, for the Hopper rows (compared on the backflip rate)")
     p.add_argument("--keep-hopper", action="store_true",
                    help="take the Hopper rows (and coverage) from --out's committed JSON (itch_hopper.json when "
                         "--out is a new page) instead of running them")
@@ -269,6 +280,8 @@ def main() -> None:
         write_md(json.loads(args.out.with_suffix(".json").read_text()), args.out)
         return
     if args.keep_hopper:
+        if args.hopper_lever:
+            p.error("--hopper-lever needs the Hopper rows run here, not --keep-hopper")
         args.hopper_seeds = []
     if not args.no_write and not (args.seeds and (args.hopper_seeds or args.keep_hopper)):
         p.error("the results page needs itch and Hopper seeds (or --keep-hopper); pass --no-write to run only one domain")
@@ -391,14 +404,17 @@ def main() -> None:
                           "normalized": (p_mean - p_rand) / (p_orc - p_rand), "rollouts": args.pebble_rollouts,
                           "unsup": args.pebble_unsup, "queries": pebble[0]["queries"]}
     itch["env_steps"] = json.loads((itch0 / "results.json").read_text())["env_steps"]
-    levers = []
-    for spec in args.lever:
-        name, sep, path = spec.rpartition("=")
-        if not sep or not name:
-            p.error(f"--lever takes NAME=RUNS, got {spec!r}")
-        levers.append(lever_record(name, Path(path), itch_runs))
-    if levers:
-        itch["levers"] = levers
+    def levers(specs: list[str], base: dict, domain: str) -> list[dict]:
+        out = []
+        for spec in specs:
+            name, sep, path = spec.rpartition("=")
+            if not sep or not name:
+                p.error(f"--lever / --hopper-lever take NAME=RUNS, got {spec!r}")
+            out.append(lever_record(name, Path(path), base, domain))
+        return out
+
+    if args.lever:
+        itch["levers"] = levers(args.lever, itch_runs, "itch")
 
     if args.keep_hopper:  # the committed Hopper rows, as they are
         source = args.out if args.out.with_suffix(".json").exists() else RESULTS_MD  # a new page: the main page's
@@ -420,6 +436,8 @@ def main() -> None:
         if rates:
             hopper["oracle_rate"] = statistics.mean(rates)
             hopper["oracle_rate_summary"] = rio.summarize(rates)
+        if args.hopper_lever:
+            hopper["levers"] = levers(args.hopper_lever, hopper_runs, "hopper")
         print(f"hopper: backflip_rate={hopper['backflip_rate']:.3f} video={hopper['video']}", flush=True)
         hop_cov = {"trajectories": hcfg.exploration.num_trajectories, "seed": args.hopper_seeds[0],
                    **ET.coverage(hcfg, first)}

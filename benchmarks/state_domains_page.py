@@ -49,6 +49,28 @@ def interval(summary: dict, nd: int = 3) -> str:
     return f"{summary['mean']:.{nd}f} (95 % interval {lo:.{nd}f}–{hi:.{nd}f}, std {summary['std']:.{nd}f})"
 
 
+def hopper_lever_lines(hp: dict) -> list[str]:
+    """The Hopper levers' table (``hp["levers"]``): backflip rates against the page's on the same seeds."""
+    if not hp.get("levers"):
+        return []
+
+    def rate(lv: dict, key: str) -> str:
+        return f"{lv[key]:.3f}" if key in lv else "–"
+
+    lines = ["**Levers measured against these rows** (the same seeds, budget and eval starts; the config difference "
+             "is read from the runs' saved configs):", "",
+             "| lever | config difference | seeds | backflip rate | backflip rate (page, same seeds) | oracle's rate "
+             "| oracle's rate (page, same seeds) | seeds where the rate beat the page's |",
+             "|---|---|---|---|---|---|---|---|"]
+    for lv in hp["levers"]:
+        diff = " ".join(f"`{k}={v}`" for k, v in lv["difference"].items()) or "none"
+        lines.append(f"| {lv['name']} | {diff} | {', '.join(str(x['seed']) for x in lv['seeds'])} | "
+                     f"{rate(lv, 'backflip_rate_mean')} | {rate(lv, 'default_backflip_rate_mean')} | "
+                     f"{rate(lv, 'oracle_rate_mean')} | {rate(lv, 'default_oracle_rate_mean')} | "
+                     f"{lv['seeds_better']} of {len(lv['seeds'])} |")
+    return [*lines, ""]
+
+
 def analysis_path(page: Path) -> Path:
     """The dated hand-written analysis appended to ``page``: ``benchmarks/analysis/<page stem>.md``."""
     return ROOT / "benchmarks" / "analysis" / f"{page.stem}.md"
@@ -208,6 +230,7 @@ def render(res: dict, analysis: str | None = None) -> str:
           ["| seed | backflip rate | mean true return |", "|---|---|---|",
            *[f"| {h['seed']} | {h['backflip_rate']:.3f} | {h['return']:.2f} |" for h in hp["seeds"]]]),
         "",
+        *hopper_lever_lines(hp),
         f"Rendered episode of seed {hp['video']['seed']} (the seed with the highest backflip rate; "
         f"{hp['video']['rotations']} full backward rotation(s)):",
         "",

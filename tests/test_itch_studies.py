@@ -85,6 +85,25 @@ def test_itch_page_shows_a_lever_beside_its_rows_with_the_config_difference_read
         sd.lever_record("TS", tmp_path / "nothing", base)
 
 
+def test_hopper_lever_is_compared_on_the_backflip_rate(tmp_path, load_benchmark):
+    sd = load_benchmark("state_domains")
+    base = {}
+    for seed in (0, 1):
+        cfg = sd.compose_cfg("hopper", seed, tmp_path / "page" / f"hopper_seed{seed}", [])
+        base[seed] = (cfg, None, {"backflip_rate": 0.5, "oracle_rate": 0.5, "return": 300.0})
+    lever = tmp_path / "lever"
+    for seed, rate in ((0, 0.75), (1, 0.25)):
+        cfg = sd.compose_cfg("hopper", seed, lever / f"hopper_seed{seed}", ["dynamics.ensemble_size=5"])
+        (lever / f"hopper_seed{seed}").mkdir(parents=True)
+        sd.write_cached(lever / f"hopper_seed{seed}", cfg, {"backflip_rate": rate, "oracle_rate": 1.0, "return": 1.0})
+    rec = sd.lever_record("TS", lever, base, "hopper")
+    assert rec["seeds_better"] == 1 and rec["backflip_rate_mean"] == 0.5 and rec["oracle_rate_mean"] == 1.0
+    assert rec["difference"] == {"dynamics.ensemble_size": 5}
+    res = json.loads((ROOT / "docs" / "results" / "itch_hopper.json").read_text())
+    res["hopper"]["levers"] = [rec]
+    assert "| TS | `dynamics.ensemble_size=5` | 0, 1 | 0.500 | 0.500 | 1.000 | 0.500 | 1 of 2 |" in sd.render(res)
+
+
 def test_itch_page_refuses_mixed_splits_and_wrong_eval_starts_before_running(tmp_path, load_benchmark, monkeypatch):
     sd = load_benchmark("state_domains")
     from benchmarks import results_io as rio

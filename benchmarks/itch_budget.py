@@ -48,11 +48,25 @@ def seed_row(run_dir: Path) -> dict:
     return {"seed": int(ref["seed"]), "random": float(ref["random"]), "oracle": float(ref["oracle"]),
             "eval_seed": results["config"].get("eval", {}).get("seed"), "run_dir": str(run_dir),
             "config_hash": results.get("config_hash"), "evals": evals, "refits": int(train.get("dynamics_update_every", 0)),
-            "budget": {k: train.get(k) for k in ("num_episodes", "queries_per_episode", "max_queries")}}
+            "budget": {k: train.get(k) for k in ("num_episodes", "queries_per_episode", "max_queries")},
+            "horizon": results["config"].get("domain", {}).get("episode_length"),
+            "eval_rollouts": results["config"].get("eval", {}).get("num_rollouts")}
 
 
-def summarise(rows: list[dict]) -> dict[int, dict]:
-    """Per evaluation episode that every seed reached: the mean of ours and the pooled normalised score."""
+def task_ceiling(rows: list[dict]) -> dict | None:
+    """The committed task ceiling (``benchmarks/itch_ceiling.py``) on the rows' eval starts, episode length and
+    number of eval rollouts, or ``None`` when the rows do not share them or none was measured."""
+    from benchmarks.itch_ceiling import ceiling_for
+
+    keys = {(r.get("eval_seed"), r.get("horizon"), r.get("eval_rollouts")) for r in rows}
+    if len(keys) != 1 or None in (key := keys.pop()):
+        return None
+    return ceiling_for(int(key[0]), int(key[1]), int(key[2]))
+
+
+def summarise(rows: list[dict], ceiling: dict | None = None) -> dict[int, dict]:
+    """Per evaluation episode that every seed reached: the mean of ours and the pooled normalised score
+    (and, with the task ``ceiling``, ours as a fraction of its gain over random actions)."""
     episodes = sorted(set.intersection(*(set(r["evals"]) for r in rows)))
     if not episodes:
         raise SystemExit("the seeds share no evaluation episode")
@@ -64,13 +78,16 @@ def summarise(rows: list[dict]) -> dict[int, dict]:
         out[e] = {"ours_mean": statistics.mean(ours), "ours_std": statistics.pstdev(ours),
                   "queries": max(r["evals"][e][1] for r in rows),
                   "normalized": (statistics.mean(ours) - rand) / (orc - rand)}
+        if ceiling is not None:
+            out[e]["task_normalized"] = (statistics.mean(ours) - rand) / (ceiling["return"] - rand)
     return out
 
 
-def build(rows: list[dict], summary: dict[int, dict], runs: Path, made_by: str, prov: dict) -> dict:
+def build(rows: list[dict], summary: dict[int, dict], runs: Path, made_by: str, prov: dict,
+          ceiling: dict | None = None, file: str = "itch_budget.json") -> dict:
     """The page's results file: the per-seed rows, the summary, where the runs are and who made them."""
     eval_seeds = sorted({r["eval_seed"] for r in rows if r.get("eval_seed") is not None})
-    return {"seeds": rows, "summary": summary, "runs": str(runs), "made_by": made_by,
+    return {"file": file, **({"ceiling": ceiling} if ceiling else {}),"seeds": rows, "summary": summary, "runs": str(runs), "made_by": made_by,
             "date": time.strftime("%Y-%m-%d"), "eval_seed": eval_seeds[0] if len(eval_seeds) == 1 else eval_seeds or None,
             "provenance": prov}
 
@@ -89,7 +106,7 @@ def render(record: dict, analysis: str | None = None) -> str:
         "# Itch: the score along longer runs",
         "",
         f"Written by `benchmarks/itch_budget.py --runs {record['runs']}` on {record['date']} into "
-        f"`itch_budget.json`, committed beside this page, from {len(rows)} seeds' run folders (each folder's "
+        f"`{record.get('file', 'itch_budget.json')}`, committed beside this page, from {len(rows)} seeds' run folders (each folder's "
         "`config.yaml` holds its full config); every figure below is in that file. The main itch page "
         "(`itch_hopper.md`) scores a shorter budget (its budget line).",
         "",
@@ -114,7 +131,13 @@ def render(record: dict, analysis: str | None = None) -> str:
         f"| **mean** | {statistics.mean(r['random'] for r in rows):.2f} | "
         f"{statistics.mean(r['oracle'] for r in rows):.2f} | {mean_cells} |",
         f"| **normalised** | | | {norm_cells} |",
+        *(["| **ours / ceiling** | | | " + " | ".join(f"**{summary[e]['task_normalized']:.3f}**" for e in episodes)
+           + " |"] if record.get("ceiling") else []),
         "",
+        *([f"*ours / ceiling* is ours' gain over random actions as a fraction of the task ceiling's "
+           f"({record['ceiling']['return']:.2f}, the better of the scripted controller and CEM on the true "
+           "simulator on these eval starts: `itch_ceiling.md`), the #25 goal being 0.7 at 8 rollouts.", ""]
+          if record.get("ceiling") else []),
         "The mean row gives the mean ± population standard deviation over seeds. The oracle is the same CEM "
         "with the true reward on the run's final learned dynamics"
         + (" (refit online: `train.dynamics_update_every > 0`)." if any(r["refits"] for r in rows)
@@ -130,13 +153,19 @@ def render(record: dict, analysis: str | None = None) -> str:
 
 
 def final_line(summary: dict) -> str:
-    return "itch_normalized_by_episode=" + ",".join(f"{e}:{summary[e]['normalized']:.3f}" for e in sorted(summary, key=int))
+    episodes = sorted(summary, key=int)
+    line = "itch_normalized_by_episode=" + ",".join(f"{e}:{summary[e]['normalized']:.3f}" for e in episodes)
+    if all("task_normalized" in summary[e] for e in episodes):
+        line += " itch_task_normalized_by_episode=" + ",".join(f"{e}:{summary[e]['task_normalized']:.3f}"
+                                                                for e in episodes)
+    return line
 
 
 def write_md(rows: list[dict], summary: dict[int, dict], runs: Path, path: Path, made_by: str = "",
-             prov: dict | None = None) -> str:
+             prov: dict | None = None, ceiling: dict | None = None) -> str:
     """Writes the results file beside ``path`` (``.json``) and the page rendered from it; returns the final line."""
-    text = json.dumps(build(rows, summary, runs, made_by, prov or rio.provenance()), indent=2) + "\n"
+    text = json.dumps(build(rows, summary, runs, made_by, prov or rio.provenance(), ceiling,
+                            path.with_suffix(".json").name), indent=2) + "\n"
     path.with_suffix(".json").write_text(text)
     record = json.loads(text)
     analysis = ROOT / "benchmarks" / "analysis" / f"{path.stem}.md"
@@ -158,9 +187,11 @@ def main() -> None:
     if not dirs:
         raise SystemExit(f"no itch_seed<k> folders in {args.runs}")
     rows = [seed_row(d) for d in dirs]
-    summary = summarise(rows)
+    rio.check_split([r["seed"] for r in rows], rows[0].get("eval_seed"))
+    ceiling = task_ceiling(rows)
+    summary = summarise(rows, ceiling)
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    final = write_md(rows, summary, args.runs, args.out, args.made_by)
+    final = write_md(rows, summary, args.runs, args.out, args.made_by, ceiling=ceiling)
     sys.stdout.write(args.out.read_text())
     print(final)
 

@@ -252,6 +252,15 @@ def test_itch_budget_scores_every_evaluation_against_the_seed_references(tmp_pat
     final = budget.write_md(rows, summary, tmp_path, tmp_path / "page.md")
     assert final == f"itch_normalized_by_episode=8:{summary[8]['normalized']:.3f},16:{summary[16]['normalized']:.3f}"
     assert "| **normalised** |" in (tmp_path / "page.md").read_text()
+    # against the task ceiling: the same pooled means over the ceiling's gain
+    ceil = {"return": 300.0}
+    task = budget.summarise(rows, ceil)
+    assert task[8]["task_normalized"] == pytest.approx((30.0 + 9.0) / (300.0 + 9.0))
+    final = budget.write_md(rows, task, tmp_path, tmp_path / "page.md", ceiling=ceil)
+    assert final.endswith(f"itch_task_normalized_by_episode=8:{task[8]['task_normalized']:.3f},"
+                          f"16:{task[16]['task_normalized']:.3f}")
+    assert "| **ours / ceiling** |" in (tmp_path / "page.md").read_text()
+    assert budget.task_ceiling(rows) is None  # these rows record no eval starts
     (tmp_path / "itch_seed1" / "benchmark_result.json").unlink()
     with pytest.raises(SystemExit, match="no benchmark_result.json"):
         budget.seed_row(tmp_path / "itch_seed1")

@@ -10,7 +10,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from benchmarks import results_io as rio
-from benchmarks.superseded import analysis_for, page_head, results_name
+from benchmarks.superseded import page_head, results_name
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -77,9 +77,10 @@ def analysis_path(page: Path) -> Path:
 
 
 def write_md(res: dict, path: Path) -> None:
-    """Writes :func:`render` of ``res`` (as loaded from the page's JSON) to ``path``, with its analysis
-    (``benchmarks/analysis/<results file>.md``: a superseded page keeps its own)."""
-    path.write_text(render(res, analysis_for(res, path.with_suffix(".json").name)))
+    """Writes :func:`render` of ``res`` (as loaded from the page's JSON) to ``path``, with the analysis
+    named after the page (:func:`analysis_path`; a superseded page keeps its own), if there is one."""
+    analysis = analysis_path(path)
+    path.write_text(render(res, analysis.read_text() if analysis.exists() else None))
 
 
 def render(res: dict, analysis: str | None = None) -> str:

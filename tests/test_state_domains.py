@@ -207,8 +207,9 @@ def test_hopper_recipe_in_process_and_config_checks(tmp_path, load_benchmark):
     again, _ = limits.refit_dynamics(refit_cfg, tmp_path, 0)  # seeded: init and batches alike
     assert all(torch.equal(a, b) for a, b in zip(model.state_dict().values(), again.state_dict().values(), strict=True))
     assert 0.0 <= res["eval/success_rate"] <= 1.0 and res["episodes"] == 2
-    with pytest.raises(F.ConfigError, match="demos.num"):
-        F.validate_mop_rl(_cfg("itch", tmp_path, "demos=scripted"))
+    with pytest.raises(F.ConfigError, match="demos.num"):  # Hopper has no scripted demonstrator
+        F.validate_mop_rl(_cfg("hopper", tmp_path, "demos=scripted"))
+    F.validate_mop_rl(_cfg("itch", tmp_path, "demos=scripted"))  # the itch domain has one (#25, decision 4)
     with pytest.raises(F.ConfigError, match="exploration.bonus_scale"):
         F.validate_mop_rl(_cfg("itch", tmp_path, "exploration.bonus_scale=0"))
     with pytest.raises(F.ConfigError, match="reward.normalize_inputs"):

@@ -97,6 +97,7 @@ nav:
       - "Itch and Hopper: held-out seeds": results/itch_heldout.md
       - "Itch and Hopper (2026-12-14 config)": results/itch_hopper_2026-12-14.md
       - Itch along longer runs: results/itch_budget.md
+      - "Itch along longer runs: held-out seeds": results/itch_budget_heldout.md
       - "Itch: the task's ceiling": results/itch_ceiling.md
       - "Itch: exploration coverage and the oracle": results/itch_exploration.md
       - Pendulum from preferences (TorchRL SAC): results/pendulum_preferences.md

@@ -28,6 +28,7 @@ PAGES = {
     "itch_heldout": ("state_domains", ("itch_heldout", "itch_hopper", "itch_ceiling")),
     "itch_hopper_2026-12-14": ("state_domains", ("itch_hopper_2026-12-14", "itch_budget")),
     "itch_budget": ("itch_budget", ("itch_budget", "itch_hopper", "itch_hopper_2026-12-14")),
+    "itch_budget_heldout": ("itch_budget", ("itch_budget_heldout", "itch_heldout")),
     "itch_ceiling": ("itch_ceiling", ("itch_ceiling",)),
     "itch_exploration": ("itch_exploration", ("itch_exploration", "itch_ceiling", "itch_hopper", "itch_heldout")),
     "pendulum_preferences": ("pendulum_preferences", ("pendulum_preferences",)),
@@ -50,6 +51,7 @@ WHITELIST = {
     "itch_hopper_2026-12-14": {"0.9", "0.8"},
     "itch_heldout": {"0.9", "0.8"},  # the goals for the Hopper oracle and MoP-RL
     "itch_budget": set(),
+    "itch_budget_heldout": {"0.7", "0.8"},  # the goals for ours and the oracle
     "itch_ceiling": set(),
     "itch_exploration": {"0.8"},  # the goal for the oracle's share of the ceiling's gain
     "pendulum_preferences": set(),

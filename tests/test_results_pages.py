@@ -25,7 +25,7 @@ PAGES = {
     "maze_lowdim": ("maze_lowdim_table", ("maze_lowdim",)),
     "maze_reference": ("maze_reference", ("maze_reference",)),
     "itch_hopper": ("state_domains", ("itch_hopper", "itch_heldout", "itch_budget")),
-    "itch_heldout": ("state_domains", ("itch_heldout", "itch_hopper", "itch_ceiling")),
+    "itch_heldout": ("state_domains", ("itch_heldout", "itch_hopper", "itch_ceiling", "itch_budget_heldout")),
     "itch_hopper_2026-12-14": ("state_domains", ("itch_hopper_2026-12-14", "itch_budget")),
     "itch_budget": ("itch_budget", ("itch_budget", "itch_hopper", "itch_hopper_2026-12-14")),
     "itch_budget_heldout": ("itch_budget", ("itch_budget_heldout", "itch_heldout")),

@@ -15,6 +15,21 @@ from benchmarks.superseded import page_head, results_name
 ROOT = Path(__file__).resolve().parents[1]
 
 
+LEVER_NOTE = ("**Levers measured against these rows** (the same seeds, budget and eval starts; a lever's runs "
+              "differ from the page's only in the config keys listed, read from the runs' saved configs):")
+
+
+def lever_table(levers: list[dict], columns: list[str], cells) -> list[str]:
+    """One row per lever: its name, config difference and seeds, then ``cells(lever)`` under ``columns``."""
+    lines = [LEVER_NOTE, "", "| lever | config difference | seeds | " + " | ".join(columns) + " |",
+             "|---|---|---|" + "---|" * len(columns)]
+    for lv in levers:
+        diff = " ".join(f"`{k}={v}`" for k, v in lv["difference"].items()) or "none"
+        lines.append(f"| {lv['name']} | {diff} | {', '.join(str(x['seed']) for x in lv['seeds'])} | "
+                     + " | ".join(cells(lv)) + " |")
+    return lines
+
+
 def lever_lines(it: dict) -> list[str]:
     """The levers' table (``it["levers"]``), scored against the task ceiling where the page has one."""
     if not it.get("levers"):
@@ -24,17 +39,12 @@ def lever_lines(it: dict) -> list[str]:
     def task(x: float, r: float) -> str:
         return f"{(x - r) / (ceil['return'] - r):.3f}" if ceil else "–"
 
-    lines = ["**Levers measured against these rows** (the same seeds, budget and eval starts; a lever's runs "
-             "differ from the page's only in the config keys listed, read from the runs' saved configs):", "",
-             "| lever | config difference | seeds | ours | ours (page, same seeds) | oracle | oracle (page, same seeds) "
-             "| seeds where ours beat the page's | ours / ceiling | oracle / ceiling |",
-             "|---|---|---|---|---|---|---|---|---|---|"]
-    for lv in it["levers"]:
-        diff = " ".join(f"`{k}={v}`" for k, v in lv["difference"].items()) or "none"
-        lines.append(f"| {lv['name']} | {diff} | {', '.join(str(x['seed']) for x in lv['seeds'])} | "
-                     f"{lv['ours_mean']:.2f} | {lv['default_ours_mean']:.2f} | {lv['oracle_mean']:.2f} | "
-                     f"{lv['default_oracle_mean']:.2f} | {lv['seeds_better']} of {len(lv['seeds'])} | "
-                     f"{task(lv['ours_mean'], lv['random_mean'])} | {task(lv['oracle_mean'], lv['random_mean'])} |")
+    lines = lever_table(
+        it["levers"], ["ours", "ours (page, same seeds)", "oracle", "oracle (page, same seeds)",
+                       "seeds where ours beat the page's", "ours / ceiling", "oracle / ceiling"],
+        lambda lv: [f"{lv['ours_mean']:.2f}", f"{lv['default_ours_mean']:.2f}", f"{lv['oracle_mean']:.2f}",
+                    f"{lv['default_oracle_mean']:.2f}", f"{lv['seeds_better']} of {len(lv['seeds'])}",
+                    task(lv["ours_mean"], lv["random_mean"]), task(lv["oracle_mean"], lv["random_mean"])])
     lines += ["", "Per seed, ours / oracle with each lever: " + "; ".join(
         f"{lv['name']}: " + ", ".join(f"{x['seed']}: {x['ours']:.2f} / {x['oracle']:.2f}" for x in lv["seeds"])
         for lv in it["levers"]) + ".", ""]
@@ -57,18 +67,11 @@ def hopper_lever_lines(hp: dict) -> list[str]:
     def rate(lv: dict, key: str) -> str:
         return f"{lv[key]:.3f}" if key in lv else "–"
 
-    lines = ["**Levers measured against these rows** (the same seeds, budget and eval starts; the config difference "
-             "is read from the runs' saved configs):", "",
-             "| lever | config difference | seeds | backflip rate | backflip rate (page, same seeds) | oracle's rate "
-             "| oracle's rate (page, same seeds) | seeds where the rate beat the page's |",
-             "|---|---|---|---|---|---|---|---|"]
-    for lv in hp["levers"]:
-        diff = " ".join(f"`{k}={v}`" for k, v in lv["difference"].items()) or "none"
-        lines.append(f"| {lv['name']} | {diff} | {', '.join(str(x['seed']) for x in lv['seeds'])} | "
-                     f"{rate(lv, 'backflip_rate_mean')} | {rate(lv, 'default_backflip_rate_mean')} | "
-                     f"{rate(lv, 'oracle_rate_mean')} | {rate(lv, 'default_oracle_rate_mean')} | "
-                     f"{lv['seeds_better']} of {len(lv['seeds'])} |")
-    return [*lines, ""]
+    return [*lever_table(
+        hp["levers"], ["backflip rate", "backflip rate (page, same seeds)", "oracle's rate",
+                       "oracle's rate (page, same seeds)", "seeds where the rate beat the page's"],
+        lambda lv: [rate(lv, "backflip_rate_mean"), rate(lv, "default_backflip_rate_mean"), rate(lv, "oracle_rate_mean"),
+                    rate(lv, "default_oracle_rate_mean"), f"{lv['seeds_better']} of {len(lv['seeds'])}"]), ""]
 
 
 def analysis_path(page: Path) -> Path:

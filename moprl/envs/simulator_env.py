@@ -35,6 +35,7 @@ from collections.abc import Callable
 import numpy as np
 import torch
 from tensordict import TensorDictBase
+from tensordict.utils import NestedKey
 from torchrl.data import Composite, Unbounded
 from torchrl.envs import EnvBase, Transform
 
@@ -56,7 +57,7 @@ class SimulatorState(Transform):
         state_key: where the state goes.
     """
 
-    def __init__(self, state_key=keys.SIM_STATE) -> None:
+    def __init__(self, state_key: NestedKey = keys.SIM_STATE) -> None:
         super().__init__(in_keys=[], out_keys=[state_key])
         self.state_key = state_key
 
@@ -108,10 +109,10 @@ class SimulatorModelEnv(EnvBase):
         self,
         env: DMControlTimeLimitEnv,
         reward_fn: Callable[[torch.Tensor, torch.Tensor], torch.Tensor],
-        obs_key=keys.OBS,
-        state_key=keys.SIM_STATE,
-        action_key=keys.ACTION,
-        reward_key=keys.REWARD,
+        obs_key: NestedKey = keys.OBS,
+        state_key: NestedKey = keys.SIM_STATE,
+        action_key: NestedKey = keys.ACTION,
+        reward_key: NestedKey = keys.REWARD,
     ) -> None:
         if not isinstance(env, DMControlTimeLimitEnv):
             raise TypeError(f"env must be a dm_control-based moprl env (DMControlTimeLimitEnv), got {type(env)}")

@@ -36,6 +36,7 @@ import torch
 from tensordict import TensorDictBase
 from torchrl.collectors import Collector
 from torchrl.data import LazyMemmapStorage, TensorDictReplayBuffer, TensorSpec
+from torchrl.envs import EnvBase
 
 from moprl import keys
 from moprl.envs.model_env import LearnedModelEnv
@@ -62,7 +63,10 @@ def novelty_planner(dynamics: DynamicsModel, rnd: RNDBonus, action_spec: TensorS
         dynamics: the explorer's dynamics model (refit in place by :func:`collect_model_rnd`).
         rnd: the explorer's RND bonus (updated in place).
         action_spec: the real env's (unbatched, 1-D) action spec.
-        horizon, iterations, population, elites: the CEM settings.
+        horizon: the CEM planning horizon.
+        iterations: the CEM iterations per step.
+        population: the candidates per iteration.
+        elites: the candidates refit on.
         generator: the planner's generator.
     """
     model_env = LearnedModelEnv(dynamics, OracleReward(_no_reward), action_spec=action_spec, rnd=rnd,
@@ -84,7 +88,7 @@ class _Switch:
 
 
 def collect_model_rnd(
-    env,
+    env: EnvBase | Callable[[], EnvBase],
     num_trajectories: int,
     dynamics: DynamicsModel,
     trainer: DynamicsTrainer,

@@ -275,7 +275,8 @@ def test_maze_layout_is_the_envs_and_the_ground_truths():
     demo = open_maze.demonstrator(noise_std=0.0, gain=5.0)
     assert demo.controller.waypoints[-1].tolist() == pytest.approx([0.2, -0.2])
     assert make_domain("maze_lowdim", f_max=1.5).reference_policy().f_max == 1.5
-    assert make_domain("itch").demonstrator(noise_std=1.0, gain=5.0) is None
+    pytest.importorskip("gymnasium")
+    assert make_domain("hopper").demonstrator(noise_std=1.0, gain=5.0) is None  # no scripted demonstrator
 
 
 # ------------------------------------------------------------------------------ what the labeling page shows

@@ -227,15 +227,17 @@ def coverage(cfg: DictConfig, run_dir: Path) -> dict[str, dict]:
     return out
 
 
-def record_episode(cfg: DictConfig, run_dir: Path, path: Path) -> dict[str, Any]:
+def record_episode(cfg: DictConfig, run_dir: Path, path: Path, tries: int | None = None) -> dict[str, Any]:
     """One eval episode of the run's trained planner, written as a GIF to ``path`` (the domain picks the
-    episode: :meth:`~moprl.domains.Domain.record_episode`); returns what the domain reports, less the frames."""
+    episode among the first ``tries`` eval starts, all of the run's ``eval.num_rollouts`` by default:
+    :meth:`~moprl.domains.Domain.record_episode`); returns what the domain reports, less the frames."""
     import imageio.v2 as imageio
 
     planner = rebuild_planner(cfg, run_dir)
     # the recipe's env: with a StepCounter where the planner reads the episode step
     shot = F.make_domain(cfg).record_episode(rebuild_env_fn(cfg, planner), planner, cfg.domain.episode_length,
-                                             int(cfg.eval.seed))
+                                             int(cfg.eval.seed),
+                                             tries=int(cfg.eval.num_rollouts) if tries is None else tries)
     path.parent.mkdir(parents=True, exist_ok=True)
     imageio.mimsave(path, shot.pop("frames"), duration=0.05, loop=0)
     return shot

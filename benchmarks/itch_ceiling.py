@@ -156,11 +156,9 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--out", type=Path, default=OUT_JSON)
     parser.add_argument("--render", action="store_true", help="only rewrite the page from the JSON")
     args = parser.parse_args(argv)
-    md = args.out.with_suffix(".md")
-    md.parent.mkdir(parents=True, exist_ok=True)
     if args.render:
         with rio.locked_json(args.out) as data:
-            md.write_text(render(data, rio.committed_analysis(args.out, OUT_JSON)))
+            rio.write_page(data, args.out, OUT_JSON, render)
         return
     if args.eval_seed not in (rio.TUNING_EVAL_SEED, rio.HELDOUT_EVAL_SEED):
         raise SystemExit(f"--eval-seed must be {rio.TUNING_EVAL_SEED} (tuning) or {rio.HELDOUT_EVAL_SEED} (held-out)")
@@ -175,7 +173,7 @@ def main(argv: list[str] | None = None) -> None:
                       "population": int(cfg.planner.population), "elites": int(cfg.planner.elites)}}
     with rio.locked_json(args.out, default={"eval_seeds": {}}) as data:
         data["eval_seeds"][str(args.eval_seed)] = rec
-        md.write_text(render(data, rio.committed_analysis(args.out, OUT_JSON)))
+        rio.write_page(data, args.out, OUT_JSON, render)
     best = max(r["return"] for r in measured["sim_cem"].values())
     print(f"itch_scripted_return={measured['scripted']['return']:.2f} itch_sim_cem_return={best:.2f} "
           f"itch_ceiling_return={measured['ceiling']['return']:.2f}")

@@ -213,12 +213,10 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--out", type=Path, default=OUT_JSON)
     parser.add_argument("--render", action="store_true", help="only rewrite the page from the JSON")
     args = parser.parse_args(argv)
-    md = args.out.with_suffix(".md")
-    md.parent.mkdir(parents=True, exist_ok=True)
     if args.render:
         with rio.locked_json(args.out) as data:
             data["ceiling"] = ceiling(rio.TUNING_EVAL_SEED)
-            md.write_text(render(data, rio.committed_analysis(args.out, OUT_JSON)))
+            rio.write_page(data, args.out, OUT_JSON, render)
         return
     if not args.setting:
         raise SystemExit("--setting NAME is required (or --render)")
@@ -243,7 +241,7 @@ def main(argv: list[str] | None = None) -> None:
             s["test_set"] = {"episodes": args.test_episodes, "noise": args.test_noise}
             s["runs"][str(seed)] = rec
             data["ceiling"] = ceiling(rio.TUNING_EVAL_SEED)
-            md.write_text(render(data, rio.committed_analysis(args.out, OUT_JSON)))
+            rio.write_page(data, args.out, OUT_JSON, render)
     ceil = ceiling(rio.TUNING_EVAL_SEED)
     norm = None if ceil is None else _mean([(r["oracle"]["return"] - ceil["random"]) / (ceil["return"] - ceil["random"])
                                             for r in results.values()])

@@ -326,6 +326,14 @@ def committed_analysis(out: Path, committed: Path) -> str | None:
     return path.read_text() if Path(out).resolve() == Path(committed).resolve() and path.exists() else None
 
 
+def write_page(data: dict, out: Path, committed: Path, render) -> None:
+    """Writes the page beside the results file ``out`` (``.md``): ``render(data, analysis)``, with the
+    committed page's analysis only when ``out`` is ``committed`` (:func:`committed_analysis`)."""
+    md = Path(out).with_suffix(".md")
+    md.parent.mkdir(parents=True, exist_ok=True)
+    md.write_text(render(data, committed_analysis(out, committed)))
+
+
 def write_json(path: Path, data: dict) -> None:
     """``data`` as indented JSON (keys in insertion order), through a temporary file and ``os.replace``."""
     path = Path(path)

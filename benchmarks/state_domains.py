@@ -79,6 +79,7 @@ if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 from benchmarks import results_io as rio  # noqa: E402
 from benchmarks.state_domains_page import analysis_path, render, write_md  # noqa: E402,F401  (the page)
+from benchmarks.state_domains_runs import ADDED_KEYS, read_cached, run_seeds, write_cached  # noqa: E402,F401
 
 CONF = str(ROOT / "moprl_recipes" / "conf")
 RESULTS_MD = ROOT / "docs" / "results" / "itch_hopper.md"
@@ -120,63 +121,6 @@ def record_video(cfg, run_dir: Path, path: Path) -> dict:
     return {"video": str(shown), **shot}
 
 
-#: Config keys added after runs were saved, with the value that reproduces what those runs did.
-#: A saved config without the key is read as having this value.
-ADDED_KEYS = {("train", "keep_steps"): 1, ("planner", "to_episode_end"): False, ("train", "dynamics_update_every"): 0}
-
-
-def read_cached(run_dir: Path, cfg) -> dict | None:
-    """The saved outcome of a finished run of the same config (``run_dir`` aside), or ``None``."""
-    path = run_dir / "benchmark_result.json"
-    if not path.exists():
-        return None
-    saved = json.loads(path.read_text())
-    then, now = saved.get("config") or {}, OmegaConf.to_container(cfg, resolve=True)
-    for c in (then, now):  # the same run, moved or linked into another --runs folder, still counts
-        c.pop("run_dir", None)
-    for (group, key), value in ADDED_KEYS.items():  # only where this config has the key (not PEBBLE's)
-        if isinstance(then.get(group), dict) and key in (now.get(group) or {}):
-            then[group].setdefault(key, value)
-    return saved["result"] if then == now else None
-
-
-def cached_run(run_dir: Path, cfg, reuse: bool, compute) -> dict:
-    """``compute()``'s outcome for this run, saved in ``run_dir``; with ``reuse``, a saved one of the same config."""
-    cached = read_cached(run_dir, cfg) if reuse else None
-    if cached is None:
-        cached = compute()
-        write_cached(run_dir, cfg, cached)
-    return cached
-
-
-def run_seeds(seeds, runs: Path, prefix: str, make_cfg, compute, reuse: bool, describe) -> dict:
-    """One run per seed in ``runs/<prefix><seed>``, through :func:`cached_run`, each outcome printed.
-
-    Args:
-        make_cfg: ``(seed, run_dir) -> cfg``.
-        compute: ``(cfg, run_dir, seed) -> outcome`` (a JSON-able dict).
-        describe: ``outcome -> str``, the line printed per seed.
-
-    Returns:
-        ``{seed: (cfg, run_dir, outcome)}`` in the order of ``seeds``.
-    """
-    out = {}
-    for seed in seeds:
-        run_dir = runs / f"{prefix}{seed}"
-        cfg = make_cfg(seed, run_dir)
-        outcome = cached_run(run_dir, cfg, reuse, lambda cfg=cfg, run_dir=run_dir, seed=seed: compute(cfg, run_dir, seed))
-        print(describe(outcome), flush=True)
-        out[seed] = (cfg, run_dir, outcome)
-    return out
-
-
-def write_cached(run_dir: Path, cfg, result: dict) -> None:
-    from moprl_recipes.common import write_json
-
-    write_json(run_dir / "benchmark_result.json", {"config": OmegaConf.to_container(cfg, resolve=True),
-                                                   "result": result})
-
-
 def _flat(d: dict, prefix: str = "") -> dict:
     out = {}
     for k, v in d.items():
@@ -203,10 +147,12 @@ def lever_record(name: str, runs: Path, base: dict, domain: str = "itch") -> dic
     and (``default_<field>``) for the page, and ``seeds_better``: the seeds where the lever's first field
     beats the page's.
     """
+    from benchmarks import state_domains_runs as SA
+
     prefix, fields = LEVER_FIELDS[domain]
     seeds, diff = [], None
     for seed, (cfg, _, mine) in base.items():
-        path = runs / f"{prefix}{seed}" / "benchmark_result.json"
+        path = SA.seed_dir(runs, prefix, seed) / "benchmark_result.json"
         if not path.exists():
             continue
         saved = json.loads(path.read_text())
@@ -217,6 +163,8 @@ def lever_record(name: str, runs: Path, base: dict, domain: str = "itch") -> dic
             raise SystemExit(f"--lever {name}: seed {seed}'s run differs from the page's in {d}, "
                              f"the earlier seeds' in {diff}")
         diff = d
+        if rio.split_of(seed) == "heldout":  # a held-out lever run made before its folder kept a log
+            SA.register_unlogged(runs, prefix, seed, {"difference": d})
         r = saved["result"]
         seeds.append({"seed": seed, **{k: r[k] for k in fields}, **{f"default_{k}": mine[k] for k in fields}})
     if not seeds:
@@ -271,6 +219,9 @@ def main() -> None:
     p.add_argument("--keep-hopper", action="store_true",
                    help="take the Hopper rows (and coverage) from --out's committed JSON (itch_hopper.json when "
                         "--out is a new page) instead of running them")
+    p.add_argument("--reattempt", action="store_true",
+                   help="run a held-out seed that has an attempt in --runs again (every attempt stays logged; the "
+                        "page reports the first finished one)")
     p.add_argument("--out", type=Path, default=RESULTS_MD)
     p.add_argument("--render", action="store_true", help="only rewrite --out from its JSON (runs nothing)")
     p.add_argument("--runs", type=Path, default=ROOT / "runs" / "state_domains")
@@ -333,11 +284,15 @@ def main() -> None:
     if args.pebble_seeds:
         rio.check_split(args.pebble_seeds)
 
+    def frozen(ov: list[str]) -> dict:  # what fixes a held-out row (where worlds are cached does not)
+        return {"overrides": [o for o in split_ov(rio.HELDOUT_SEEDS[0], ov) if not o.startswith("worlds_dir=")]}
+
     itch_runs = run_seeds(
         args.seeds, args.runs, "itch_seed", lambda seed, d: compose_cfg("itch", seed, d, split_ov(seed, itch_ov)),
         itch_run,
         args.reuse, lambda r: (f"itch seed {r['seed']}: ours={r['ours']:.2f} random={r['random']:.2f} "
-                               f"oracle={r['oracle']:.2f} normalized={r['normalized']:.3f}"))
+                               f"oracle={r['oracle']:.2f} normalized={r['normalized']:.3f}"),
+        frozen(itch_ov), args.reattempt)
     seeds = [r for _, _, r in itch_runs.values()]
 
     # ---- PEBBLE on itch, per seed: the same eval starts, episode length and label budget --------
@@ -357,7 +312,7 @@ def main() -> None:
         args.pebble_seeds, args.runs, "itch_pebble_seed", lambda seed, d: compose_pebble_cfg(seed, d, split_ov(seed, pebble_ov)),
         pebble_run, args.reuse,
         lambda r: f"itch PEBBLE seed {r['seed']}: return={r['pebble']:.2f} queries={r['queries']} "
-                  f"env_steps={r['env_steps']}").values()]
+                  f"env_steps={r['env_steps']}", frozen(pebble_ov), args.reattempt).values()]
 
     # ---- hopper, per seed: backflip rate; a video of the seed that flipped most --------------
     def hopper_run(hcfg, run_dir: Path, seed: int) -> dict:
@@ -368,7 +323,8 @@ def main() -> None:
     hopper_runs = run_seeds(
         args.hopper_seeds, args.runs, "hopper_seed", lambda seed, d: compose_cfg("hopper", seed, d, split_ov(seed, hop_ov)),
         hopper_run, args.reuse,
-        lambda r: f"hopper seed {r['seed']}: backflip_rate={r['backflip_rate']:.3f} return={r['return']:.2f}")
+        lambda r: f"hopper seed {r['seed']}: backflip_rate={r['backflip_rate']:.3f} return={r['return']:.2f}",
+        frozen(hop_ov), args.reattempt)
     hseeds = [r for _, _, r in hopper_runs.values()]
     if args.no_write:
         return
@@ -460,6 +416,11 @@ def main() -> None:
            "date": time.strftime("%Y-%m-%d"), "wall_clock_min": (time.perf_counter() - t_start) / 60,
            "command": rio.command_line(), "eval_seed": int(cfg.eval.seed), "provenance": rio.provenance(),
            "paper": PAPER, "file": args.out.with_suffix(".json").name}
+    if any(rio.split_of(x) == "heldout" for x in [*args.seeds, *args.hopper_seeds, *args.pebble_seeds]):
+        from benchmarks.state_domains_runs import attempts_table
+
+        named = [spec.rpartition("=") for spec in [*args.lever, *args.hopper_lever]]
+        res["attempts"] = attempts_table({"page": args.runs, **{n: Path(d) for n, _, d in named}})
     args.out.parent.mkdir(parents=True, exist_ok=True)
     text = json.dumps(res, indent=2, default=str) + "\n"
     args.out.with_suffix(".json").write_text(text)

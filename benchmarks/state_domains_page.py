@@ -74,6 +74,29 @@ def hopper_lever_lines(hp: dict) -> list[str]:
                     rate(lv, "default_oracle_rate_mean"), f"{lv['seeds_better']} of {len(lv['seeds'])}"]), ""]
 
 
+#: what each run folder prefix holds, as the attempts table names it
+ROW_KIND = {"itch_seed": "itch", "itch_pebble_seed": "itch PEBBLE", "hopper_seed": "Hopper"}
+
+
+def attempt_lines(attempts: list[dict] | None) -> list[str]:
+    """The held-out attempts table (``res["attempts"]``, from :mod:`benchmarks.state_domains_attempts`)."""
+    if not attempts:
+        return []
+    lines = ["", "## Held-out attempts", "",
+             "Every run of a held-out seed, in the order made; *reported*: the seed's first finished attempt, "
+             "the one in the tables above. *collect*: a run made before its folder kept a log, registered from "
+             "the folder (start and wall clock read from it, no command).", "",
+             "| rows | runs | seed | attempt | status | reported | started | wall clock | commit | config hash | "
+             "logged by | run folder |", "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    for a in attempts:
+        wall = "–" if a.get("wall_clock_s") is None else f"{a['wall_clock_s']:.0f} s"
+        commit = f"`{a['commit'][:10]}`" + (" (dirty)" if a.get("dirty") else "") if a.get("commit") else "–"
+        lines.append(f"| {a['row']} | {ROW_KIND.get(a['prefix'], a['prefix'])} | {a['seed']} | {a['attempt']} | "
+                     f"{a['status']} | {'yes' if a['reported'] else 'no'} | {a.get('started') or '–'} | {wall} | "
+                     f"{commit} | {a.get('config_hash') or '–'} | {a.get('logged_by')} | `{a['run_dir']}` |")
+    return lines
+
+
 def analysis_path(page: Path) -> Path:
     """The dated hand-written analysis appended to ``page``: ``benchmarks/analysis/<page stem>.md``."""
     return ROOT / "benchmarks" / "analysis" / f"{page.stem}.md"
@@ -257,6 +280,7 @@ def render(res: dict, analysis: str | None = None) -> str:
             extra = ", ".join(f"{k}={c[k]}" for k in ("contact_fraction", "max_rotations") if k in c)
             lines.append(f"| {dom} | {name} | {cov['trajectories']} | {c['cells']} | {c['std']} | "
                          f"{c['range_1_99']} | {extra} | {'–' if c['seconds'] is None else c['seconds']} |")
+    lines += attempt_lines(res.get("attempts"))
     lines += ["", f"Final line: `{res['final_line']}`", ""]
     text = "\n".join(lines)
     if analysis:

@@ -218,3 +218,56 @@ def test_itch_exploration_study_reports_coverage_error_and_oracle(tmp_path, load
         study.main([a if a != "exploration.num_trajectories=4" else "exploration.num_trajectories=5" for a in args])
     with pytest.raises(SystemExit, match="tuning seeds only"):
         study.main(["--setting", "x", "--seeds", "100", "--out", str(out)])
+
+
+def test_held_out_itch_seeds_run_once_and_every_attempt_is_logged(tmp_path, load_benchmark):
+    # benchmarks/state_domains.py on held-out seeds: each run is a logged attempt; a second run of a seed
+    # is refused unless --reattempt (then into its own folder); a failure stays logged; --reuse reports the
+    # first finished attempt; a folder made before the log existed is registered from the folder
+    from omegaconf import OmegaConf
+
+    from benchmarks import results_io as rio
+    from benchmarks import state_domains_runs as SR
+    from benchmarks.state_domains_page import attempt_lines
+
+    sd = load_benchmark("state_domains")
+    runs, frozen = tmp_path / "runs", {"overrides": ["eval.seed=20000"]}
+    make_cfg = lambda seed, d: OmegaConf.create({"seed": seed, "run_dir": str(d), "eval": {"seed": 20000}})  # noqa: E731
+    calls = []
+
+    def compute(cfg, run_dir, seed):
+        calls.append(Path(run_dir).name)
+        Path(run_dir).mkdir(parents=True)
+        if len(calls) == 3:
+            raise RuntimeError("killed")
+        (Path(run_dir) / "results.json").write_text(json.dumps({"config_hash": f"h{len(calls)}", "seed": seed}))
+        return {"seed": seed, "ours": float(len(calls))}
+
+    go = lambda reuse=False, reattempt=False: sd.run_seeds(  # noqa: E731
+        [100], runs, "itch_seed", make_cfg, compute, reuse, str, frozen, reattempt)
+    assert go()[100][2]["ours"] == 1.0 and calls == ["itch_seed100"]
+    with pytest.raises(rio.Refused, match="has been run already"):
+        go()
+    assert go(reuse=True)[100][2]["ours"] == 1.0 and len(calls) == 1  # the finished attempt, not a rerun
+    assert go(reattempt=True)[100][1].name == "itch_seed100-attempt2"
+    with pytest.raises(RuntimeError, match="killed"):
+        go(reattempt=True)
+    log = SR.read_log(runs)["itch_seed"]
+    assert [(a["attempt"], a["status"]) for a in log["attempts"]] == [(1, "finished"), (2, "finished"), (3, "failed")]
+    assert log["attempts"][2]["error"] == "RuntimeError: killed" and log["attempts"][0]["config_hash"] == "h1"
+    assert go(reuse=True)[100][2]["ours"] == 1.0  # still the first finished attempt
+    with pytest.raises(rio.Refused, match="frozen"):
+        sd.run_seeds([100], runs, "itch_seed", make_cfg, compute, False, str, {"overrides": []}, True)
+    table = SR.attempts_table({"page": runs})
+    assert [(a["attempt"], a["reported"]) for a in table] == [(1, True), (2, False), (3, False)]
+    assert "| page | itch | 100 | 2 | finished | no |" in "\n".join(attempt_lines(table))
+    # a finished folder from before the log: registered as attempt 1 by --reuse, not rerun
+    old = tmp_path / "old"
+    (old / "itch_seed101").mkdir(parents=True)
+    (old / "itch_seed101" / "results.json").write_text(json.dumps({"config_hash": "old", "seed": 101}))
+    sd.write_cached(old / "itch_seed101", make_cfg(101, old / "itch_seed101"), {"seed": 101, "ours": 7.0})
+    before = len(calls)
+    out = sd.run_seeds([101], old, "itch_seed", make_cfg, compute, True, str, frozen)
+    assert out[101][2]["ours"] == 7.0 and len(calls) == before
+    (rec,) = SR.read_log(old)["itch_seed"]["attempts"]
+    assert rec["logged_by"] == "collect" and rec["status"] == "finished" and rec["config_hash"] == "old"

@@ -65,16 +65,16 @@ def test_itch_page_shows_a_lever_beside_its_rows_with_the_config_difference_read
         cfg = sd.compose_cfg("itch", seed, tmp_path / "page" / f"itch_seed{seed}", ov)
         base[seed] = (cfg, None, {"ours": 10.0 * (seed + 1), "oracle": 100.0, "random": -8.0})
     lever = tmp_path / "lever"
-    cfg0 = sd.compose_cfg("itch", 0, lever / "itch_seed0", [*ov, "dynamics.ensemble_size=5"])
+    cfg0 = sd.compose_cfg("itch", 0, lever / "itch_seed0", [*ov, "dynamics.ensemble_size=2"])
     (lever / "itch_seed0").mkdir(parents=True)
     sd.write_cached(lever / "itch_seed0", cfg0, {"ours": 30.0, "oracle": 200.0, "random": -8.0})  # seed 1 unfinished
     rec = sd.lever_record("TS", lever, base)
-    assert rec["difference"] == {"dynamics.ensemble_size": 5}
+    assert rec["difference"] == {"dynamics.ensemble_size": 2}
     assert [x["seed"] for x in rec["seeds"]] == [0] and rec["seeds_better"] == 1
     assert rec["default_ours_mean"] == 10.0 and rec["oracle_mean"] == 200.0
     res = json.loads((ROOT / "docs" / "results" / "itch_hopper.json").read_text())
     res["itch"]["levers"] = [rec]
-    assert "| TS | `dynamics.ensemble_size=5` | 0 | 30.00 | 10.00 | 200.00 |" in sd.render(res)
+    assert "| TS | `dynamics.ensemble_size=2` | 0 | 30.00 | 10.00 | 200.00 |" in sd.render(res)
     # a lever whose seeds disagree on what changed, or that has no finished seed, is refused
     cfg1 = sd.compose_cfg("itch", 1, lever / "itch_seed1", [*ov, "dynamics.ensemble_size=3"])
     (lever / "itch_seed1").mkdir()

@@ -209,6 +209,9 @@ def main() -> None:
                    help="a recipe config override for both domains (repeatable), e.g. reward.normalize_inputs=false")
     p.add_argument("--itch-override", action="append", default=[], metavar="KEY=VALUE",
                    help="a recipe config override for the itch runs only (repeatable)")
+    p.add_argument("--pebble-override", action="append", default=[], metavar="KEY=VALUE",
+                   help="a config override for the itch PEBBLE runs only (repeatable); e.g. the old itch values, to "
+                        "reassemble a page made before the itch defaults changed")
     p.add_argument("--hopper-override", action="append", default=[], metavar="KEY=VALUE",
                    help="a recipe config override for the Hopper runs only (repeatable), e.g. dynamics.epochs=40")
     p.add_argument("--lever", action="append", default=[], metavar="NAME=RUNS",
@@ -300,7 +303,8 @@ def main() -> None:
     pebble_ov = [f"domain.env.horizon={itch_horizon}",
                  f"train.num_episodes={args.pebble_rollouts}", f"unsup.num_episodes={args.pebble_unsup}",
                  f"feedback.max_queries={args.itch_queries}", f"feedback.feed_every={max(1, args.pebble_rollouts // 10)}",
-                 f"eval.episodes=[{args.pebble_rollouts}]", f"eval.num_rollouts={args.eval_rollouts}"]
+                 f"eval.episodes=[{args.pebble_rollouts}]", f"eval.num_rollouts={args.eval_rollouts}",
+                 *args.pebble_override]
 
     def pebble_run(pcfg, _run_dir: Path, seed: int) -> dict:
         from moprl_recipes.pebble.main import run as run_pebble

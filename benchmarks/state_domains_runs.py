@@ -156,7 +156,10 @@ def attempts_table(rows: dict[str, Path]) -> list[dict]:
 
 #: Config keys added after runs were saved, with the value that reproduces what those runs did.
 #: A saved config without the key is read as having this value.
-ADDED_KEYS = {("train", "keep_steps"): 1, ("planner", "to_episode_end"): False, ("train", "dynamics_update_every"): 0}
+#: (The itch domain file sets the dynamics ensemble since 2026-12-24; PEBBLE's itch runs saved before had
+#: no such keys and read as a single model.)
+ADDED_KEYS = {("train", "keep_steps"): 1, ("planner", "to_episode_end"): False, ("train", "dynamics_update_every"): 0,
+              ("dynamics", "ensemble_size"): 1, ("dynamics", "propagation"): "mean"}
 
 
 def read_cached(run_dir: Path, cfg) -> dict | None:

@@ -10,6 +10,7 @@ from pathlib import Path
 import pytest
 import torch
 from hydra import compose, initialize_config_dir
+from omegaconf import OmegaConf
 from tensordict import TensorDict
 
 from moprl import keys
@@ -271,3 +272,14 @@ def test_held_out_itch_seeds_run_once_and_every_attempt_is_logged(tmp_path, load
     assert out[101][2]["ours"] == 7.0 and len(calls) == before
     (rec,) = SR.read_log(old)["itch_seed"]["attempts"]
     assert rec["logged_by"] == "collect" and rec["status"] == "finished" and rec["config_hash"] == "old"
+
+
+def test_itch_defaults_are_the_config_its_held_out_row_adopted(load_benchmark):
+    # the lever the tuning rule adopted is the itch domain's default now: its config difference from the
+    # frozen rows (read from its held-out runs) is what `domain=itch` composes
+    sd = load_benchmark("state_domains")
+    res = json.loads((ROOT / "docs" / "results" / "itch_heldout.json").read_text())
+    (adopted,) = [lv for lv in res["itch"]["levers"] if lv["name"].endswith("(adopted)")]
+    cfg = sd.compose_cfg("itch", 100, ROOT / "runs" / "unused", [])
+    assert adopted["difference"] and all(
+        OmegaConf.select(cfg, k) == v for k, v in adopted["difference"].items()), adopted["difference"]

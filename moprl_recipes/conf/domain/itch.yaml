@@ -26,6 +26,8 @@ dynamics:                   # authors: lr 2e-3, 50 epochs, batch 64
   lr: 2.0e-3
   epochs: 50
   batch_size: 64
+  ensemble_size: 5          # ours (#25): 5 members, each imagined step from a member drawn at random
+  propagation: random       # (trajectory sampling); with train.keep_steps=4, adopted on tuning seeds 0-7
 
 reward:
   # The authors' reward reads state + action. Ours reads the state only: from the CEM candidates,
@@ -61,6 +63,8 @@ train:
   queries_per_episode: 10
   max_queries: 80
   m_keep: 10                # authors: 5 (see query.pool_size)
+  keep_steps: 4             # ours (#25): candidates kept at 4 steps of each episode (the paper: 1);
+                            # docs/results/itch_hopper.md, held out: itch_heldout.md
 
 eval:
   every: 8

@@ -122,10 +122,13 @@ def run_logged(runs: Path, prefix: str, seed: int, frozen: dict, compute: Callab
     return run_dir, outcome
 
 
+def _first_finished(runs: Path, prefix: str, seed: int) -> dict | None:
+    return rio.reported_attempts(read_log(runs).get(prefix)).get(int(seed))
+
+
 def seed_dir(runs: Path, prefix: str, seed: int) -> Path:
     """The folder of the seed's first finished logged attempt, else ``runs/<prefix><seed>``."""
-    row = read_log(runs).get(prefix)
-    rec = rio.reported_attempts(row).get(int(seed)) if row else None
+    rec = _first_finished(runs, prefix, seed)
     return Path(rec["run_dir"]) if rec else attempt_dir(runs, prefix, seed, 1)
 
 
@@ -133,8 +136,7 @@ def reported(runs: Path, prefix: str, seed: int, frozen: dict) -> tuple[Path, di
     """The seed's first finished attempt in ``runs`` (registering an unlogged finished folder first), as
     ``(run_dir, outcome)``; ``None`` when it has none."""
     register_unlogged(runs, prefix, seed, frozen)
-    row = read_log(runs).get(prefix)
-    rec = rio.reported_attempts(row).get(int(seed)) if row else None
+    rec = _first_finished(runs, prefix, seed)
     return None if rec is None else (Path(rec["run_dir"]), rec["result"]["outcome"])
 
 

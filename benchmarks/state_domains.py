@@ -79,7 +79,15 @@ if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 from benchmarks import results_io as rio  # noqa: E402
 from benchmarks.state_domains_page import analysis_path, render, write_md  # noqa: E402,F401  (the page)
-from benchmarks.state_domains_runs import ADDED_KEYS, read_cached, run_seeds, write_cached  # noqa: E402,F401
+from benchmarks.state_domains_runs import (  # noqa: E402,F401  (the runs and their attempt log)
+    ADDED_KEYS,
+    attempts_table,
+    read_cached,
+    register_unlogged,
+    run_seeds,
+    seed_dir,
+    write_cached,
+)
 
 CONF = str(ROOT / "moprl_recipes" / "conf")
 RESULTS_MD = ROOT / "docs" / "results" / "itch_hopper.md"
@@ -147,12 +155,10 @@ def lever_record(name: str, runs: Path, base: dict, domain: str = "itch") -> dic
     and (``default_<field>``) for the page, and ``seeds_better``: the seeds where the lever's first field
     beats the page's.
     """
-    from benchmarks import state_domains_runs as SA
-
     prefix, fields = LEVER_FIELDS[domain]
     seeds, diff = [], None
     for seed, (cfg, _, mine) in base.items():
-        path = SA.seed_dir(runs, prefix, seed) / "benchmark_result.json"
+        path = seed_dir(runs, prefix, seed) / "benchmark_result.json"
         if not path.exists():
             continue
         saved = json.loads(path.read_text())
@@ -164,7 +170,7 @@ def lever_record(name: str, runs: Path, base: dict, domain: str = "itch") -> dic
                              f"the earlier seeds' in {diff}")
         diff = d
         if rio.split_of(seed) == "heldout":  # a held-out lever run made before its folder kept a log
-            SA.register_unlogged(runs, prefix, seed, {"difference": d})
+            register_unlogged(runs, prefix, seed, {"difference": d})
         r = saved["result"]
         seeds.append({"seed": seed, **{k: r[k] for k in fields}, **{f"default_{k}": mine[k] for k in fields}})
     if not seeds:
@@ -421,8 +427,6 @@ def main() -> None:
            "command": rio.command_line(), "eval_seed": int(cfg.eval.seed), "provenance": rio.provenance(),
            "paper": PAPER, "file": args.out.with_suffix(".json").name}
     if any(rio.split_of(x) == "heldout" for x in [*args.seeds, *args.hopper_seeds, *args.pebble_seeds]):
-        from benchmarks.state_domains_runs import attempts_table
-
         named = [spec.rpartition("=") for spec in [*args.lever, *args.hopper_lever]]
         res["attempts"] = attempts_table({"page": args.runs, **{n: Path(d) for n, _, d in named}})
     args.out.parent.mkdir(parents=True, exist_ok=True)

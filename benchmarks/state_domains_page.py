@@ -79,7 +79,7 @@ ROW_KIND = {"itch_seed": "itch", "itch_pebble_seed": "itch PEBBLE", "hopper_seed
 
 
 def attempt_lines(attempts: list[dict] | None) -> list[str]:
-    """The held-out attempts table (``res["attempts"]``, from :mod:`benchmarks.state_domains_attempts`)."""
+    """The held-out attempts table (``res["attempts"]``, from :mod:`benchmarks.state_domains_runs`)."""
     if not attempts:
         return []
     lines = ["", "## Held-out attempts", "",

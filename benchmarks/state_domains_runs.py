@@ -59,23 +59,19 @@ def _config_hash(run_dir: Path) -> str | None:
 
 def register_unlogged(runs: Path, prefix: str, seed: int, frozen: dict) -> None:
     """Logs a held-out seed's finished run folder that no attempt names (made before the log existed) as
-    attempt 1, ``logged_by: "collect"``; a no-op when the seed has an attempt or no finished folder."""
+    attempt 1 through :func:`results_io.collect_attempt` (``logged_by: "collect"``, with the run's own
+    commit and no command); a no-op when the seed has an attempt or no finished folder."""
     run_dir = attempt_dir(runs, prefix, seed, 1).absolute()
-    outcome = _outcome_of(run_dir)
-    if outcome is None:
+    if _outcome_of(run_dir) is None:
         return
     with rio.locked_json(Path(runs) / LOG) as log:
         row = log.setdefault(prefix, {"frozen": None, "attempts": []})
         if rio.attempts_of(row, seed):
             return
         res = rio.read_results(run_dir)
-        start, end = rio.run_span(run_dir, res)
-        rec = rio.begin_attempt(row, seed, run_dir, frozen,
-                                dict(rio.provenance(), command=None, commit=res.get("commit"), date=rio.iso(start)),
-                                reattempt=False, logged_by="collect")
-        rec.update(pid=None, node=None, machine=None, dirty=None)
-        rio.end_attempt(rec, "finished", result={"outcome": outcome, "config_hash": res.get("config_hash")},
-                        ended=rio.iso(end), wall_clock_s=None if start is None or end is None else end - start)
+        prov = dict(rio.provenance(), command=None, commit=res.get("commit"), dirty=None, machine=None)
+        rio.collect_attempt(row, run_dir, lambda r, d: {"outcome": _outcome_of(d), "config_hash": r.get("config_hash")},
+                            [], frozen, prov, reattempt=False)
 
 
 def run_logged(runs: Path, prefix: str, seed: int, frozen: dict, compute: Callable[[Path], dict],
@@ -192,7 +188,7 @@ def run_seeds(seeds, runs: Path, prefix: str, make_cfg, compute, reuse: bool, de
               reattempt: bool = False) -> dict:
     """One run per seed in ``runs/<prefix><seed>``, through :func:`cached_run`, each outcome printed.
 
-    A held-out seed runs as a logged attempt (:mod:`benchmarks.state_domains_attempts`): once, unless
+    A held-out seed runs as a logged attempt (:func:`run_logged`): once, unless
     ``reattempt``; with ``reuse`` its first finished attempt is the one taken.
 
     Args:

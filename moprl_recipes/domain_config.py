@@ -23,7 +23,7 @@ from moprl.envs.episode_seed import EpisodeSeed
 from moprl_recipes.checks import ConfigError, require
 
 __all__ = ["check_domain", "eval_metric", "make_demonstrator", "make_domain", "make_env_fn", "make_seeded_env",
-           "plans_to_episode_end"]
+           "eval_planner_config", "plans_to_episode_end"]
 
 
 def make_domain(cfg: DictConfig) -> Domain:
@@ -123,6 +123,22 @@ def with_transforms(env: EnvBase, *transforms) -> EnvBase:
 def plans_to_episode_end(cfg: DictConfig) -> bool:
     """Whether the planner's horizon stops at the episode end (``planner.to_episode_end``)."""
     return bool(OmegaConf.select(cfg, "planner.to_episode_end", default=False))
+
+
+def eval_planner_config(cfg: DictConfig) -> DictConfig:
+    """The config the evaluation plans with: ``cfg`` itself when ``eval.planner`` is null (or empty, or absent), else a
+    copy whose ``planner`` group has ``eval.planner``'s values merged in (and ``eval.planner`` null).
+
+    ``eval.planner`` changes the evaluation planner only (for example ``{horizon: 30, to_episode_end:
+    true}``): the training planner, its query candidates and so the whole trained run are the same with
+    or without it, as its config hash is (``eval.*`` is not hashed).
+    """
+    overrides = OmegaConf.select(cfg, "eval.planner", default=None)
+    if not overrides:
+        return cfg
+    out = OmegaConf.merge(cfg, {"planner": overrides})
+    out.eval.planner = None
+    return out
 
 
 def make_env_fn(cfg: DictConfig, count_steps: bool | None = None) -> Callable[..., EnvBase]:

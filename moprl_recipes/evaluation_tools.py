@@ -104,6 +104,7 @@ def rebuild_planner(cfg: DictConfig, run_dir: Path, reward_override=None, dynami
     frames through the latent filter); plan with it in :func:`rebuild_env_fn`'s envs. Overrides are
     for vector worlds only.
     """
+    cfg = F.eval_planner_config(cfg)  # the run's evaluation planner (eval.planner), which its figures used
     dynamics = dynamics_override if dynamics_override is not None else trained_dynamics(cfg, run_dir)
     action_spec = F.make_domain(cfg).action_spec()
     if LW.is_latent(cfg):
@@ -136,7 +137,7 @@ def _planner_generator(cfg: DictConfig) -> torch.Generator:
 def rebuild_env_fn(cfg: DictConfig, planner):
     """The envs that ``planner`` (:func:`rebuild_planner`'s) plans in: the recipe's, and on a video-model
     world with its latent filter's transforms (what the filtered planner reads)."""
-    make_env = F.make_env_fn(cfg)
+    make_env = F.make_env_fn(F.eval_planner_config(cfg))
     if LW.is_latent(cfg):
         return LW.filtered_env(make_env, planner.latent_filter)
     return make_env
@@ -146,7 +147,7 @@ def references(cfg: DictConfig, run_dir: Path) -> dict[str, float]:
     """The true return of random actions and of the oracle on the run's eval starts (``random``, ``oracle``;
     ``oracle_success`` where the domain has a success rule; with online dynamics refits also
     ``oracle_exploration_model``, the oracle on the exploration fit)."""
-    make_env = F.make_env_fn(cfg)
+    make_env = F.make_env_fn(F.eval_planner_config(cfg))
     n, T, seed = cfg.eval.num_rollouts, cfg.domain.episode_length, cfg.eval.seed
     rand = random_reference(cfg)
     planner = rebuild_planner(cfg, run_dir, reward_override=oracle_reward(cfg))
@@ -176,7 +177,7 @@ def random_reference(cfg: DictConfig) -> dict[str, float]:
 def policy_stats(cfg: DictConfig, policy) -> dict[str, float]:
     """``policy`` on the run's eval starts: its mean true ``return`` and the domain's
     :meth:`~moprl.domains.Domain.rollout_stats` (itch: ``scratch_fraction``, ``distance``, ...)."""
-    out, td = evaluate_policy(F.make_env_fn(cfg), policy, cfg.eval.num_rollouts, cfg.domain.episode_length,
+    out, td = evaluate_policy(F.make_env_fn(F.eval_planner_config(cfg)), policy, cfg.eval.num_rollouts, cfg.domain.episode_length,
                               cfg.eval.seed)
     return {"return": out["eval/return"], **F.make_domain(cfg).rollout_stats(td)}
 

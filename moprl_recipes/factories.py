@@ -21,6 +21,7 @@ from moprl_recipes.checks import ConfigError  # noqa: F401 (re-exported: the rec
 from moprl_recipes.domain_config import (  # noqa: F401 (re-exported: the recipes' factories in one place)
     check_domain,
     eval_metric,
+    eval_planner_config,
     make_demonstrator,
     make_domain,
     make_env_fn,
@@ -236,6 +237,17 @@ def make_planner(cfg: DictConfig, model_env, generator: torch.Generator):
         record_population=p.get("record_population", None),
         record_elites=p.get("record_elites", None),
     )
+
+
+def make_eval_planner(cfg: DictConfig, model_env):
+    """The evaluation planner of ``eval.planner`` (a planner on the same ``model_env``, so it plans on the
+    current reward and dynamics) and the env factory its evaluations need; ``None`` when ``eval.planner`` is
+    empty (the training planner evaluates). Its generator is reseeded by every evaluation
+    (:meth:`moprl.algorithms.MoPRL.evaluate`)."""
+    ecfg = eval_planner_config(cfg)
+    if ecfg is cfg:
+        return None
+    return make_planner(ecfg, model_env, torch.Generator()), make_env_fn(ecfg)
 
 
 # --------------------------------------------------------------- preferences

@@ -19,9 +19,10 @@ from moprl_recipes.checks import (
     check_optional,
     require,
 )
-from moprl_recipes.domain_config import check_domain, make_demonstrator, make_domain
+from moprl_recipes.domain_config import check_domain, eval_planner_config, make_demonstrator, make_domain
 
-__all__ = ["ACTIVATIONS", "validate_collector", "validate_common", "validate_mop_rl", "validate_web_labeler"]
+__all__ = ["ACTIVATIONS", "validate_collector", "validate_common", "validate_mop_rl", "validate_planner",
+           "validate_web_labeler"]
 
 #: the activation names the dynamics and reward groups accept
 ACTIVATIONS: dict[str, type[nn.Module]] = {
@@ -147,22 +148,16 @@ def validate_mop_rl(cfg: DictConfig) -> None:
         check_num(cfg, "reward.label_noise")
         require(cfg.reward.label_noise < 1, f"reward.label_noise must be in [0, 1), got {cfg.reward.label_noise}")
     check_num(cfg, "reward.rnd.weight")
-    for p in ("planner.horizon", "planner.iterations", "planner.population", "planner.elites"):
-        check_int(cfg, p, 1)
-    require(2 <= cfg.planner.elites <= cfg.planner.population,
-            f"planner.elites must be in [2, planner.population], got {cfg.planner.elites}")
-    check_num(cfg, "planner.min_std")
-    check_num(cfg, "planner.momentum")
-    require(cfg.planner.momentum < 1, "planner.momentum must be < 1")
-    check_choice(cfg, "planner.dtype", {"float32", "bfloat16"})
-    check_bool(cfg, "planner.to_episode_end", default=False)
-    rec_pop, rec_el = cfg.planner.get("record_population", None), cfg.planner.get("record_elites", None)
-    require((rec_pop is None) == (rec_el is None),
-            "planner.record_population and planner.record_elites go together (both null or both set)")
-    if rec_pop is not None:
-        check_int(cfg, "planner.record_population", 2)
-        check_int(cfg, "planner.record_elites", 2)
-        require(rec_el <= rec_pop, f"planner.record_elites must be in [2, planner.record_population], got {rec_el}")
+    validate_planner(cfg)
+    extra = OmegaConf.select(cfg, "eval.planner", default=None)
+    if extra:
+        require(OmegaConf.is_dict(extra), f"eval.planner must be a mapping of planner options, got {extra!r}")
+        unknown = sorted(set(extra) - set(cfg.planner))
+        require(not unknown, f"eval.planner sets {unknown}, which are not options of the planner group "
+                f"(it has {sorted(cfg.planner)})")
+        require(OmegaConf.select(cfg, "dynamics.kind", default=None) != "latent_video",
+                "eval.planner is for vector worlds; a video-model run evaluates with its training planner")
+        validate_planner(eval_planner_config(cfg))
     check_choice(cfg, "query.strategy", {"info_gain", "disagreement", "random"})
     check_int(cfg, "query.pool_size", 1)
     validate_collector(cfg)
@@ -192,6 +187,26 @@ def validate_mop_rl(cfg: DictConfig) -> None:
     check_int(cfg, "eval.seed", 0)
     check_bool(cfg, "eval.rnd_bonus", default=True)
     check_bool(cfg, "eval.compare_rnd_bonus", default=False)
+
+
+def validate_planner(cfg: DictConfig) -> None:
+    """Checks the ``planner`` group."""
+    for p in ("planner.horizon", "planner.iterations", "planner.population", "planner.elites"):
+        check_int(cfg, p, 1)
+    require(2 <= cfg.planner.elites <= cfg.planner.population,
+            f"planner.elites must be in [2, planner.population], got {cfg.planner.elites}")
+    check_num(cfg, "planner.min_std")
+    check_num(cfg, "planner.momentum")
+    require(cfg.planner.momentum < 1, "planner.momentum must be < 1")
+    check_choice(cfg, "planner.dtype", {"float32", "bfloat16"})
+    check_bool(cfg, "planner.to_episode_end", default=False)
+    rec_pop, rec_el = cfg.planner.get("record_population", None), cfg.planner.get("record_elites", None)
+    require((rec_pop is None) == (rec_el is None),
+            "planner.record_population and planner.record_elites go together (both null or both set)")
+    if rec_pop is not None:
+        check_int(cfg, "planner.record_population", 2)
+        check_int(cfg, "planner.record_elites", 2)
+        require(rec_el <= rec_pop, f"planner.record_elites must be in [2, planner.record_population], got {rec_el}")
 
 
 def validate_collector(cfg: DictConfig) -> None:

@@ -443,7 +443,8 @@ class MoPRL(ResumableLoop):
     # ------------------------------------------------------------ evaluation
     @torch.no_grad()
     def evaluate(self, num_rollouts: int = 16, seed: int = 10_000,
-                 progress: Callable[[int], None] | None = None, rnd_bonus: bool = True) -> dict[str, float]:
+                 progress: Callable[[int], None] | None = None, rnd_bonus: bool = True,
+                 planner: Any | None = None, make_env: Callable[..., EnvBase] | None = None) -> dict[str, float]:
         """Plans ``num_rollouts`` real episodes as one batch and scores them.
 
         ``progress`` is called with the number of steps done after each step
@@ -451,6 +452,8 @@ class MoPRL(ResumableLoop):
         ``rnd_bonus=False`` plans on the reward ensemble's mean alone (the
         model env's ``rnd_weight`` is 0 during the evaluation): the exploration
         bonus serves the queries, not the person who wants the task done.
+        ``planner`` (default: the training planner) plans the evaluation instead, for example one
+        with a longer search on the same model env; ``make_env`` (default: the run's) makes its envs.
 
         The eval envs are seeded ``seed, seed + 1, ...`` so every evaluation
         sees the same starts. Success uses ``success_fn``; the true return is
@@ -460,32 +463,34 @@ class MoPRL(ResumableLoop):
             ``eval/success_rate`` (if ``success_fn``), ``eval/return`` (mean true
             return) and ``eval/return_std``.
         """
-        self.planner.eval()
-        reset_ws = getattr(self.planner, "reset_warm_start", None)
+        planner = self.planner if planner is None else planner
+        make_env = self.make_env if make_env is None else make_env
+        planner.eval()
+        reset_ws = getattr(planner, "reset_warm_start", None)
         if reset_ws is not None:
             reset_ws()
         # its own planner generator and a forked host RNG: an evaluation draws nothing from the
         # training's streams, so it is a function of the weights and ``seed`` alone, and a run
         # resumed from a checkpoint goes on exactly as the uninterrupted run does
-        train_gen = getattr(self.planner, "generator", None)
-        planned = getattr(self.planner, "model_steps", None)
+        train_gen = getattr(planner, "generator", None)
+        planned = getattr(planner, "model_steps", None)
         if train_gen is not None:
-            self.planner.generator = torch.Generator(device=train_gen.device).manual_seed(seed)
-        model_env = getattr(self.planner, "env", None)
+            planner.generator = torch.Generator(device=train_gen.device).manual_seed(seed)
+        model_env = getattr(planner, "env", None)
         bonus = getattr(model_env, "rnd_weight", None)  # LearnedModelEnv.rnd_weight (λ)
         if not rnd_bonus and bonus is not None:
             model_env.rnd_weight = 0.0
         try:
             with torch.random.fork_rng(devices=[]):
-                out, td = evaluate_policy(self.make_env, self.planner, num_rollouts, self.episode_length, seed,
+                out, td = evaluate_policy(make_env, planner, num_rollouts, self.episode_length, seed,
                                           self.success_fn, progress=progress)
         finally:
             if bonus is not None:
                 model_env.rnd_weight = bonus
             if train_gen is not None:
-                self.planner.generator = train_gen
+                planner.generator = train_gen
             if planned is not None:
-                self.planner.model_steps = planned
+                planner.model_steps = planned
             if reset_ws is not None:
                 reset_ws()
         self.last_eval_rollout = td

@@ -59,6 +59,7 @@ eval:
   at_start: false
   rnd_bonus: false          # plan the evaluation rollouts on the reward alone (what the person wants done); true: reward mean + λ·RND, the training objective
   compare_rnd_bonus: false  # also evaluate with the other objective, logged as eval/no_rnd_bonus/* (or eval/rnd_bonus/*)
+  planner: null            # planner options for the evaluation planner only, e.g. {horizon: 30, to_episode_end: true}; null: the training planner's
 
 progress: true              # tqdm bars
 

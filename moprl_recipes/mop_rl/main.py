@@ -116,6 +116,7 @@ def run(cfg: DictConfig) -> dict[str, Any]:
 
     probe_env = make_env(seed=cfg.seed)
     latent = LW.is_latent(cfg)
+    eval_planning = None  # (planner, make_env) of eval.planner; None: the training planner evaluates
     if latent:  # frames: plan on the video model's latents, filtered from the real frames (latent_world.py)
         parts = LW.make_latent_parts(cfg, dynamics, probe_env.action_spec_unbatched, gens)
         reward, rnd, model_env, planner = (parts[k] for k in ("reward", "rnd", "model_env", "planner"))
@@ -127,6 +128,8 @@ def run(cfg: DictConfig) -> dict[str, Any]:
         rnd = F.make_rnd(cfg)
         model_env = F.make_model_env(cfg, dynamics, reward, rnd, probe_env.action_spec_unbatched)
         planner = F.make_planner(cfg, model_env, gens["planner"])
+        # eval.planner: another planner on the same model env, for the evaluations only
+        eval_planning = F.make_eval_planner(cfg, model_env)
         reward_obs_key, rnd_obs_key = keys.OBS, keys.NEXT_OBS
     probe_env.close()
     reward_trainer = F.make_reward_trainer(cfg, reward, gens["reward"])
@@ -191,17 +194,19 @@ def run(cfg: DictConfig) -> dict[str, Any]:
             F.log_metrics(logger, drex_metrics, 0)
             algo.save_checkpoint()
 
+    eval_with = {} if eval_planning is None else dict(zip(("planner", "make_env"), eval_planning, strict=True))
+
     def evaluate() -> dict[str, float]:
         t0 = time.perf_counter()
         with _bar(cfg.progress, total=T, desc=f"evaluate ({cfg.eval.num_rollouts} rollouts)", unit="step",
                   leave=False) as bar:
             bonus = bool(cfg.eval.get("rnd_bonus", True))
             ev = algo.evaluate(cfg.eval.num_rollouts, seed=cfg.eval.seed, progress=lambda k: bar.update(k - bar.n),
-                               rnd_bonus=bonus)
+                               rnd_bonus=bonus, **eval_with)
         if cfg.eval.get("compare_rnd_bonus", False):  # the other objective, on the same starts
             with _bar(cfg.progress, total=T, desc="evaluate, other objective", unit="step", leave=False) as bar:
                 other = algo.evaluate(cfg.eval.num_rollouts, seed=cfg.eval.seed,
-                                      progress=lambda k: bar.update(k - bar.n), rnd_bonus=not bonus)
+                                      progress=lambda k: bar.update(k - bar.n), rnd_bonus=not bonus, **eval_with)
             tag = "no_rnd_bonus" if bonus else "rnd_bonus"
             ev.update({f"eval/{tag}/{k.split('/', 1)[1]}": v for k, v in other.items() if k.startswith("eval/")})
         # the domain's own figures of the same rollouts (the maze: the final distance to the goal)

@@ -1,0 +1,219 @@
+"""Finished MoP-RL runs evaluated again with other evaluation-planner settings, on their trained parts.
+
+For each finished run folder (a ``moprl_recipes.mop_rl`` run on a vector world), the run's final
+reward ensemble and final dynamics are planned on again from the run's own evaluation starts (its
+``eval.seed``, ``eval.num_rollouts``), once per *variant*: a named set of ``planner.*`` overrides.
+Variant ``as_run`` has none and replays the run's own evaluation (its success must equal the run's).
+Nothing is trained: a difference between variants is the evaluation planner's alone, on the same
+learned reward and dynamics, so it says whether a run fails on its search or on what it learnt.
+The ground-truth reward is planned on with the same settings beside it (``oracle``), as a check
+that a variant is not worse where the reward is right.
+
+Usage:
+    python benchmarks/eval_planner.py RUN_DIR [RUN_DIR ...] \\
+        --variant strong=planner.population=200,planner.iterations=10 \\
+        --variant to_end=planner.horizon=30,planner.to_episode_end=true [--add]
+    python benchmarks/eval_planner.py --render      # the page from the committed JSON only
+
+Writes ``docs/results/maze_eval_planner.json`` and its page ``docs/results/maze_eval_planner.md``
+(the dated analysis in ``benchmarks/analysis/maze_eval_planner.md`` appended). One torch thread.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+if str(ROOT) not in sys.path:
+    sys.path.insert(0, str(ROOT))
+
+from benchmarks import results_io as rio  # noqa: E402
+
+RESULTS_JSON = ROOT / "docs" / "results" / "maze_eval_planner.json"
+RESULTS_MD = ROOT / "docs" / "results" / "maze_eval_planner.md"
+ANALYSIS_MD = ROOT / "benchmarks" / "analysis" / "maze_eval_planner.md"
+AS_RUN = "as_run"
+
+
+def parse_variant(text: str) -> tuple[str, list[str]]:
+    """``name=key=value,key=value`` -> ``(name, ["key=value", ...])``; every key under ``planner.``."""
+    name, sep, rest = text.partition("=")
+    overrides = [o for o in rest.split(",") if o] if sep else []
+    if not name or not overrides:
+        raise ValueError(f"--variant must be NAME=planner.key=value[,planner.key=value...], got {text!r}")
+    if name == AS_RUN:
+        raise ValueError(f"{AS_RUN!r} is the run's own evaluation; name the variant otherwise")
+    for o in overrides:
+        key, eq, _ = o.partition("=")
+        if not eq or not key.startswith("planner."):
+            raise ValueError(f"variant {name!r}: {o!r} is not a planner.key=value override")
+    return name, overrides
+
+
+def with_overrides(cfg, overrides: list[str]):
+    """``cfg`` with ``overrides`` (``key=value`` strings, YAML values) merged in, checked like a run's."""
+    from omegaconf import OmegaConf
+
+    from moprl_recipes.factories import validate_mop_rl
+
+    out = OmegaConf.merge(cfg, OmegaConf.from_dotlist(overrides))
+    validate_mop_rl(out)
+    return out
+
+
+def evaluate_run(run_dir: Path, variants: dict[str, list[str]]) -> dict:
+    """Success and return of the learned reward and of the oracle under each variant, on one run."""
+    from omegaconf import OmegaConf
+
+    from moprl.algorithms.evaluation import evaluate_policy
+    from moprl_recipes import evaluation_tools as E
+    from moprl_recipes import factories as F
+    from moprl_recipes import latent_world as LW
+
+    cfg = OmegaConf.load(run_dir / "config.yaml")
+    if LW.is_latent(cfg):
+        raise SystemExit(f"{run_dir}: a video-model run; this benchmark plans on vector worlds only")
+    res = rio.read_results(run_dir)
+    n, T, eval_seed = int(cfg.eval.num_rollouts), int(cfg.domain.episode_length), int(cfg.eval.seed)
+    out: dict = {"run_dir": str(run_dir), "seed": int(cfg.seed), "loop_draw": int(res.get("loop_draw") or 0),
+                 "config_hash": res.get("config_hash"), "commit": res.get("commit"), "eval_seed": eval_seed,
+                 "eval_rollouts": n, "run_success": res.get("eval/success_rate"), "variants": {}}
+    for name, overrides in {AS_RUN: [], **variants}.items():
+        vcfg = with_overrides(F.eval_planner_config(cfg), overrides)  # on the run's own evaluation planner
+        domain, make_env = F.make_domain(vcfg), F.make_env_fn(vcfg)
+        row: dict = {"overrides": overrides}
+        for reward in ("learned", "oracle"):
+            t0 = time.perf_counter()
+            planner = E.rebuild_planner(vcfg, run_dir, E.oracle_reward(vcfg) if reward == "oracle" else None,
+                                        eval_seed=eval_seed)
+            stats, _ = evaluate_policy(make_env, planner, n, T, eval_seed, success_fn=domain.success_fn)
+            row[reward] = {"success": stats["eval/success_rate"], "return": stats["eval/return"],
+                           "wall_clock_s": time.perf_counter() - t0}
+        out["variants"][name] = row
+    return out
+
+
+def _pct(x: float | None) -> str:
+    return "–" if x is None else f"{100 * x:.1f}"
+
+
+def _run_name(r: dict) -> str:
+    draw = f", loop draw {r['loop_draw']}" if r.get("loop_draw") else ""
+    return f"seed {r['seed']}{draw}"
+
+
+def render(record: dict, analysis: str | None = None) -> str:
+    """The page, from its results file alone (the dated ``analysis`` appended as it is)."""
+    names = [AS_RUN] + [v for v in record["variants"] if v != AS_RUN]
+    lines = [
+        "# Maze-LowDim: the evaluation planner on trained runs",
+        "",
+        "Written by `benchmarks/eval_planner.py` from `maze_eval_planner.json`, committed beside this page; every "
+        "figure below is in that file. Each run's final learned reward and final dynamics are planned on again "
+        "from the run's own evaluation starts (its `eval.seed`, 16 rollouts), once per variant of the evaluation "
+        "planner; nothing is trained. `as_run` replays the run's own evaluation. These are tuning seeds' runs.",
+        "",
+        f"Provenance (the latest invocation): {rio.provenance_text(record['provenance'])}.",
+        "",
+        "**Variants** (`planner.*` overrides on the run's config):",
+        "",
+    ]
+    lines += [f"- `{v}`: " + (", ".join(f"`{o}`" for o in record["variants"][v]) or "none (the run's own)")
+              for v in names]
+    head = " | ".join(f"{v}: learned / oracle" for v in names)
+    lines += ["", "Success (%) of the learned reward / of the ground-truth reward, per run:", "",
+              f"| run | run's success | {head} |", "|---" * (2 + len(names)) + "|"]
+    for r in record["runs"]:
+        cells = []
+        for v in names:
+            row = r["variants"].get(v)
+            cells.append("–" if row is None else f"{_pct(row['learned']['success'])} / {_pct(row['oracle']['success'])}")
+        lines.append(f"| {_run_name(r)} | {_pct(r['run_success'])} | " + " | ".join(cells) + " |")
+    lines += ["", "| variant | runs | mean success, learned | runs at 100 %, learned | mean success, oracle "
+              "| planning wall clock per evaluation (s) |", "|---|---|---|---|---|---|"]
+    for v in names:
+        rows = [r["variants"][v] for r in record["runs"] if v in r["variants"]]
+        if not rows:
+            continue
+        learned = [x["learned"]["success"] for x in rows]
+        oracle = [x["oracle"]["success"] for x in rows]
+        wall = sum(x["learned"]["wall_clock_s"] for x in rows) / len(rows)
+        lines.append(f"| `{v}` | {len(rows)} | {_pct(sum(learned) / len(rows))} | {sum(s >= 1.0 for s in learned)} "
+                     f"| {_pct(sum(oracle) / len(rows))} | {wall:.0f} |")
+    text = "\n".join(lines) + "\n"
+    if analysis:
+        text += "\n" + analysis.strip("\n") + "\n"
+    return text
+
+
+def write_page(record: dict) -> None:
+    RESULTS_MD.write_text(render(record, ANALYSIS_MD.read_text() if ANALYSIS_MD.exists() else None))
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("runs", nargs="*", type=Path, help="finished MoP-RL run folders")
+    parser.add_argument("--variant", action="append", default=[],
+                        help="NAME=planner.key=value[,planner.key=value...] (repeatable)")
+    parser.add_argument("--render", action="store_true", help="only rewrite the page from the results file")
+    parser.add_argument("--no-write", action="store_true", help="print only")
+    parser.add_argument("--add", action="store_true",
+                        help="keep the results file's other runs (a run folder evaluated again is replaced)")
+    args = parser.parse_args(argv)
+    if args.render:
+        write_page(json.loads(RESULTS_JSON.read_text()))
+        return
+    if not args.runs:
+        parser.error("name at least one run folder (or --render)")
+    try:
+        variants = dict(parse_variant(v) for v in args.variant)
+    except ValueError as e:
+        parser.error(str(e))
+    for run in args.runs:
+        if not (run / "results.json").exists():
+            parser.error(f"{run} holds no results.json: not a finished run folder")
+    import torch
+
+    torch.set_num_threads(1)
+    if args.add and RESULTS_JSON.exists():
+        _check_names(json.loads(RESULTS_JSON.read_text()), variants, parser)
+    t0 = time.perf_counter()
+    runs = []
+    for run in args.runs:
+        r = evaluate_run(run.resolve(), variants)
+        runs.append(r)
+        print(f"seed={r['seed']} draw={r['loop_draw']} run={r['run_success']:.3f} " + " ".join(
+            f"{k}={v['learned']['success']:.3f}/{v['oracle']['success']:.3f}" for k, v in r["variants"].items()),
+            flush=True)
+    if args.no_write:
+        return
+    prov = rio.provenance()
+    for r in runs:
+        r["provenance"] = prov
+    # under the file's lock: invocations on other runs may finish at the same time
+    with rio.locked_json(RESULTS_JSON, {"schema": 1, "variants": {AS_RUN: []}, "runs": []}) as record:
+        if not args.add:
+            record.update(variants={AS_RUN: []}, runs=[])
+        _check_names(record, variants, parser)
+        record["variants"].update(variants)
+        old = {r["run_dir"]: r for r in record["runs"]}
+        for r in runs:  # a run evaluated again keeps its other variants' figures
+            if r["run_dir"] in old:
+                r["variants"] = {**old.pop(r["run_dir"])["variants"], **r["variants"]}
+        record["runs"] = list(old.values()) + runs
+        record.update(wall_clock_s=time.perf_counter() - t0, provenance=prov)
+        write_page(record)
+
+
+def _check_names(record: dict, variants: dict[str, list[str]], parser: argparse.ArgumentParser) -> None:
+    clash = sorted(k for k, v in variants.items() if record["variants"].get(k, v) != v)
+    if clash:
+        parser.error(f"variant(s) {clash} already in {RESULTS_JSON.name} with other overrides")
+
+
+if __name__ == "__main__":
+    main()

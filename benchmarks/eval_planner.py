@@ -32,10 +32,13 @@ if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
 from benchmarks import results_io as rio  # noqa: E402
+from benchmarks.maze_lowdim_sections import _pct as pct  # noqa: E402  (Table I's rounding: half up)
 
 RESULTS_JSON = ROOT / "docs" / "results" / "maze_eval_planner.json"
 RESULTS_MD = ROOT / "docs" / "results" / "maze_eval_planner.md"
 ANALYSIS_MD = ROOT / "benchmarks" / "analysis" / "maze_eval_planner.md"
+LOOP_DRAWS_JSON = ROOT / "docs" / "results" / "maze_loop_draws.json"
+LOOP_DRAWS_SETTING = "defaults (refits until episode 10)"
 AS_RUN = "as_run"
 
 
@@ -98,7 +101,7 @@ def evaluate_run(run_dir: Path, variants: dict[str, list[str]]) -> dict:
 
 
 def _pct(x: float | None) -> str:
-    return "–" if x is None else f"{100 * x:.1f}"
+    return "–" if x is None else pct(x)
 
 
 def _run_name(r: dict) -> str:
@@ -125,29 +128,55 @@ def render(record: dict, analysis: str | None = None) -> str:
     lines += [f"- `{v}`: " + (", ".join(f"`{o}`" for o in record["variants"][v]) or "none (the run's own)")
               for v in names]
     head = " | ".join(f"{v}: learned / oracle" for v in names)
-    lines += ["", "Success (%) of the learned reward / of the ground-truth reward, per run:", "",
-              f"| run | run's success | {head} |", "|---" * (2 + len(names)) + "|"]
-    for r in record["runs"]:
+    earlier = _loop_draws_figures()
+    lines += ["", "Success (%) of the learned reward / of the ground-truth reward, per run. *Loop-draws page*: the "
+              f"same seed and loop draw's figure at 18 rollouts in the setting `{LOOP_DRAWS_SETTING}` of "
+              "[the loop-draws page](maze_loop_draws.md) (the same config, trained earlier).", "",
+              f"| run | loop-draws page | run's success | {head} |", "|---" * (3 + len(names)) + "|"]
+    runs = sorted(record["runs"], key=lambda r: (r["seed"], r.get("loop_draw") or 0))
+    for r in runs:
         cells = []
         for v in names:
             row = r["variants"].get(v)
             cells.append("–" if row is None else f"{_pct(row['learned']['success'])} / {_pct(row['oracle']['success'])}")
-        lines.append(f"| {_run_name(r)} | {_pct(r['run_success'])} | " + " | ".join(cells) + " |")
-    lines += ["", "| variant | runs | mean success, learned | runs at 100 %, learned | mean success, oracle "
-              "| planning wall clock per evaluation (s) |", "|---|---|---|---|---|---|"]
+        before = earlier.get((r["seed"], r.get("loop_draw") or 0))
+        lines.append(f"| {_run_name(r)} | {_pct(before)} | {_pct(r['run_success'])} | " + " | ".join(cells) + " |")
+    paired = [(earlier[k], r["run_success"]) for r in runs if (k := (r["seed"], r.get("loop_draw") or 0)) in earlier]
+    if paired:
+        lines += ["", f"Of the {len(paired)} runs that the loop-draws page also has, {sum(a >= 1.0 for a, _ in paired)} "
+                  f"reach 100 % there and {sum(b >= 1.0 for _, b in paired)} here; mean "
+                  f"{_pct(sum(a for a, _ in paired) / len(paired))} there, {_pct(sum(b for _, b in paired) / len(paired))} "
+                  "here."]
+    lines += ["", "Per variant, over the runs it was evaluated on, beside `as_run` on the same runs: the runs at 100 % "
+              "(`as_run`'s in brackets) and the largest fall of one run's success from its `as_run` figure (points; "
+              "0.0 if none falls).", "",
+              "| variant | runs | mean success, learned | runs at 100 %, learned (as_run) | largest fall, learned "
+              "| mean success, oracle | largest fall, oracle | planning wall clock per evaluation (s) |",
+              "|---|---|---|---|---|---|---|---|"]
     for v in names:
-        rows = [r["variants"][v] for r in record["runs"] if v in r["variants"]]
+        rows = [r["variants"] for r in runs if v in r["variants"]]
         if not rows:
             continue
-        learned = [x["learned"]["success"] for x in rows]
-        oracle = [x["oracle"]["success"] for x in rows]
-        wall = sum(x["learned"]["wall_clock_s"] for x in rows) / len(rows)
-        lines.append(f"| `{v}` | {len(rows)} | {_pct(sum(learned) / len(rows))} | {sum(s >= 1.0 for s in learned)} "
-                     f"| {_pct(sum(oracle) / len(rows))} | {wall:.0f} |")
+        fig = {(who, var): [x[var][who]["success"] for x in rows] for who in ("learned", "oracle") for var in (v, AS_RUN)}
+        fall = {who: max([0.0] + [b - a for a, b in zip(fig[who, v], fig[who, AS_RUN], strict=True)])
+                for who in ("learned", "oracle")}
+        wall = sum(x[v]["learned"]["wall_clock_s"] for x in rows) / len(rows)
+        lines.append(f"| `{v}` | {len(rows)} | {_pct(sum(fig['learned', v]) / len(rows))} "
+                     f"| {sum(x >= 1.0 for x in fig['learned', v])} ({sum(x >= 1.0 for x in fig['learned', AS_RUN])}) "
+                     f"| {_pct(fall['learned'])} | {_pct(sum(fig['oracle', v]) / len(rows))} | {_pct(fall['oracle'])} "
+                     f"| {wall:.0f} |")
     text = "\n".join(lines) + "\n"
     if analysis:
         text += "\n" + analysis.strip("\n") + "\n"
     return text
+
+
+def _loop_draws_figures() -> dict[tuple[int, int], float]:
+    """``(seed, loop draw) -> success at 18`` of the defaults on the loop-draws page (empty without its file)."""
+    if not LOOP_DRAWS_JSON.exists():
+        return {}
+    runs = json.loads(LOOP_DRAWS_JSON.read_text())["settings"].get(LOOP_DRAWS_SETTING, {}).get("runs", [])
+    return {(r["seed"], r["loop_draw"]): r["success"]["18"] for r in runs}
 
 
 def write_page(record: dict) -> None:

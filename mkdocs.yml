@@ -86,6 +86,7 @@ nav:
       - Maze-LowDim Table I: results/maze_lowdim.md
       - "Maze-LowDim: the reward or the refit dynamics?": results/maze_refits.md
       - "Maze-LowDim: the world's draw against the loop's draw": results/maze_loop_draws.md
+      - "Maze-LowDim: the evaluation planner on trained runs": results/maze_eval_planner.md
       - Maze-LowDim with imperfect labelers: results/maze_labelers.md
       - "Maze-LowDim with imperfect labelers (2026-12-23 config)": results/maze_labelers_2026-12-23.md
       - "Maze-LowDim with imperfect labelers (2026-12-17 config)": results/maze_labelers_2026-12-17.md

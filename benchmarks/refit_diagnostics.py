@@ -25,7 +25,6 @@ analysis in ``benchmarks/analysis/maze_refits.md`` appended). Runs on one torch 
 
 from __future__ import annotations
 
-import argparse
 import json
 import statistics
 import sys
@@ -223,24 +222,13 @@ def write_page(record: dict) -> None:
 
 
 def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("runs", nargs="*", type=Path, help="finished MoP-RL run folders")
+    parser = rio.run_folders_parser(__doc__, "diagnosed")
     parser.add_argument("--draws", type=int, default=5, help="generator seeds per redraw variant")
-    parser.add_argument("--render", action="store_true", help="only rewrite the page from the results file")
-    parser.add_argument("--no-write", action="store_true", help="print only")
-    parser.add_argument("--add", action="store_true",
-                        help="keep the results file's other runs (a run folder diagnosed again is replaced)")
-    args = parser.parse_args(argv)
-    if args.render:
-        write_page(json.loads(RESULTS_JSON.read_text()))
+    args = rio.parse_run_folders(parser, argv, RESULTS_JSON, write_page)
+    if args is None:
         return
-    if not args.runs:
-        parser.error("name at least one run folder (or --render)")
     if args.draws < 1:
         parser.error(f"--draws must be >= 1, got {args.draws}")
-    for run in args.runs:
-        if not (run / "results.json").exists():
-            parser.error(f"{run} holds no results.json: not a finished run folder")
     import torch
 
     torch.set_num_threads(1)

@@ -24,6 +24,7 @@ Examples:
 
 from __future__ import annotations
 
+import argparse
 import contextlib
 import datetime as _dt
 import hashlib
@@ -531,3 +532,32 @@ def check_fresh(run_dir: Path) -> None:
     if run_dir.exists() and any((run_dir / n).exists() for n in ("results.json", "checkpoints", "config.yaml")):
         raise Refused(f"{run_dir} already holds a run that no attempt records: register it with --collect, "
                       "or pass another --out")
+
+
+def run_folders_parser(doc: str, verb: str) -> argparse.ArgumentParser:
+    """The command line of a benchmark over finished MoP-RL run folders: ``RUN_DIR ...``, ``--render``,
+    ``--no-write`` and ``--add`` (``verb``: what the benchmark does to a folder, for ``--add``'s help)."""
+    parser = argparse.ArgumentParser(description=doc.splitlines()[0])
+    parser.add_argument("runs", nargs="*", type=Path, help="finished MoP-RL run folders")
+    parser.add_argument("--render", action="store_true", help="only rewrite the page from the results file")
+    parser.add_argument("--no-write", action="store_true", help="print only")
+    parser.add_argument("--add", action="store_true",
+                        help=f"keep the results file's other runs (a run folder {verb} again is replaced)")
+    return parser
+
+
+def parse_run_folders(parser: argparse.ArgumentParser, argv: list[str] | None, results_json: Path,
+                      write_page) -> argparse.Namespace | None:
+    """Parses a :func:`run_folders_parser` command line. With ``--render`` writes the page from
+    ``results_json`` (``write_page(record)``) and returns ``None``; otherwise checks that each run
+    folder is a finished run (it holds ``results.json``) and returns the arguments."""
+    args = parser.parse_args(argv)
+    if args.render:
+        write_page(json.loads(Path(results_json).read_text()))
+        return None
+    if not args.runs:
+        parser.error("name at least one run folder (or --render)")
+    for run in args.runs:
+        if not (run / "results.json").exists():
+            parser.error(f"{run} holds no results.json: not a finished run folder")
+    return args

@@ -447,31 +447,26 @@ class MoPRL(ResumableLoop):
                  planner: Any | None = None, make_env: Callable[..., EnvBase] | None = None) -> dict[str, float]:
         """Plans ``num_rollouts`` real episodes as one batch and scores them.
 
-        ``progress`` is called with the number of steps done after each step
-        (the ``num_rollouts`` episodes step together, ``episode_length`` steps in all).
-        ``rnd_bonus=False`` plans on the reward ensemble's mean alone (the
-        model env's ``rnd_weight`` is 0 during the evaluation): the exploration
-        bonus serves the queries, not the person who wants the task done.
-        ``planner`` (default: the training planner) plans the evaluation instead, for example one
-        with a longer search on the same model env; ``make_env`` (default: the run's) makes its envs.
-
-        The eval envs are seeded ``seed, seed + 1, ...`` so every evaluation
-        sees the same starts. Success uses ``success_fn``; the true return is
-        the sum of the env's (hidden) reward.
+        ``progress`` is called with the number of steps done after each step (the ``num_rollouts``
+        episodes step together, ``episode_length`` steps in all). ``rnd_bonus=False`` plans on the
+        reward ensemble's mean alone (the model env's ``rnd_weight`` is 0 during the evaluation): the
+        exploration bonus serves the queries, not the person who wants the task done. ``planner``
+        (default: the training planner) plans instead, e.g. one with a longer search on the same
+        model env; ``make_env`` (default: the run's) makes its envs. The eval envs are seeded ``seed,
+        seed + 1, ...``, so every evaluation sees the same starts. Success uses ``success_fn``; the
+        true return is the sum of the env's (hidden) reward.
 
         Returns:
             ``eval/success_rate`` (if ``success_fn``), ``eval/return`` (mean true
             return) and ``eval/return_std``.
         """
-        planner = self.planner if planner is None else planner
-        make_env = self.make_env if make_env is None else make_env
+        planner, make_env = (self.planner if planner is None else planner), (make_env or self.make_env)
         planner.eval()
         reset_ws = getattr(planner, "reset_warm_start", None)
         if reset_ws is not None:
             reset_ws()
-        # its own planner generator and a forked host RNG: an evaluation draws nothing from the
-        # training's streams, so it is a function of the weights and ``seed`` alone, and a run
-        # resumed from a checkpoint goes on exactly as the uninterrupted run does
+        # its own planner generator and a forked host RNG: an evaluation draws nothing from the training's
+        # streams (a function of the weights and ``seed`` alone; a resumed run goes on exactly as the other)
         train_gen = getattr(planner, "generator", None)
         planned = getattr(planner, "model_steps", None)
         if train_gen is not None:

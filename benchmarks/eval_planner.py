@@ -32,7 +32,6 @@ if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
 from benchmarks import results_io as rio  # noqa: E402
-from benchmarks.maze_lowdim_sections import _pct as pct  # noqa: E402  (Table I's rounding: half up)
 
 RESULTS_JSON = ROOT / "docs" / "results" / "maze_eval_planner.json"
 RESULTS_MD = ROOT / "docs" / "results" / "maze_eval_planner.md"
@@ -87,7 +86,7 @@ def evaluate_run(run_dir: Path, variants: dict[str, list[str]]) -> dict:
                  "eval_rollouts": n, "run_success": res.get("eval/success_rate"), "variants": {}}
     for name, overrides in {AS_RUN: [], **variants}.items():
         vcfg = with_overrides(F.eval_planner_config(cfg), overrides)  # on the run's own evaluation planner
-        domain, make_env = F.make_domain(vcfg), F.make_env_fn(vcfg)
+        domain, make_env = F.make_domain(vcfg), F.eval_env_fn(vcfg)
         row: dict = {"overrides": overrides}
         for reward in ("learned", "oracle"):
             t0 = time.perf_counter()
@@ -101,7 +100,7 @@ def evaluate_run(run_dir: Path, variants: dict[str, list[str]]) -> dict:
 
 
 def _pct(x: float | None) -> str:
-    return "–" if x is None else pct(x)
+    return "–" if x is None else rio.pct(x)  # Table I's rounding: half up
 
 
 def _run_name(r: dict) -> str:

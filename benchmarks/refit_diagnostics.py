@@ -65,7 +65,7 @@ def diagnose(run_dir: Path, draws: int) -> dict:
         raise SystemExit(f"{run_dir}: no online dynamics refits (train.dynamics_update_every=0): nothing to diagnose")
     until = OmegaConf.select(cfg, "train.dynamics_update_until", default=None)
     until = int(until) if until is not None else int(cfg.train.num_episodes)
-    domain, make_env = F.make_domain(cfg), F.make_env_fn(F.eval_planner_config(cfg))  # the run's eval envs
+    domain, make_env = F.make_domain(cfg), F.eval_env_fn(cfg)
     n, T, eval_seed = int(cfg.eval.num_rollouts), int(cfg.domain.episode_length), int(cfg.eval.seed)
 
     learned_reward = E.trained_reward(cfg, run_dir)[0]

@@ -23,7 +23,7 @@ from moprl.envs.episode_seed import EpisodeSeed
 from moprl_recipes.checks import ConfigError, require
 
 __all__ = ["check_domain", "eval_metric", "make_demonstrator", "make_domain", "make_env_fn", "make_seeded_env",
-           "eval_planner_config", "plans_to_episode_end"]
+           "eval_env_fn", "eval_planner_config", "plans_to_episode_end"]
 
 
 def make_domain(cfg: DictConfig) -> Domain:
@@ -139,6 +139,12 @@ def eval_planner_config(cfg: DictConfig) -> DictConfig:
     out = OmegaConf.merge(cfg, {"planner": overrides})
     out.eval.planner = None
     return out
+
+
+def eval_env_fn(cfg: DictConfig) -> Callable[..., EnvBase]:
+    """The env factory the evaluations plan in: :func:`make_env_fn` of :func:`eval_planner_config` (with the
+    step counter when the evaluation planner plans to the episode's end)."""
+    return make_env_fn(eval_planner_config(cfg))
 
 
 def make_env_fn(cfg: DictConfig, count_steps: bool | None = None) -> Callable[..., EnvBase]:

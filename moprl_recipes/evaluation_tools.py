@@ -137,7 +137,7 @@ def _planner_generator(cfg: DictConfig) -> torch.Generator:
 def rebuild_env_fn(cfg: DictConfig, planner):
     """The envs that ``planner`` (:func:`rebuild_planner`'s) plans in: the recipe's, and on a video-model
     world with its latent filter's transforms (what the filtered planner reads)."""
-    make_env = F.make_env_fn(F.eval_planner_config(cfg))
+    make_env = F.eval_env_fn(cfg)
     if LW.is_latent(cfg):
         return LW.filtered_env(make_env, planner.latent_filter)
     return make_env
@@ -147,7 +147,7 @@ def references(cfg: DictConfig, run_dir: Path) -> dict[str, float]:
     """The true return of random actions and of the oracle on the run's eval starts (``random``, ``oracle``;
     ``oracle_success`` where the domain has a success rule; with online dynamics refits also
     ``oracle_exploration_model``, the oracle on the exploration fit)."""
-    make_env = F.make_env_fn(F.eval_planner_config(cfg))
+    make_env = F.eval_env_fn(cfg)
     n, T, seed = cfg.eval.num_rollouts, cfg.domain.episode_length, cfg.eval.seed
     rand = random_reference(cfg)
     planner = rebuild_planner(cfg, run_dir, reward_override=oracle_reward(cfg))
@@ -177,7 +177,7 @@ def random_reference(cfg: DictConfig) -> dict[str, float]:
 def policy_stats(cfg: DictConfig, policy) -> dict[str, float]:
     """``policy`` on the run's eval starts: its mean true ``return`` and the domain's
     :meth:`~moprl.domains.Domain.rollout_stats` (itch: ``scratch_fraction``, ``distance``, ...)."""
-    out, td = evaluate_policy(F.make_env_fn(F.eval_planner_config(cfg)), policy, cfg.eval.num_rollouts, cfg.domain.episode_length,
+    out, td = evaluate_policy(F.eval_env_fn(cfg), policy, cfg.eval.num_rollouts, cfg.domain.episode_length,
                               cfg.eval.seed)
     return {"return": out["eval/return"], **F.make_domain(cfg).rollout_stats(td)}
 

@@ -20,6 +20,7 @@ from moprl import keys
 from moprl_recipes.checks import ConfigError  # noqa: F401 (re-exported: the recipes raise F.ConfigError)
 from moprl_recipes.domain_config import (  # noqa: F401 (re-exported: the recipes' factories in one place)
     check_domain,
+    eval_env_fn,
     eval_metric,
     eval_planner_config,
     make_demonstrator,
@@ -239,15 +240,15 @@ def make_planner(cfg: DictConfig, model_env, generator: torch.Generator):
     )
 
 
-def make_eval_planner(cfg: DictConfig, model_env):
-    """The evaluation planner of ``eval.planner`` (a planner on the same ``model_env``, so it plans on the
-    current reward and dynamics) and the env factory its evaluations need; ``None`` when ``eval.planner`` is
-    empty (the training planner evaluates). Its generator is reseeded by every evaluation
-    (:meth:`moprl.algorithms.MoPRL.evaluate`)."""
+def make_eval_planner(cfg: DictConfig, model_env) -> dict[str, Any]:
+    """The keyword arguments of :meth:`moprl.algorithms.MoPRL.evaluate` for ``eval.planner``: ``planner``, a
+    planner on the same ``model_env`` (so it plans on the current reward and dynamics), and ``make_env``,
+    the envs it needs; ``{}`` when ``eval.planner`` is empty (the training planner evaluates). Its
+    generator is reseeded by every evaluation."""
     ecfg = eval_planner_config(cfg)
     if ecfg is cfg:
-        return None
-    return make_planner(ecfg, model_env, torch.Generator()), make_env_fn(ecfg)
+        return {}
+    return {"planner": make_planner(ecfg, model_env, torch.Generator()), "make_env": eval_env_fn(cfg)}
 
 
 # --------------------------------------------------------------- preferences

@@ -155,7 +155,7 @@ def validate_mop_rl(cfg: DictConfig) -> None:
         unknown = sorted(set(extra) - set(cfg.planner))
         require(not unknown, f"eval.planner sets {unknown}, which are not options of the planner group "
                 f"(it has {sorted(cfg.planner)})")
-        require(OmegaConf.select(cfg, "dynamics.kind", default=None) != "latent_video",
+        require(not is_latent(cfg),
                 "eval.planner is for vector worlds; a video-model run evaluates with its training planner")
         validate_planner(eval_planner_config(cfg))
     check_choice(cfg, "query.strategy", {"info_gain", "disagreement", "random"})

@@ -6,8 +6,9 @@ import json
 
 import pytest
 import torch
+from hydra import compose, initialize_config_dir
 from omegaconf import OmegaConf
-from test_mop_rl import _cfg, _run
+from test_mop_rl import CONF, _cfg, _run
 
 TO_END = "eval.planner={horizon:6,to_episode_end:true,population:40}"
 
@@ -74,3 +75,12 @@ def test_a_bad_eval_planner_is_refused_up_front(tmp_path, value, match):
 
     with pytest.raises(ConfigError, match=match):
         validate_mop_rl(_cfg(tmp_path, f"eval.planner={value}"))
+
+
+def test_eval_planner_is_refused_on_a_video_model_world(tmp_path):
+    from moprl_recipes.factories import ConfigError, validate_mop_rl
+
+    with initialize_config_dir(config_dir=CONF, version_base="1.3"):
+        cfg = compose("mop_rl", overrides=["domain=maze_image", "eval.planner={horizon:5}", f"run_dir={tmp_path}"])
+    with pytest.raises(ConfigError, match="vector worlds"):
+        validate_mop_rl(cfg)

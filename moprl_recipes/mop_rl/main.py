@@ -116,7 +116,7 @@ def run(cfg: DictConfig) -> dict[str, Any]:
 
     probe_env = make_env(seed=cfg.seed)
     latent = LW.is_latent(cfg)
-    eval_planning = None  # (planner, make_env) of eval.planner; None: the training planner evaluates
+    eval_with: dict[str, Any] = {}  # evaluate()'s planner and make_env with eval.planner (empty: the training planner)
     if latent:  # frames: plan on the video model's latents, filtered from the real frames (latent_world.py)
         parts = LW.make_latent_parts(cfg, dynamics, probe_env.action_spec_unbatched, gens)
         reward, rnd, model_env, planner = (parts[k] for k in ("reward", "rnd", "model_env", "planner"))
@@ -129,7 +129,7 @@ def run(cfg: DictConfig) -> dict[str, Any]:
         model_env = F.make_model_env(cfg, dynamics, reward, rnd, probe_env.action_spec_unbatched)
         planner = F.make_planner(cfg, model_env, gens["planner"])
         # eval.planner: another planner on the same model env, for the evaluations only
-        eval_planning = F.make_eval_planner(cfg, model_env)
+        eval_with = F.make_eval_planner(cfg, model_env)
         reward_obs_key, rnd_obs_key = keys.OBS, keys.NEXT_OBS
     probe_env.close()
     reward_trainer = F.make_reward_trainer(cfg, reward, gens["reward"])
@@ -193,8 +193,6 @@ def run(cfg: DictConfig) -> dict[str, Any]:
             drex_metrics = pretrain_with_demos(cfg, domain, make_env, algo, model_env, gens["reward"])
             F.log_metrics(logger, drex_metrics, 0)
             algo.save_checkpoint()
-
-    eval_with = {} if eval_planning is None else dict(zip(("planner", "make_env"), eval_planning, strict=True))
 
     def evaluate() -> dict[str, float]:
         t0 = time.perf_counter()

@@ -188,6 +188,7 @@ def make_reward_trainer(cfg: DictConfig, reward, generator: torch.Generator):
         weight_decay=r.weight_decay,
         generator=generator,
         label_noise=r.get("label_noise") or 0.0,
+        bootstrap=r.get("bootstrap") is not False,  # null (absent): bootstrap resamples
     )
 
 

@@ -72,7 +72,7 @@ WORLD_KEYS: tuple[str, ...] = ("seed", "domain.", "exploration.", "dynamics.")
 #: optional keys added after runs existed: while null ("as before") they stay out of the hash, so
 #: the folders of earlier runs keep their names
 NULL_OMITTED_KEYS: tuple[str, ...] = ("world", "domain.user", "train.dynamics_update_until",
-                                      "unsup.random_action_repeat", "reward.label_noise",
+                                      "unsup.random_action_repeat", "reward.label_noise", "reward.bootstrap",
                                       "train.dynamics_refit_from_scratch", "train.dynamics_refit_val_horizon",
                                       "train.dynamics_refit_lr", "train.loop_draw")
 

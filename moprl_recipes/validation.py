@@ -144,6 +144,9 @@ def validate_mop_rl(cfg: DictConfig) -> None:
     check_bool(cfg, "reward.normalize_inputs", default=False)
     check_num(cfg, "reward.lr", 0.0, strict=True)
     check_num(cfg, "reward.l2_penalty")
+    if cfg.reward.get("bootstrap") is not None:
+        require(isinstance(cfg.reward.bootstrap, bool),
+                f"reward.bootstrap must be true, false or null, got {cfg.reward.bootstrap!r}")
     if cfg.reward.get("label_noise") is not None:
         check_num(cfg, "reward.label_noise")
         require(cfg.reward.label_noise < 1, f"reward.label_noise must be in [0, 1), got {cfg.reward.label_noise}")

@@ -57,6 +57,25 @@ def test_label_noise_reaches_the_reward_trainer_and_is_checked():
             F.validate_mop_rl(_compose(f"reward.label_noise={bad}"))
 
 
+def test_reward_bootstrap_reaches_the_trainer_is_checked_and_left_out_of_the_hash():
+    import torch
+
+    from moprl.models import RewardEnsemble
+    from moprl_recipes.run_identity import config_hash
+
+    reward = RewardEnsemble(2, num_members=2, num_cells=8, depth=1)
+    assert F.make_reward_trainer(_compose(), reward, torch.Generator()).bootstrap is True
+    off = _compose("reward.bootstrap=false")
+    F.validate_mop_rl(off)
+    assert F.make_reward_trainer(off, reward, torch.Generator()).bootstrap is False
+    plain = OmegaConf.to_container(_compose(), resolve=True)
+    assert plain["reward"].pop("bootstrap") is None
+    assert config_hash(_compose()) == config_hash(plain)  # the null key hashes as an absent one
+    assert config_hash(off) != config_hash(_compose())
+    with pytest.raises(F.ConfigError, match="reward.bootstrap"):
+        F.validate_mop_rl(_compose("reward.bootstrap=sometimes"))
+
+
 def test_dynamics_refit_from_scratch_is_checked_and_left_out_of_the_hash():
     from omegaconf import OmegaConf
 

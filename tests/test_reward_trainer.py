@@ -151,3 +151,24 @@ def test_input_normalizer_makes_mixed_scale_features_learnable():
         trainer.train(train)
         accuracy[norm] = trainer.evaluate(_mixed_scale_pairs(300, 100))["eval/accuracy"]
     assert accuracy[True] > 0.8 and accuracy[True] > accuracy[False] + 0.15
+
+
+def test_without_bootstrap_every_member_trains_on_every_pair():
+    # one-step pairs of random 8-D points with random labels: easy to fit, and a member ranks a pair
+    # right only by having trained on it
+    g = torch.Generator().manual_seed(3)
+    obs = torch.randn(12, 2, 1, 8, generator=g)
+    label = (torch.rand(12, generator=g) > 0.5).float()
+    pairs = TensorDict({keys.OBS: obs, keys.PREF_LABEL: label, keys.PREF_MASK: torch.ones(12, dtype=torch.bool)}, [12])
+    worst = {}
+    for bootstrap in (True, False):
+        torch.manual_seed(0)
+        reward = RewardEnsemble(8, num_members=3, num_cells=32, depth=2)
+        RewardTrainer(reward, lr=1e-2, batch_size=4, epochs=100, bootstrap=bootstrap,
+                      generator=torch.Generator().manual_seed(0)).train(pairs)
+        with torch.no_grad():
+            ret = reward.returns(obs)  # [12, 2, E]
+        right = ((ret[:, 0] > ret[:, 1]).float() == label[:, None]).float()
+        worst[bootstrap] = float(right.mean(0).min())  # the worst member's accuracy on all 12 pairs
+    assert worst[False] == 1.0  # every member fit every pair
+    assert worst[True] < 1.0  # a bootstrap resample leaves pairs out

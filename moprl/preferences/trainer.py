@@ -40,11 +40,13 @@ __all__ = ["RewardTrainer"]
 
 
 class RewardTrainer:
-    """Bradley-Terry training of every ensemble member on its own bootstrap resample.
+    """Bradley-Terry training of every ensemble member on its own bootstrap resample (or on every pair).
 
     Each call to :meth:`train` drops the skipped pairs (mask False), holds out
     ``holdout_fraction`` of the answered pairs for evaluation, draws for every
-    member a bootstrap resample (with replacement, of the training-set size),
+    member a bootstrap resample (with replacement, of the training-set size;
+    with ``bootstrap=False`` every member trains on every training pair, in its
+    own order, so the members differ by their initial weights and minibatches),
     and runs ``epochs`` passes of minibatches of ``batch_size`` pairs. At each
     step member ``k`` sees only its own minibatch
     (:class:`~moprl.objectives.BradleyTerryLoss` with
@@ -63,6 +65,9 @@ class RewardTrainer:
         label_noise: the chance in ``[0, 1)`` that the fit assumes an answer is random
             (:class:`~moprl.objectives.BradleyTerryLoss`; 0: plain Bradley-Terry).
         generator: the generator of the split, the resamples and the minibatch order.
+        bootstrap: each member on its own bootstrap resample (``True``, the default) or on
+            every training pair (``False``: with few labels a resample leaves out about a
+            third of them).
 
     Examples:
         >>> from moprl.models import RewardEnsemble
@@ -82,6 +87,7 @@ class RewardTrainer:
         holdout_fraction: float = 0.0,
         generator: torch.Generator | None = None,
         label_noise: float = 0.0,
+        bootstrap: bool = True,
     ) -> None:
         if not isinstance(reward_model, _REWARD_MODELS):
             raise ValueError(
@@ -105,6 +111,7 @@ class RewardTrainer:
         self.weight_decay = weight_decay
         self.holdout_fraction = holdout_fraction
         self.generator = generator
+        self.bootstrap = bool(bootstrap)
         self.loss = BradleyTerryLoss(reward_model, l2_penalty=l2_penalty, per_member_batches=True,
                                      label_noise=label_noise)
         self.eval_loss = BradleyTerryLoss(reward_model, l2_penalty=0.0, label_noise=label_noise)
@@ -186,8 +193,9 @@ class RewardTrainer:
         hold_idx, train_idx = perm[:n_hold], perm[n_hold:]
         n_train = train_idx.numel()
         num_members = self.reward_model.num_members
-        # one bootstrap resample per member, fixed for this call
-        boot = train_idx[torch.randint(n_train, (num_members, n_train), generator=self.generator)]
+        # one bootstrap resample per member, fixed for this call (or every pair for every member)
+        boot = (train_idx[torch.randint(n_train, (num_members, n_train), generator=self.generator)]
+                if self.bootstrap else train_idx.expand(num_members, n_train))
 
         self.reward_model.train()
         last_epoch_loss = math.nan

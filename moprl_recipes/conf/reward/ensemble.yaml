@@ -11,6 +11,7 @@ batch_size: 10
 epochs: 50
 l2_penalty: 0.0
 weight_decay: 0.0
+bootstrap: null           # null/true: each member on its own bootstrap resample of the labels; false: every member on every label
 label_noise: null         # the chance the fit assumes an answer is random (Christiano et al. 2017: 0.1); null: 0
 rnd:
   weight: 0.1            # lambda; 0 disables the bonus

@@ -60,8 +60,8 @@ RESULTS_JSON = ROOT / "docs" / "results" / "maze_lowdim.json"
 RESULTS_MD = ROOT / "docs" / "results" / "maze_lowdim.md"
 ANALYSIS_MD = ROOT / "benchmarks" / "analysis" / "maze_lowdim.md"
 SCRIPT = "benchmarks/maze_lowdim_table.py"
-#: the row of the recipe's current Maze-LowDim defaults (frozen 2026-12-24): ``--render``'s final line
-DEFAULT_METHOD = "MoP-RL (w/o demos, refits until episode 10)"
+#: the row of the recipe's current Maze-LowDim defaults (frozen 2026-12-25): ``--render``'s final line
+DEFAULT_METHOD = "MoP-RL (w/o demos, reward members on every label)"
 DEFAULT_CHECKPOINTS = [18, 24, 30]
 DEFAULT_OUT = Path.home() / "runs" / "table1"
 #: Table I of the paper (success rates); a new results file starts with them, the page reads them from the file.

@@ -30,6 +30,12 @@ domain:
 exploration:
   num_trajectories: 140
   action_repeat: 10
+# Every reward member fits every label (no bootstrap resamples): the tuning setting "reward members on every
+# label (no bootstrap)" of docs/results/maze_loop_draws.md against the 2026-12-24 defaults rerun on the same 16
+# tuning (seed, loop draw) pairs, by the rule of benchmarks/plans/maze_reward_bootstrap_2026-12-25.md; frozen for
+# the held-out seeds on 2026-12-25.
+reward:
+  bootstrap: false
 train:
   dynamics_update_every: 1
   dynamics_update_until: 10

@@ -14,6 +14,8 @@ Usage:
         --variant strong=planner.population=200,planner.iterations=10 \\
         --variant to_end=planner.horizon=30,planner.to_episode_end=true [--add]
     python benchmarks/eval_planner.py --render      # the page from the committed JSON only
+    python benchmarks/eval_planner.py RUN_DIR ... --variant ... --results docs/results/other.json \
+        --loop-draws-setting none                   # another results file (and page) of its own
 
 Writes ``docs/results/maze_eval_planner.json`` and its page ``docs/results/maze_eval_planner.md``
 (the dated analysis in ``benchmarks/analysis/maze_eval_planner.md`` appended). One torch thread.
@@ -127,20 +129,26 @@ def render(record: dict, analysis: str | None = None) -> str:
     lines += [f"- `{v}`: " + (", ".join(f"`{o}`" for o in record["variants"][v]) or "none (the run's own)")
               for v in names]
     head = " | ".join(f"{v}: learned / oracle" for v in names)
-    earlier = _loop_draws_figures()
-    lines += ["", "Success (%) of the learned reward / of the ground-truth reward, per run. *Loop-draws page*: the "
-              f"same seed and loop draw's figure at 18 rollouts in the setting `{LOOP_DRAWS_SETTING}` of "
-              "[the loop-draws page](maze_loop_draws.md) (the same config, trained earlier).", "",
-              f"| run | loop-draws page | run's success | {head} |", "|---" * (3 + len(names)) + "|"]
+    setting = record.get("loop_draws_setting", LOOP_DRAWS_SETTING)
+    earlier = _loop_draws_figures(setting) if setting else None
+    if earlier is None:
+        lines += ["", "Success (%) of the learned reward / of the ground-truth reward, per run.", "",
+                  f"| run | run's success | {head} |", "|---" * (2 + len(names)) + "|"]
+    else:
+        lines += ["", "Success (%) of the learned reward / of the ground-truth reward, per run. *Loop-draws page*: "
+                  f"the same seed and loop draw's figure at 18 rollouts in the setting `{setting}` of "
+                  "[the loop-draws page](maze_loop_draws.md) (the same config, trained earlier).", "",
+                  f"| run | loop-draws page | run's success | {head} |", "|---" * (3 + len(names)) + "|"]
     runs = sorted(record["runs"], key=lambda r: (r["seed"], r.get("loop_draw") or 0))
     for r in runs:
         cells = []
         for v in names:
             row = r["variants"].get(v)
             cells.append("–" if row is None else f"{_pct(row['learned']['success'])} / {_pct(row['oracle']['success'])}")
-        before = earlier.get((r["seed"], r.get("loop_draw") or 0))
-        lines.append(f"| {_run_name(r)} | {_pct(before)} | {_pct(r['run_success'])} | " + " | ".join(cells) + " |")
-    paired = [(earlier[k], r["run_success"]) for r in runs if (k := (r["seed"], r.get("loop_draw") or 0)) in earlier]
+        before = "" if earlier is None else f" {_pct(earlier.get((r['seed'], r.get('loop_draw') or 0)))} |"
+        lines.append(f"| {_run_name(r)} |{before} {_pct(r['run_success'])} | " + " | ".join(cells) + " |")
+    paired = [(earlier[k], r["run_success"]) for r in runs
+              if earlier is not None and (k := (r["seed"], r.get("loop_draw") or 0)) in earlier]
     if paired:
         lines += ["", f"Of the {len(paired)} runs that the loop-draws page also has, {sum(a >= 1.0 for a, _ in paired)} "
                   f"reach 100 % there and {sum(b >= 1.0 for _, b in paired)} here; mean "
@@ -170,23 +178,34 @@ def render(record: dict, analysis: str | None = None) -> str:
     return text
 
 
-def _loop_draws_figures() -> dict[tuple[int, int], float]:
-    """``(seed, loop draw) -> success at 18`` of the defaults on the loop-draws page (empty without its file)."""
+def _loop_draws_figures(setting: str) -> dict[tuple[int, int], float]:
+    """``(seed, loop draw) -> success at 18`` of ``setting`` on the loop-draws page (empty without its file)."""
     if not LOOP_DRAWS_JSON.exists():
         return {}
-    runs = json.loads(LOOP_DRAWS_JSON.read_text())["settings"].get(LOOP_DRAWS_SETTING, {}).get("runs", [])
+    runs = json.loads(LOOP_DRAWS_JSON.read_text())["settings"].get(setting, {}).get("runs", [])
     return {(r["seed"], r["loop_draw"]): r["success"]["18"] for r in runs}
 
 
-def write_page(record: dict) -> None:
-    RESULTS_MD.write_text(render(record, ANALYSIS_MD.read_text() if ANALYSIS_MD.exists() else None))
+def write_page(record: dict, results: Path | None = None) -> None:
+    """The page beside ``results`` (default :data:`RESULTS_JSON`), with the analysis named after it."""
+    if results is None or Path(results).resolve() == Path(RESULTS_JSON).resolve():
+        md, analysis = RESULTS_MD, ANALYSIS_MD
+    else:
+        md, analysis = Path(results).with_suffix(".md"), ROOT / "benchmarks" / "analysis" / f"{Path(results).stem}.md"
+    md.write_text(render(record, analysis.read_text() if analysis.exists() else None))
 
 
 def main(argv: list[str] | None = None) -> None:
     parser = rio.run_folders_parser(__doc__, "evaluated")
     parser.add_argument("--variant", action="append", default=[],
                         help="NAME=planner.key=value[,planner.key=value...] (repeatable)")
-    args = rio.parse_run_folders(parser, argv, RESULTS_JSON, write_page)
+    parser.add_argument("--results", type=Path, default=None,
+                        help=f"the results file (default {RESULTS_JSON.relative_to(ROOT)}); its page is written beside it")
+    parser.add_argument("--loop-draws-setting", default=None,
+                        help="a new results file's loop-draws setting shown beside each run ('none': no column; "
+                             f"default {LOOP_DRAWS_SETTING!r})")
+    results = parser.parse_known_args(argv)[0].results or RESULTS_JSON
+    args = rio.parse_run_folders(parser, argv, results, lambda record: write_page(record, results))
     if args is None:
         return
     try:
@@ -196,8 +215,8 @@ def main(argv: list[str] | None = None) -> None:
     import torch
 
     torch.set_num_threads(1)
-    if args.add and RESULTS_JSON.exists():
-        _check_names(json.loads(RESULTS_JSON.read_text()), variants, parser)
+    if args.add and results.exists():
+        _check_names(json.loads(results.read_text()), variants, parser, results)
     t0 = time.perf_counter()
     runs = []
     for run in args.runs:
@@ -212,10 +231,14 @@ def main(argv: list[str] | None = None) -> None:
     for r in runs:
         r["provenance"] = prov
     # under the file's lock: invocations on other runs may finish at the same time
-    with rio.locked_json(RESULTS_JSON, {"schema": 1, "variants": {AS_RUN: []}, "runs": []}) as record:
+    setting = args.loop_draws_setting
+    fresh = {"schema": 1, "variants": {AS_RUN: []}, "runs": [],
+             **({} if setting is None else {"loop_draws_setting": None if setting == "none" else setting})}
+    with rio.locked_json(results, fresh) as record:
         if not args.add:
-            record.update(variants={AS_RUN: []}, runs=[])
-        _check_names(record, variants, parser)
+            record.clear()
+            record.update(json.loads(json.dumps(fresh)))
+        _check_names(record, variants, parser, results)
         record["variants"].update(variants)
         old = {r["run_dir"]: r for r in record["runs"]}
         for r in runs:  # a run evaluated again keeps its other variants' figures
@@ -223,13 +246,14 @@ def main(argv: list[str] | None = None) -> None:
                 r["variants"] = {**old.pop(r["run_dir"])["variants"], **r["variants"]}
         record["runs"] = list(old.values()) + runs
         record.update(wall_clock_s=time.perf_counter() - t0, provenance=prov)
-        write_page(record)
+        write_page(record, results)
 
 
-def _check_names(record: dict, variants: dict[str, list[str]], parser: argparse.ArgumentParser) -> None:
+def _check_names(record: dict, variants: dict[str, list[str]], parser: argparse.ArgumentParser,
+                 results: Path) -> None:
     clash = sorted(k for k, v in variants.items() if record["variants"].get(k, v) != v)
     if clash:
-        parser.error(f"variant(s) {clash} already in {RESULTS_JSON.name} with other overrides")
+        parser.error(f"variant(s) {clash} already in {results.name} with other overrides")
 
 
 if __name__ == "__main__":

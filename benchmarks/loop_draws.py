@@ -13,6 +13,7 @@ Usage:
         --override train.dynamics_refit_lr=1e-4
     # register finished run folders (run elsewhere or in parallel) under a setting, then rewrite the page
     python benchmarks/loop_draws.py --setting defaults --runs RUN_DIR [RUN_DIR ...]
+    python benchmarks/loop_draws.py --setting "a lever" --runs RUN_DIR ... --against "defaults rerun"  # its reference
     python benchmarks/loop_draws.py --render        # the page from the committed JSON only
 
 Writes ``docs/results/maze_loop_draws.json`` (a setting's runs replaced per seed and draw) and the
@@ -171,19 +172,22 @@ def render(record: dict, analysis: str | None = None) -> str:
     names = list(settings)
     if len(names) > 1:
         lines += ["## Settings compared seed by seed", "",
-                  f"Each setting against **{names[0]}** on the same seeds and loop draws: per seed, the mean "
+                  f"Each setting against **{names[0]}** (or the reference it was registered against, named in "
+                  "its row) on the same seeds and loop draws: per seed, the mean "
                   "difference over the draws both ran; the interval is over seeds. *Runs at 100 %*: of the paired "
                   "runs, the setting's and the reference's.", "",
                   "| setting | checkpoint | seeds | runs paired | runs at 100 % (setting / reference) "
                   "| per-seed difference (points) | mean [95 % interval] |",
                   "|---|---|---|---|---|---|---|"]
         for name in names[1:]:
+            ref = settings[name].get("reference") or names[0]
+            shown = name if ref == names[0] else f"{name} (against **{ref}**)"
             for c in CHECKPOINTS:
-                p = paired(settings[names[0]]["runs"], settings[name]["runs"], c)
+                p = paired(settings[ref]["runs"], settings[name]["runs"], c)
                 if not p["seeds"]:
                     continue
                 ci = "" if p["ci95"] is None else f" [{rio.pct(p['ci95'][0])}, {rio.pct(p['ci95'][1])}]"
-                lines.append(f"| {name} | {c} | {', '.join(map(str, p['seeds']))} | {p['pairs']} | "
+                lines.append(f"| {shown} | {c} | {', '.join(map(str, p['seeds']))} | {p['pairs']} | "
                              f"{p['perfect']} / {p['perfect_reference']} | {' / '.join(rio.pct(d) for d in p['diffs'])} | {rio.pct(p['mean'])}{ci} |")
         lines.append("")
     text = "\n".join(lines)
@@ -206,13 +210,20 @@ def final_lines(record: dict) -> list[str]:
     return out
 
 
-def add_runs(record: dict, setting: str, records: list[dict]) -> dict:
-    """Registers ``records`` under ``setting``, replacing its earlier run of the same seed and draw.
+def add_runs(record: dict, setting: str, records: list[dict], against: str | None = None) -> dict:
+    """Registers ``records`` under ``setting``, replacing its earlier run of the same seed and draw; with
+    ``against``, the setting is compared with that registered setting instead of the page's first.
 
     Raises:
-        Refused: the runs of one setting would differ in their settings (beside the seed and the draw).
+        Refused: the runs of one setting would differ in their settings (beside the seed and the draw), or
+            ``against`` is not a registered setting.
     """
+    if against is not None and (against == setting or against not in record["settings"]):
+        raise rio.Refused(f"--against {against!r}: not another registered setting "
+                          f"(registered: {', '.join(map(repr, record['settings']))})")
     s = record["settings"].setdefault(setting, {"runs": []})
+    if against is not None:
+        s["reference"] = against
     kinds = {tuple(r["overrides"]) for r in [*s["runs"], *records]}
     if len(kinds) > 1:
         raise rio.Refused(f"setting {setting!r} would hold runs of different settings: "
@@ -245,6 +256,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--draws", nargs="+", type=int, default=[0, 1, 2], help="loop draws per seed (0: the seed's own)")
     parser.add_argument("--override", action="append", default=[], help="a recipe override (repeatable)")
     parser.add_argument("--out", type=Path, default=DEFAULT_OUT)
+    parser.add_argument("--against", help="compare --setting with this registered setting (default: the page's first)")
     parser.add_argument("--render", action="store_true", help="only rewrite the page from the results file")
     parser.add_argument("--no-write", action="store_true", help="print only")
     args = parser.parse_args(argv)
@@ -261,7 +273,9 @@ def main(argv: list[str] | None = None) -> None:
         if any(d < 0 for d in args.draws):
             parser.error(f"--draws must be >= 0, got {args.draws}")
         args.runs = run_draws(args.setting, args.seeds, args.draws, args.override, args.out)
-    record = add_runs(record, args.setting, [record_of(r.resolve()) for r in args.runs])
+    if args.against is not None and args.against not in record["settings"]:
+        parser.error(f"--against {args.against!r} is not a registered setting")
+    record = add_runs(record, args.setting, [record_of(r.resolve()) for r in args.runs], args.against)
     if not args.no_write:
         rio.write_json(RESULTS_JSON, record)
         write_page(record)

@@ -26,6 +26,7 @@ analysis in ``benchmarks/analysis/maze_reward_refits.md`` appended). One torch t
 
 from __future__ import annotations
 
+import json
 import statistics
 import sys
 import time
@@ -129,8 +130,8 @@ def render(record: dict, analysis: str | None = None) -> str:
         "run's final dynamics with its evaluation planner. *as run*: the run's own reward; *oracle*: the ground "
         "truth; each variant: the run's own labels fit again offline, one cell per draw (`/`-separated). Runs are "
         "named seed:loop draw. Variants (the module docstring): "
-        + "; ".join(f"`replay_{k}` = " + ", ".join(f"`reward.{a}={b}`" for a, b in o.items())
-                    for k, o in OVERRIDES.items()) + ".",
+        + "; ".join(f"`replay_{k}` = " + ", ".join(f"`reward.{a}={json.dumps(b)}`" for a, b in o.items())
+                    for k, o in OVERRIDES.items() if f"replay_{k}" in variants) + ".",
         "",
         "| run | as run | oracle | " + " | ".join(f"`{v}`" for v in variants) + " |",
         "|---|---|---|" + "---|" * len(variants),

@@ -64,3 +64,14 @@ def test_within_and_between_seed_spread_and_the_paired_comparison(bench):
 def test_a_held_out_seed_is_refused(bench, tmp_path):
     with pytest.raises(SystemExit):
         bench.main(["--setting", "x", "--seeds", "100"])
+
+
+def test_a_setting_registered_against_another_reference(bench):
+    a, b, c = ([_run(0, 0, s)] for s in (0.0, 0.5, 1.0))
+    record = {"schema": 1, "settings": {"A": {"runs": a}, "B": {"runs": b}}}
+    with pytest.raises(SystemExit, match="not another registered setting"):
+        bench.add_runs(record, "C", c, against="Z")
+    bench.add_runs(record, "C", c, against="B")
+    text = bench.render(record)
+    assert "| C (against **B**) | 1 | 0 | 1 | 1 / 0 | 50.0 |" in text  # C - B, not C - A
+    assert "| B | 1 | 0 | 1 | 0 / 0 | 50.0 |" in text  # B still against the first setting

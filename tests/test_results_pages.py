@@ -42,6 +42,7 @@ PAGES = {
     "maze_refits": ("refit_diagnostics", ("maze_refits", "maze_lowdim")),
     "maze_loop_draws": ("loop_draws", ("maze_loop_draws", "maze_lowdim", "maze_refits")),
     "maze_eval_planner": ("eval_planner", ("maze_eval_planner", "maze_loop_draws")),
+    "maze_reward_refits": ("reward_refits", ("maze_reward_refits", "maze_loop_draws")),
 }
 
 #: Figures an analysis may state that its pages do not show, each with why.
@@ -66,6 +67,7 @@ WHITELIST = {
     "maze_refits": set(),
     "maze_loop_draws": set(),
     "maze_eval_planner": {"6.25"},  # the adoption rule's tolerance, one rollout in 16 (benchmarks/plans/)
+    "maze_reward_refits": set(),
 }
 
 NUMBER = re.compile(r"(?<![\w.])\d[\d,]*(?:\.\d+)?")

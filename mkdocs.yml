@@ -87,7 +87,10 @@ nav:
       - "Maze-LowDim: the reward or the refit dynamics?": results/maze_refits.md
       - "Maze-LowDim: the world's draw against the loop's draw": results/maze_loop_draws.md
       - "Maze-LowDim: the evaluation planner on trained runs": results/maze_eval_planner.md
+      - "Maze-LowDim: the evaluation planner on the no-bootstrap defaults": results/maze_eval_planner_no_bootstrap.md
+      - "Maze-LowDim: offline reward refits": results/maze_reward_refits.md
       - Maze-LowDim with imperfect labelers: results/maze_labelers.md
+      - "Maze-LowDim with imperfect labelers (2026-12-24 config)": results/maze_labelers_2026-12-24.md
       - "Maze-LowDim with imperfect labelers (2026-12-23 config)": results/maze_labelers_2026-12-23.md
       - "Maze-LowDim with imperfect labelers (2026-12-17 config)": results/maze_labelers_2026-12-17.md
       - One world, many users: results/many_users.md

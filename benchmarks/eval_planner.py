@@ -113,10 +113,11 @@ def _run_name(r: dict) -> str:
 def render(record: dict, analysis: str | None = None) -> str:
     """The page, from its results file alone (the dated ``analysis`` appended as it is)."""
     names = [AS_RUN] + [v for v in record["variants"] if v != AS_RUN]
+    name = record.get("file", RESULTS_JSON.name)
     lines = [
-        "# Maze-LowDim: the evaluation planner on trained runs",
+        "# Maze-LowDim: the evaluation planner on trained runs" + ("" if name == RESULTS_JSON.name else f" ({name})"),
         "",
-        "Written by `benchmarks/eval_planner.py` from `maze_eval_planner.json`, committed beside this page; every "
+        f"Written by `benchmarks/eval_planner.py` from `{name}`, committed beside this page; every "
         "figure below is in that file. Each run's final learned reward and final dynamics are planned on again "
         "from the run's own evaluation starts (its `eval.seed`, 16 rollouts), once per variant of the evaluation "
         "planner; nothing is trained. `as_run` replays the run's own evaluation. These are tuning seeds' runs.",
@@ -246,6 +247,8 @@ def main(argv: list[str] | None = None) -> None:
                 r["variants"] = {**old.pop(r["run_dir"])["variants"], **r["variants"]}
         record["runs"] = list(old.values()) + runs
         record.update(wall_clock_s=time.perf_counter() - t0, provenance=prov)
+        if results.name != RESULTS_JSON.name:
+            record["file"] = results.name
         write_page(record, results)
 
 

@@ -35,6 +35,7 @@ PAGES = {
     "maze_labelers": ("maze_labelers", ("maze_labelers",)),
     "maze_labelers_2026-12-17": ("maze_labelers", ("maze_labelers_2026-12-17",)),
     "maze_labelers_2026-12-23": ("maze_labelers", ("maze_labelers_2026-12-23",)),
+    "maze_labelers_2026-12-24": ("maze_labelers", ("maze_labelers_2026-12-24",)),
     "many_users": ("many_users", ("many_users",)),
     "many_users_2026-12-17": ("many_users", ("many_users_2026-12-17",)),
     "video_model_quality": ("video_model_quality", ("video_model_quality",)),
@@ -43,6 +44,8 @@ PAGES = {
     "maze_loop_draws": ("loop_draws", ("maze_loop_draws", "maze_lowdim", "maze_refits")),
     "maze_eval_planner": ("eval_planner", ("maze_eval_planner", "maze_loop_draws")),
     "maze_reward_refits": ("reward_refits", ("maze_reward_refits", "maze_loop_draws")),
+    "maze_eval_planner_no_bootstrap": ("eval_planner", ("maze_eval_planner_no_bootstrap", "maze_eval_planner",
+                                                        "maze_loop_draws")),
 }
 
 #: Figures an analysis may state that its pages do not show, each with why.
@@ -60,6 +63,7 @@ WHITELIST = {
     "maze_labelers": set(),
     "maze_labelers_2026-12-17": set(),
     "maze_labelers_2026-12-23": set(),
+    "maze_labelers_2026-12-24": set(),
     "many_users": set(),
     "many_users_2026-12-17": set(),
     "video_model_quality": set(),
@@ -68,6 +72,7 @@ WHITELIST = {
     "maze_loop_draws": set(),
     "maze_eval_planner": {"6.25"},  # the adoption rule's tolerance, one rollout in 16 (benchmarks/plans/)
     "maze_reward_refits": set(),
+    "maze_eval_planner_no_bootstrap": {"6.25"},  # the adoption rule's tolerance (benchmarks/plans/)
 }
 
 NUMBER = re.compile(r"(?<![\w.])\d[\d,]*(?:\.\d+)?")

@@ -210,6 +210,8 @@ def within_noise(a: dict, b: dict) -> bool | None:
 
 #: What a run's result depends on: a change here (not committed) marks a record ``dirty``.
 CODE_PATHS = ("moprl", "moprl_recipes", "benchmarks", "scripts", "pyproject.toml", "constraints.txt")
+#: Prose under ``CODE_PATHS`` that no run reads (the pages' hand-written analyses, the plans): not dirty.
+PROSE_PATHS = ("benchmarks/analysis", "benchmarks/plans")
 
 
 def _git(*args: str) -> str | None:
@@ -264,9 +266,10 @@ def provenance(argv: Sequence[str] | None = None) -> dict[str, Any]:
 
     ``dirty_paths`` lists up to 20 tracked files of the code (``CODE_PATHS``) that differed from the
     commit when it ran; the results files and pages that the benchmarks themselves write into the
-    checkout (``docs/``) do not make a run dirty.
+    checkout (``docs/``) and the prose beside the benchmarks (``PROSE_PATHS``) do not make a run dirty.
     """
-    status = _git("status", "--porcelain", "--untracked-files=no", "--", *CODE_PATHS)
+    status = _git("status", "--porcelain", "--untracked-files=no", "--", *CODE_PATHS,
+                  *(f":(exclude){p}" for p in PROSE_PATHS))
     dirty_paths = None if status is None else [ln.split(maxsplit=1)[-1] for ln in status.splitlines() if ln.strip()]
     return {"commit": _git("rev-parse", "HEAD"), "dirty": None if dirty_paths is None else bool(dirty_paths),
             "dirty_paths": None if dirty_paths is None else dirty_paths[:20], "command": command_line(argv),

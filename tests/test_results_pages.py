@@ -203,8 +203,11 @@ def test_provenance_is_dirty_for_changed_code_not_for_the_results_a_benchmark_wr
 
     (tmp_path / "moprl").mkdir()
     (tmp_path / "docs" / "results").mkdir(parents=True)
+    (tmp_path / "benchmarks" / "analysis").mkdir(parents=True)
     (tmp_path / "moprl" / "a.py").write_text("x = 1\n")
     (tmp_path / "docs" / "results" / "t.json").write_text("{}\n")
+    (tmp_path / "benchmarks" / "analysis" / "t.md").write_text("## Analysis\n")
+    (tmp_path / "benchmarks" / "b.py").write_text("y = 1\n")
     git("init", "-q")
     git("add", "-A")
     git("-c", "user.name=t", "-c", "user.email=t@t", "commit", "-qm", "init")
@@ -212,9 +215,12 @@ def test_provenance_is_dirty_for_changed_code_not_for_the_results_a_benchmark_wr
     assert rio.provenance([])["dirty"] is False
     (tmp_path / "docs" / "results" / "t.json").write_text('{"rows": 1}\n')  # what a table script writes
     assert rio.provenance([])["dirty"] is False
+    (tmp_path / "benchmarks" / "analysis" / "t.md").write_text("## Analysis\nprose\n")  # a page's analysis
+    assert rio.provenance([])["dirty"] is False
     (tmp_path / "moprl" / "a.py").write_text("x = 2\n")
+    (tmp_path / "benchmarks" / "b.py").write_text("y = 2\n")
     prov = rio.provenance([])
-    assert prov["dirty"] is True and prov["dirty_paths"] == ["moprl/a.py"]
+    assert prov["dirty"] is True and prov["dirty_paths"] == ["benchmarks/b.py", "moprl/a.py"]
 
 
 def test_attempts_log_keeps_every_attempt_and_refuses_a_second_without_reattempt(tmp_path):

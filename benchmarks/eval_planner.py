@@ -201,7 +201,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--variant", action="append", default=[],
                         help="NAME=planner.key=value[,planner.key=value...] (repeatable)")
     parser.add_argument("--results", type=Path, default=None,
-                        help=f"the results file (default {RESULTS_JSON.relative_to(ROOT)}); its page is written beside it")
+                        help=f"the results file (default {RESULTS_JSON}); its page is written beside it")
     parser.add_argument("--loop-draws-setting", default=None,
                         help="a new results file's loop-draws setting shown beside each run ('none': no column; "
                              f"default {LOOP_DRAWS_SETTING!r})")
@@ -213,9 +213,6 @@ def main(argv: list[str] | None = None) -> None:
         variants = dict(parse_variant(v) for v in args.variant)
     except ValueError as e:
         parser.error(str(e))
-    import torch
-
-    torch.set_num_threads(1)
     if args.add and results.exists():
         _check_names(json.loads(results.read_text()), variants, parser, results)
     t0 = time.perf_counter()

@@ -222,16 +222,10 @@ def write_page(record: dict) -> None:
 
 
 def main(argv: list[str] | None = None) -> None:
-    parser = rio.run_folders_parser(__doc__, "diagnosed")
-    parser.add_argument("--draws", type=int, default=5, help="generator seeds per redraw variant")
+    parser = rio.run_folders_parser(__doc__, "diagnosed", draws=5, draws_help="generator seeds per redraw variant")
     args = rio.parse_run_folders(parser, argv, RESULTS_JSON, write_page)
     if args is None:
         return
-    if args.draws < 1:
-        parser.error(f"--draws must be >= 1, got {args.draws}")
-    import torch
-
-    torch.set_num_threads(1)
     t0 = time.perf_counter()
     runs = []
     for run in args.runs:

@@ -537,15 +537,19 @@ def check_fresh(run_dir: Path) -> None:
                       "or pass another --out")
 
 
-def run_folders_parser(doc: str, verb: str) -> argparse.ArgumentParser:
+def run_folders_parser(doc: str, verb: str, draws: int | None = None,
+                       draws_help: str = "draws per variant and run") -> argparse.ArgumentParser:
     """The command line of a benchmark over finished MoP-RL run folders: ``RUN_DIR ...``, ``--render``,
-    ``--no-write`` and ``--add`` (``verb``: what the benchmark does to a folder, for ``--add``'s help)."""
+    ``--no-write`` and ``--add`` (``verb``: what the benchmark does to a folder, for ``--add``'s help), and
+    ``--draws`` (at least 1) when ``draws`` gives its default."""
     parser = argparse.ArgumentParser(description=doc.splitlines()[0])
     parser.add_argument("runs", nargs="*", type=Path, help="finished MoP-RL run folders")
     parser.add_argument("--render", action="store_true", help="only rewrite the page from the results file")
     parser.add_argument("--no-write", action="store_true", help="print only")
     parser.add_argument("--add", action="store_true",
                         help=f"keep the results file's other runs (a run folder {verb} again is replaced)")
+    if draws is not None:
+        parser.add_argument("--draws", type=int, default=draws, help=draws_help)
     return parser
 
 
@@ -553,7 +557,8 @@ def parse_run_folders(parser: argparse.ArgumentParser, argv: list[str] | None, r
                       write_page) -> argparse.Namespace | None:
     """Parses a :func:`run_folders_parser` command line. With ``--render`` writes the page from
     ``results_json`` (``write_page(record)``) and returns ``None``; otherwise checks that each run
-    folder is a finished run (it holds ``results.json``) and returns the arguments."""
+    folder is a finished run (it holds ``results.json``) and ``--draws`` (where there is one) is at least 1,
+    sets one torch thread (the folders are usually worked on by parallel processes) and returns the arguments."""
     args = parser.parse_args(argv)
     if args.render:
         write_page(json.loads(Path(results_json).read_text()))
@@ -563,4 +568,9 @@ def parse_run_folders(parser: argparse.ArgumentParser, argv: list[str] | None, r
     for run in args.runs:
         if not (run / "results.json").exists():
             parser.error(f"{run} holds no results.json: not a finished run folder")
+    if getattr(args, "draws", 1) < 1:
+        parser.error(f"--draws must be >= 1, got {args.draws}")
+    import torch
+
+    torch.set_num_threads(1)
     return args

@@ -156,17 +156,11 @@ def write_page(record: dict, out: Path = RESULTS_JSON) -> None:
 
 
 def main(argv: list[str] | None = None) -> None:
-    parser = rio.run_folders_parser(__doc__, "refit")
+    parser = rio.run_folders_parser(__doc__, "refit", draws=3, draws_help="refits per variant and run")
     parser.add_argument("--variant", action="append", choices=VARIANTS, help="default: all")
-    parser.add_argument("--draws", type=int, default=3, help="refits per variant and run")
     args = rio.parse_run_folders(parser, argv, RESULTS_JSON, write_page)
     if args is None:
         return
-    if args.draws < 1:
-        parser.error(f"--draws must be >= 1, got {args.draws}")
-    import torch
-
-    torch.set_num_threads(1)
     runs = []
     for run in args.runs:
         r = run_one(run.resolve(), args.variant or list(VARIANTS), args.draws)

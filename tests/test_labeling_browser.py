@@ -178,7 +178,7 @@ def _serve(tmp_path: Path, port: int) -> tuple[subprocess.Popen, str]:
     env = dict(os.environ, PYTHONPATH=str(ROOT))
     proc = subprocess.Popen([sys.executable, str(script), str(tmp_path), str(port), str(ROOT / "tests")], env=env,
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
-    deadline = time.monotonic() + 60
+    deadline = time.monotonic() + 120  # a loaded 2-core machine takes a while to import torch
     while not (tmp_path / "url.txt").exists():
         if proc.poll() is not None or time.monotonic() > deadline:
             proc.kill()

@@ -64,14 +64,17 @@ def test_reward_bootstrap_reaches_the_trainer_is_checked_and_left_out_of_the_has
     from moprl_recipes.run_identity import config_hash
 
     reward = RewardEnsemble(2, num_members=2, num_cells=8, depth=1)
-    assert F.make_reward_trainer(_compose(), reward, torch.Generator()).bootstrap is True
-    off = _compose("reward.bootstrap=false")
+    resamples = _compose("reward.bootstrap=null")  # reward/ensemble.yaml's own default
+    F.validate_mop_rl(resamples)
+    assert F.make_reward_trainer(resamples, reward, torch.Generator()).bootstrap is True
+    off = _compose()  # Maze-LowDim's domain file sets reward.bootstrap: false
     F.validate_mop_rl(off)
     assert F.make_reward_trainer(off, reward, torch.Generator()).bootstrap is False
-    plain = OmegaConf.to_container(_compose(), resolve=True)
+    assert F.make_reward_trainer(_compose("domain=itch"), reward, torch.Generator()).bootstrap is True
+    plain = OmegaConf.to_container(resamples, resolve=True)
     assert plain["reward"].pop("bootstrap") is None
-    assert config_hash(_compose()) == config_hash(plain)  # the null key hashes as an absent one
-    assert config_hash(off) != config_hash(_compose())
+    assert config_hash(resamples) == config_hash(plain)  # the null key hashes as an absent one
+    assert config_hash(off) != config_hash(resamples)
     with pytest.raises(F.ConfigError, match="reward.bootstrap"):
         F.validate_mop_rl(_compose("reward.bootstrap=sometimes"))
 

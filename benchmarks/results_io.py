@@ -497,6 +497,7 @@ def refresh_attempt(rec: dict, record_fn, checkpoints: Sequence[int]) -> dict:
     elif rec.get("node") == platform.node() and not _pid_alive(rec.get("pid")):
         end_attempt(rec, "failed", error="the process ended before the run finished (found by --collect)",
                     result=None if res is None else record_fn(res, Path(rec["run_dir"])))
+        rec.update(ended=None, wall_clock_s=None, found=now())  # when it ended is not known: no wall clock
     return rec
 
 

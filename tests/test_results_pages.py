@@ -250,6 +250,22 @@ def test_attempts_log_keeps_every_attempt_and_refuses_a_second_without_reattempt
     assert second["config_hash"] == "abc123" and second["wall_clock_s"] is not None
 
 
+def test_collect_logs_a_dead_attempt_as_failed_without_a_wall_clock(tmp_path):
+    import subprocess
+
+    heldout = {"frozen": None, "attempts": []}
+    frozen = {"checkpoints": [18], "overrides": []}
+    rec = rio.begin_attempt(heldout, 100, tmp_path / "seed100", frozen, rio.provenance([]), reattempt=False)
+    rio.refresh_attempt(rec, lambda res, d: res, [18])
+    assert rec["status"] == "running"  # its process (this one) still runs
+    dead = subprocess.Popen([sys.executable, "-c", "pass"])
+    dead.wait()
+    rec["pid"] = dead.pid  # killed before it wrote results.json
+    rio.refresh_attempt(rec, lambda res, d: res, [18])
+    assert rec["status"] == "failed" and "process ended" in rec["error"] and rec["result"] is None
+    assert rec["wall_clock_s"] is None and rec["ended"] is None and rec["found"]
+
+
 def test_a_folder_that_holds_an_unlogged_run_is_refused(tmp_path):
     rio.check_fresh(tmp_path / "seed100")  # absent: fine
     _results(tmp_path / "seed100", 100, {18: 1.0}, eval_seed=20000)

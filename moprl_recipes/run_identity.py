@@ -29,6 +29,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -97,9 +98,17 @@ def _matches(key: str, patterns: tuple[str, ...]) -> bool:
     return any(key == p or (p.endswith(".") and key.startswith(p)) for p in patterns)
 
 
+def _inert(flat: dict[str, Any]) -> Callable[[str], bool]:
+    """Keys that do nothing in this config: ``demos.*`` besides ``demos.num`` while it is 0 (a domain file
+    may set them for its runs with demos, e.g. ``demos.in_refit``, without renaming its runs without)."""
+    return lambda k: flat.get("demos.num") == 0 and k.startswith("demos.") and k != "demos.num"
+
+
 def _identity(cfg: DictConfig | dict) -> dict[str, Any]:
-    return {k: v for k, v in flat_config(cfg).items()
-            if not _matches(k, RESUMABLE_KEYS) and not (v is None and k in NULL_OMITTED_KEYS)}
+    flat = flat_config(cfg)
+    inert = _inert(flat)
+    return {k: v for k, v in flat.items()
+            if not _matches(k, RESUMABLE_KEYS) and not (v is None and k in NULL_OMITTED_KEYS) and not inert(k)}
 
 
 def _digest(obj: dict[str, Any], n: int = 10) -> str:

@@ -79,6 +79,23 @@ def test_reward_bootstrap_reaches_the_trainer_is_checked_and_left_out_of_the_has
         F.validate_mop_rl(_compose("reward.bootstrap=sometimes"))
 
 
+def test_maze_demos_refit_on_the_drex_pairs_and_the_key_is_inert_without_demos():
+    from moprl_recipes.run_identity import config_differences, config_hash
+
+    with_demos = _compose("demos=scripted")
+    F.validate_mop_rl(with_demos)
+    assert with_demos.demos.in_refit is True  # Maze-LowDim's domain file
+    assert _compose("demos=scripted", "demos.in_refit=false").demos.in_refit is False  # the command line wins
+    assert _compose("domain=itch", "demos=scripted").demos.in_refit is False  # other domains keep the group's
+    plain = _compose()
+    assert plain.demos.num == 0 and plain.demos.in_refit is True
+    bare = OmegaConf.to_container(plain, resolve=True)
+    bare["demos"] = {"num": 0}  # what demos/none.yaml alone gives: the hash of every run without demos
+    assert config_hash(plain) == config_hash(bare)
+    assert config_differences(plain, bare) == []
+    assert config_hash(with_demos) != config_hash(_compose("demos=scripted", "demos.in_refit=false"))
+
+
 def test_dynamics_refit_from_scratch_is_checked_and_left_out_of_the_hash():
     from omegaconf import OmegaConf
 

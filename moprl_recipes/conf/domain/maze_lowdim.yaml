@@ -36,6 +36,12 @@ exploration:
 # the held-out seeds on 2026-12-25.
 reward:
   bootstrap: false
+# With demos (demos=scripted), every online refit also trains on the ranked D-REX pairs: the tuning row "Lever: 2
+# demos, reward members on every label, D-REX pairs in every refit" against its baseline on tuning seeds 0-5
+# (docs/results/maze_lowdim.md), by the rule of benchmarks/plans/maze_demos_in_refit_2026-12-25.md. Without demos the
+# key does nothing and stays out of the config hash (moprl_recipes.run_identity).
+demos:
+  in_refit: true
 train:
   dynamics_update_every: 1
   dynamics_update_until: 10

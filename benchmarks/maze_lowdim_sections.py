@@ -95,10 +95,14 @@ def split_runs(table: dict, method: str, split: str) -> list[dict]:
     return (row.get("tuning") or {}).get("runs", [])
 
 
+#: the demo row of the current defaults, where its name is not the no-demo row's with ``w/ 2 demos``
+DEMO_ROWS = {"MoP-RL (w/o demos, reward members on every label)": "MoP-RL (w/ 2 demos, D-REX pairs in every refit)"}
+
+
 def extras(table: dict, method: str, split: str) -> str:
     """`` env_steps=...`` (the mean real env steps at checkpoint 18, or the row's first) and, beside a
-    no-demo row (``w/o demos`` in its name), its demo row's (``w/ 2 demos``) `` demo_success_10=...``
-    on the same split (where it has one)."""
+    no-demo row (``w/o demos`` in its name), its demo row's (:data:`DEMO_ROWS`, else ``w/ 2 demos`` in
+    its place) `` demo_success_10=...`` on the same split (where it has one)."""
     runs = split_runs(table, method, split)
     cks = sorted({int(c) for r in runs for c in r.get("env_steps", {})})
     out = ""
@@ -106,7 +110,7 @@ def extras(table: dict, method: str, split: str) -> str:
         ck = str(18 if 18 in cks else cks[0])
         steps = [r["env_steps"][ck] for r in runs if ck in r.get("env_steps", {})]
         out += f" env_steps={statistics.mean(steps):.0f}" + ("" if ck == "18" else f" env_steps_at={ck}")
-    demo_method = method.replace("w/o demos", "w/ 2 demos")
+    demo_method = DEMO_ROWS.get(method, method.replace("w/o demos", "w/ 2 demos"))
     if demo_method != method:
         demo = [r["success"]["10"] for r in split_runs(table, demo_method, split) if "10" in r["success"]]
         if demo:

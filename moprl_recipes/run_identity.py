@@ -29,7 +29,6 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -98,17 +97,18 @@ def _matches(key: str, patterns: tuple[str, ...]) -> bool:
     return any(key == p or (p.endswith(".") and key.startswith(p)) for p in patterns)
 
 
-def _inert(flat: dict[str, Any]) -> Callable[[str], bool]:
-    """Keys that do nothing in this config: ``demos.*`` besides ``demos.num`` while it is 0 (a domain file
-    may set them for its runs with demos, e.g. ``demos.in_refit``, without renaming its runs without)."""
-    return lambda k: flat.get("demos.num") == 0 and k.startswith("demos.") and k != "demos.num"
+def _kept(flat: dict[str, Any]) -> dict[str, Any]:
+    """``flat`` without the keys that leave a run's identity as before: a null key of
+    :data:`NULL_OMITTED_KEYS`, and ``demos.*`` besides ``demos.num`` while it is 0 (they do nothing then; a
+    domain file may set them for its runs with demos, e.g. ``demos.in_refit``, without renaming its runs
+    without)."""
+    no_demos = flat.get("demos.num") == 0
+    return {k: v for k, v in flat.items() if not (v is None and k in NULL_OMITTED_KEYS)
+            and not (no_demos and k.startswith("demos.") and k != "demos.num")}
 
 
 def _identity(cfg: DictConfig | dict) -> dict[str, Any]:
-    flat = flat_config(cfg)
-    inert = _inert(flat)
-    return {k: v for k, v in flat.items()
-            if not _matches(k, RESUMABLE_KEYS) and not (v is None and k in NULL_OMITTED_KEYS) and not inert(k)}
+    return {k: v for k, v in _kept(flat_config(cfg)).items() if not _matches(k, RESUMABLE_KEYS)}
 
 
 def _digest(obj: dict[str, Any], n: int = 10) -> str:
@@ -122,8 +122,7 @@ def config_hash(cfg: DictConfig | dict) -> str:
 
 def subset_hash(cfg: DictConfig | dict, patterns: tuple[str, ...]) -> tuple[str, dict[str, Any]]:
     """The digest of the keys matching ``patterns`` (e.g. :data:`WORLD_KEYS`), and those keys."""
-    sub = {k: v for k, v in flat_config(cfg).items()
-           if _matches(k, patterns) and not (v is None and k in NULL_OMITTED_KEYS)}
+    sub = {k: v for k, v in _kept(flat_config(cfg)).items() if _matches(k, patterns)}
     return _digest(sub), sub
 
 

@@ -105,9 +105,15 @@ def _pct(x: float | None) -> str:
     return "–" if x is None else rio.pct(x)  # Table I's rounding: half up
 
 
-def _run_name(r: dict) -> str:
+def _setting_of(r: dict) -> str:
+    """The setting folder a loop-draws run folder sits in (``<out>/<setting>/d<k>/seed<s>``)."""
+    return Path(r["run_dir"]).parents[1].name
+
+
+def _run_name(r: dict, settings: bool = False) -> str:
+    """``seed S[, loop draw k]``, after the run's setting folder where a file holds runs of several."""
     draw = f", loop draw {r['loop_draw']}" if r.get("loop_draw") else ""
-    return f"seed {r['seed']}{draw}"
+    return (f"`{_setting_of(r)}`, " if settings else "") + f"seed {r['seed']}{draw}"
 
 
 def render(record: dict, analysis: str | None = None) -> str:
@@ -140,14 +146,15 @@ def render(record: dict, analysis: str | None = None) -> str:
                   f"the same seed and loop draw's figure at 18 rollouts in the setting `{setting}` of "
                   "[the loop-draws page](maze_loop_draws.md) (the same config, trained earlier).", "",
                   f"| run | loop-draws page | run's success | {head} |", "|---" * (3 + len(names)) + "|"]
-    runs = sorted(record["runs"], key=lambda r: (r["seed"], r.get("loop_draw") or 0))
+    several = len({_setting_of(r) for r in record["runs"]}) > 1
+    runs = sorted(record["runs"], key=lambda r: (_setting_of(r) if several else "", r["seed"], r.get("loop_draw") or 0))
     for r in runs:
         cells = []
         for v in names:
             row = r["variants"].get(v)
             cells.append("–" if row is None else f"{_pct(row['learned']['success'])} / {_pct(row['oracle']['success'])}")
         before = "" if earlier is None else f" {_pct(earlier.get((r['seed'], r.get('loop_draw') or 0)))} |"
-        lines.append(f"| {_run_name(r)} |{before} {_pct(r['run_success'])} | " + " | ".join(cells) + " |")
+        lines.append(f"| {_run_name(r, several)} |{before} {_pct(r['run_success'])} | " + " | ".join(cells) + " |")
     paired = [(earlier[k], r["run_success"]) for r in runs
               if earlier is not None and (k := (r["seed"], r.get("loop_draw") or 0)) in earlier]
     if paired:

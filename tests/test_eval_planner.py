@@ -84,3 +84,22 @@ def test_eval_planner_is_refused_on_a_video_model_world(tmp_path):
         cfg = compose("mop_rl", overrides=["domain=maze_image", "eval.planner={horizon:5}", f"run_dir={tmp_path}"])
     with pytest.raises(ConfigError, match="vector worlds"):
         validate_mop_rl(cfg)
+
+
+def test_the_page_names_each_runs_setting_where_a_file_holds_several(load_benchmark):
+    bench = load_benchmark("eval_planner")
+    fig = {"learned": {"success": 1.0, "return": -1.0, "wall_clock_s": 1.0},
+           "oracle": {"success": 0.5, "return": -1.0, "wall_clock_s": 1.0}}
+    prov = {"commit": "0" * 40, "dirty": False, "dirty_paths": [], "command": "x", "machine": {}, "date": "d"}
+
+    def run(setting: str, seed: int) -> dict:
+        return {"run_dir": f"/r/{setting}/d0/seed{seed}", "seed": seed, "loop_draw": 0, "run_success": 1.0,
+                "variants": {"as_run": fig}}
+
+    record = {"schema": 1, "variants": {"as_run": []}, "runs": [run("b_set", 3), run("a_set", 3)],
+              "loop_draws_setting": None, "provenance": prov}
+    page = bench.render(record)
+    assert page.index("| `a_set`, seed 3 |") < page.index("| `b_set`, seed 3 |")
+    record["runs"] = [run("a_set", 4), run("a_set", 3)]
+    page = bench.render(record)
+    assert "| seed 3 |" in page and "a_set" not in page and page.index("| seed 3 |") < page.index("| seed 4 |")

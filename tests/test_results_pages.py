@@ -46,6 +46,7 @@ PAGES = {
     "maze_reward_refits": ("reward_refits", ("maze_reward_refits", "maze_loop_draws")),
     "maze_eval_planner_no_bootstrap": ("eval_planner", ("maze_eval_planner_no_bootstrap", "maze_eval_planner",
                                                         "maze_loop_draws")),
+    "maze_eval_planner_round4": ("eval_planner", ("maze_eval_planner_round4",)),
 }
 
 #: Figures an analysis may state that its pages do not show, each with why.
@@ -73,6 +74,7 @@ WHITELIST = {
     "maze_eval_planner": {"6.25"},  # the adoption rule's tolerance, one rollout in 16 (benchmarks/plans/)
     "maze_reward_refits": set(),
     "maze_eval_planner_no_bootstrap": {"6.25"},  # the adoption rule's tolerance (benchmarks/plans/)
+    "maze_eval_planner_round4": {"16"},  # "one rollout in 16": the rule's tolerance in words
 }
 
 NUMBER = re.compile(r"(?<![\w.])\d[\d,]*(?:\.\d+)?")

@@ -95,14 +95,10 @@ def split_runs(table: dict, method: str, split: str) -> list[dict]:
     return (row.get("tuning") or {}).get("runs", [])
 
 
-#: the demo row of the current defaults, where its name is not the no-demo row's with ``w/ 2 demos``
-DEMO_ROWS = {"MoP-RL (w/o demos, reward members on every label)": "MoP-RL (w/ 2 demos, D-REX pairs in every refit)"}
-
-
-def extras(table: dict, method: str, split: str) -> str:
+def extras(table: dict, method: str, split: str, demo_method: str | None = None) -> str:
     """`` env_steps=...`` (the mean real env steps at checkpoint 18, or the row's first) and, beside a
-    no-demo row (``w/o demos`` in its name), its demo row's (:data:`DEMO_ROWS`, else ``w/ 2 demos`` in
-    its place) `` demo_success_10=...`` on the same split (where it has one)."""
+    no-demo row, its demo row's `` demo_success_10=...`` on the same split (where it has one). The demo
+    row is ``demo_method``, else the no-demo row's name with ``w/ 2 demos`` for ``w/o demos``."""
     runs = split_runs(table, method, split)
     cks = sorted({int(c) for r in runs for c in r.get("env_steps", {})})
     out = ""
@@ -110,7 +106,7 @@ def extras(table: dict, method: str, split: str) -> str:
         ck = str(18 if 18 in cks else cks[0])
         steps = [r["env_steps"][ck] for r in runs if ck in r.get("env_steps", {})]
         out += f" env_steps={statistics.mean(steps):.0f}" + ("" if ck == "18" else f" env_steps_at={ck}")
-    demo_method = DEMO_ROWS.get(method, method.replace("w/o demos", "w/ 2 demos"))
+    demo_method = demo_method or method.replace("w/o demos", "w/ 2 demos")
     if demo_method != method:
         demo = [r["success"]["10"] for r in split_runs(table, demo_method, split) if "10" in r["success"]]
         if demo:

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import json
 import re
+import statistics
 import sys
 from pathlib import Path
 
@@ -383,3 +384,20 @@ def test_the_table_ii_command_line_collects_both_rows_and_their_wall_clock_per_p
                          "rows": [{"action_repeat": 10, "trajectories_in_right_room": 0.1325,
                                    "trajectories_near_goal": 0.0075, "frames_right_room_lower_half": 0.0082}]}
     assert "| 10 | 13.3 % | 0.8 % | 0.8 % |" in image.render(table)  # --coverage's section
+
+
+def test_the_final_line_reads_the_defaults_demo_row(load_benchmark, capsys):
+    table_mod = load_benchmark("maze_lowdim_table")
+    table = json.loads((ROOT / "docs" / "results" / "maze_lowdim.json").read_text())
+
+    def demo_mean(method: str) -> float:
+        runs = table_mod.split_runs(table, method, "heldout")
+        return statistics.mean(r["success"]["10"] for r in runs)
+
+    table_mod.print_final(table, table_mod.DEFAULT_METHOD, "heldout")
+    line = capsys.readouterr().out
+    assert f"demo_success_10={demo_mean(table_mod.DEMO_ROWS[table_mod.DEFAULT_METHOD]):.3f} " in line
+    # any other no-demo row: its name with "w/ 2 demos"
+    table_mod.print_final(table, "MoP-RL (w/o demos, refits until episode 10)", "heldout")
+    line = capsys.readouterr().out
+    assert f"demo_success_10={demo_mean('MoP-RL (w/ 2 demos, refits until episode 10)'):.3f} " in line

@@ -10,6 +10,7 @@ size the models and buffers; :func:`check_domain` checks them against the domain
 from __future__ import annotations
 
 import functools
+import hashlib
 import importlib
 from collections.abc import Callable
 
@@ -23,7 +24,45 @@ from moprl.envs.episode_seed import EpisodeSeed
 from moprl_recipes.checks import ConfigError, require
 
 __all__ = ["check_domain", "eval_metric", "make_demonstrator", "make_domain", "make_env_fn", "make_seeded_env",
-           "eval_env_fn", "eval_planner_config", "plans_to_episode_end"]
+           "eval_env_fn", "eval_planner_config", "plans_to_episode_end", "env_seed_base", "start_seeds_of",
+           "START_SEEDS", "START_SEED_OFFSETS"]
+
+#: ``exploration.start_seeds`` / ``train.start_seeds`` null or ``offset``: the env seed of a use's first episode is the
+#: run's seed plus this offset (episode ``n`` adds ``n``), as in every run made before the keys existed
+START_SEED_OFFSETS = {"train": 0, "exploration": 1_000_000, "demos": 2_000_000}
+#: the values of ``exploration.start_seeds`` and ``train.start_seeds`` (null reads as ``offset``)
+START_SEEDS = ("offset", "independent")
+
+
+def env_seed_base(seed: int, use: str, start_seeds: str | None = None) -> int:
+    """The env seed of the first episode of ``use`` (``train``, ``exploration`` or ``demos``) in a run of ``seed``;
+    its episode ``n`` is seeded ``base + n`` (:class:`~moprl.envs.episode_seed.EpisodeSeed`).
+
+    With ``start_seeds`` ``None`` or ``"offset"``, ``seed`` plus :data:`START_SEED_OFFSETS`: runs of consecutive
+    seeds then share all but one of their episode starts, shifted by one episode. With ``"independent"``, a
+    number hashed from ``(use, seed)``, below ``2**31 - 2**20``: the runs of different seeds draw unrelated starts.
+
+    Examples:
+        >>> env_seed_base(7, "exploration"), env_seed_base(7, "train", "offset")
+        (1000007, 7)
+        >>> a, b = env_seed_base(7, "train", "independent"), env_seed_base(8, "train", "independent")
+        >>> abs(a - b) > 1_000, a == env_seed_base(7, "train", "independent")
+        (True, True)
+    """
+    if use not in START_SEED_OFFSETS:
+        raise ValueError(f"use must be one of {sorted(START_SEED_OFFSETS)}, got {use!r}")
+    if start_seeds is None or start_seeds == "offset":
+        return int(seed) + START_SEED_OFFSETS[use]
+    if start_seeds != "independent":
+        raise ValueError(f"start_seeds must be one of {list(START_SEEDS)} or None, got {start_seeds!r}")
+    digest = hashlib.blake2b(f"moprl-starts/{use}/{int(seed)}".encode(), digest_size=8).digest()
+    return int.from_bytes(digest, "little") % (2**31 - 2**20)
+
+
+def start_seeds_of(cfg: DictConfig, group: str) -> str | None:
+    """``<group>.start_seeds`` of the config (``exploration``: the world's episodes; ``train``: the run's own, its
+    training episodes and its demonstrations), ``None`` where the key is absent or null."""
+    return OmegaConf.select(cfg, f"{group}.start_seeds", default=None)
 
 
 def make_domain(cfg: DictConfig) -> Domain:

@@ -74,7 +74,8 @@ WORLD_KEYS: tuple[str, ...] = ("seed", "domain.", "exploration.", "dynamics.")
 NULL_OMITTED_KEYS: tuple[str, ...] = ("world", "domain.user", "train.dynamics_update_until",
                                       "unsup.random_action_repeat", "reward.label_noise", "reward.bootstrap",
                                       "train.dynamics_refit_from_scratch", "train.dynamics_refit_val_horizon",
-                                      "train.dynamics_refit_lr", "train.loop_draw")
+                                      "train.dynamics_refit_lr", "train.loop_draw", "train.start_seeds",
+                                      "exploration.start_seeds")
 
 
 def flat_config(cfg: DictConfig | dict) -> dict[str, Any]:

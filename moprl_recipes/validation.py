@@ -19,7 +19,13 @@ from moprl_recipes.checks import (
     check_optional,
     require,
 )
-from moprl_recipes.domain_config import check_domain, eval_planner_config, make_demonstrator, make_domain
+from moprl_recipes.domain_config import (
+    START_SEEDS,
+    check_domain,
+    eval_planner_config,
+    make_demonstrator,
+    make_domain,
+)
 
 __all__ = ["ACTIVATIONS", "validate_collector", "validate_common", "validate_mop_rl", "validate_planner",
            "validate_web_labeler"]
@@ -182,6 +188,8 @@ def validate_mop_rl(cfg: DictConfig) -> None:
     check_optional(check_int, cfg, "train.dynamics_refit_val_horizon", 1)
     check_optional(check_num, cfg, "train.dynamics_refit_lr", 0.0, strict=True)
     check_optional(check_int, cfg, "train.loop_draw", 1)  # null: the seed's own draw of the online loop
+    for group in ("exploration", "train"):  # null: "offset", the seeds of every run made before the key
+        check_choice(cfg, f"{group}.start_seeds", {None, *START_SEEDS})
     check_int(cfg, "eval.every", 1)
     eps = OmegaConf.select(cfg, "eval.episodes")
     require(eps is not None and all(isinstance(e, int) and e >= 0 for e in eps),

@@ -49,6 +49,8 @@ train:
   dynamics_refit_from_scratch: null  # true: each refit starts from fresh weights (null/false: fine-tunes the last fit)
   dynamics_refit_lr: null            # the refits' AdamW learning rate (null: dynamics.lr, the exploration fit's)
   loop_draw: null           # k >= 1: the k-th other draw of the online loop on the same world (t_keep, planner noise, queries, labels, refits, training starts); null: the seed's own
+  start_seeds: null         # the env seeds of the training and demo episodes' starts: null/offset (seed + n: the next seed's run starts
+                            # where this one's second episode did) or independent (hashed from the seed; docs/recipes.md)
   dynamics_refit_val_horizon: null   # H: refits validate on fixed whole trajectories by the H-step open-loop error, and keep the old weights unless it falls (null: one-step loss, a fresh split per refit)
 
 eval:

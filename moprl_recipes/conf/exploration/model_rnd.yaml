@@ -13,3 +13,4 @@ horizon: 8
 iterations: 5
 population: 200
 elites: 20
+start_seeds: null         # the env seeds of its episodes' starts: null/offset (seed + 1e6 + n, shared with the next seed's, shifted) or independent (docs/recipes.md)

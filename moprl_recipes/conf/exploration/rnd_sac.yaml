@@ -16,3 +16,4 @@ rnd_num_cells: 128
 rnd_out_dim: 64
 rnd_lr: 1.0e-4
 rnd_steps_per_trajectory: 20 # RND predictor steps after each trajectory
+start_seeds: null         # the env seeds of its episodes' starts: null/offset (seed + 1e6 + n, shared with the next seed's, shifted) or independent (docs/recipes.md)

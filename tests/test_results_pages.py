@@ -48,6 +48,7 @@ PAGES = {
     "maze_eval_planner_no_bootstrap": ("eval_planner", ("maze_eval_planner_no_bootstrap", "maze_eval_planner",
                                                         "maze_loop_draws")),
     "maze_eval_planner_round4": ("eval_planner", ("maze_eval_planner_round4",)),
+    "maze_eval_planner_round5": ("eval_planner", ("maze_eval_planner_round5",)),
 }
 
 #: Figures an analysis may state that its pages do not show, each with why.
@@ -76,6 +77,7 @@ WHITELIST = {
     "maze_reward_refits": set(),
     "maze_eval_planner_no_bootstrap": {"6.25"},  # the adoption rule's tolerance (benchmarks/plans/)
     "maze_eval_planner_round4": {"16"},  # "one rollout in 16": the rule's tolerance in words
+    "maze_eval_planner_round5": set(),
 }
 
 NUMBER = re.compile(r"(?<![\w.])\d[\d,]*(?:\.\d+)?")

@@ -46,6 +46,8 @@ def validate_common(cfg: DictConfig, labelers: tuple[str, ...] = ("synthetic",))
     """Checks the groups every recipe shares (domain, labeler, logger, seed); ``labelers``: the kinds the recipe runs."""
     check_int(cfg, "seed")
     check_int(cfg, "domain.episode_length", 1)
+    for group in ("exploration", "train"):  # null: "offset", the seeds of every run made before the key
+        check_choice(cfg, f"{group}.start_seeds", {None, *START_SEEDS})
     domain = make_domain(cfg)
     check_domain(cfg, domain)
     check_choice(cfg, "labeler.kind", labelers)
@@ -188,8 +190,6 @@ def validate_mop_rl(cfg: DictConfig) -> None:
     check_optional(check_int, cfg, "train.dynamics_refit_val_horizon", 1)
     check_optional(check_num, cfg, "train.dynamics_refit_lr", 0.0, strict=True)
     check_optional(check_int, cfg, "train.loop_draw", 1)  # null: the seed's own draw of the online loop
-    for group in ("exploration", "train"):  # null: "offset", the seeds of every run made before the key
-        check_choice(cfg, f"{group}.start_seeds", {None, *START_SEEDS})
     check_int(cfg, "eval.every", 1)
     eps = OmegaConf.select(cfg, "eval.episodes")
     require(eps is not None and all(isinstance(e, int) and e >= 0 for e in eps),

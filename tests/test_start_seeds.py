@@ -59,7 +59,7 @@ def test_a_run_with_independent_starts_starts_its_episodes_there(tmp_path):
     from moprl_recipes.run_identity import config_hash
     from moprl_recipes.worlds import world_dir
 
-    plain, before = _cfg(tmp_path), _cfg(tmp_path)
+    plain, before = (_cfg(tmp_path, "train.start_seeds=null", "exploration.start_seeds=null") for _ in range(2))
     with open_dict(before):
         del before.train.start_seeds, before.exploration.start_seeds
     assert config_hash(plain) == config_hash(before) != res["config_hash"]
@@ -71,3 +71,12 @@ def test_start_seeds_are_checked_up_front(tmp_path):
         F.validate_mop_rl(_cfg(tmp_path, "train.start_seeds=shuffled"))
     with pytest.raises(F.ConfigError, match="exploration.start_seeds"):
         F.validate_mop_rl(_cfg(tmp_path, "exploration.start_seeds=1"))
+
+
+def test_pebble_checks_the_key_and_starts_its_episodes_from_it(tmp_path):
+    from moprl_recipes.pebble.main import validate_pebble
+
+    with initialize_config_dir(config_dir=CONF, version_base="1.3"):
+        cfg = compose("pebble", overrides=["train.start_seeds=shuffled", f"run_dir={tmp_path}"])
+    with pytest.raises(F.ConfigError, match="train.start_seeds"):
+        validate_pebble(cfg)

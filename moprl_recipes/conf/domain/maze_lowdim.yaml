@@ -27,9 +27,14 @@ domain:
 # (docs/results/maze_lowdim.md, the Lever rows); frozen for the held-out seeds on 2026-12-23.
 # The refits stop after episode 10, when the labels are in: the tuning row "Lever: dynamics refits stop when the
 # labels are in (episode 10)" against the 2026-12-23 defaults; frozen for the held-out seeds on 2026-12-24.
+# Every run's episodes start from env seeds hashed from its seed (`start_seeds: independent`), so the seeds of a
+# split are independent draws of their starts (before, consecutive seeds shared all but one, shifted by one
+# episode): by the rule of benchmarks/plans/maze_independent_starts_2026-12-25.md on tuning seeds 17-28 (11 of 12
+# at 100 %, as with the old starts; docs/results/maze_loop_draws.md); frozen for the held-out seeds on 2026-12-25.
 exploration:
   num_trajectories: 140
   action_repeat: 10
+  start_seeds: independent
 # Every reward member fits every label (no bootstrap resamples): the tuning setting "reward members on every
 # label (no bootstrap)" of docs/results/maze_loop_draws.md against the 2026-12-24 defaults rerun on the same 16
 # tuning (seed, loop draw) pairs, by the rule of benchmarks/plans/maze_reward_bootstrap_2026-12-25.md; frozen for
@@ -43,6 +48,7 @@ reward:
 demos:
   in_refit: true
 train:
+  start_seeds: independent
   dynamics_update_every: 1
   dynamics_update_until: 10
   queries_per_episode: 6

@@ -49,6 +49,7 @@ PAGES = {
                                                         "maze_loop_draws")),
     "maze_eval_planner_round4": ("eval_planner", ("maze_eval_planner_round4",)),
     "maze_eval_planner_round5": ("eval_planner", ("maze_eval_planner_round5",)),
+    "maze_query_coverage": ("query_coverage", ("maze_query_coverage", "maze_eval_planner_round4")),
 }
 
 #: Figures an analysis may state that its pages do not show, each with why.
@@ -78,6 +79,7 @@ WHITELIST = {
     "maze_eval_planner_no_bootstrap": {"6.25"},  # the adoption rule's tolerance (benchmarks/plans/)
     "maze_eval_planner_round4": {"16"},  # "one rollout in 16": the rule's tolerance in words
     "maze_eval_planner_round5": set(),
+    "maze_query_coverage": set(),
 }
 
 NUMBER = re.compile(r"(?<![\w.])\d[\d,]*(?:\.\d+)?")

@@ -63,10 +63,9 @@ SCRIPT = "benchmarks/maze_lowdim_table.py"
 #: the row of the recipe's current Maze-LowDim defaults (frozen 2026-12-25, with independent episode starts):
 #: ``--render``'s final line
 DEFAULT_METHOD = "MoP-RL (w/o demos, independent episode starts)"
-#: a no-demo row's demo row for the final line's ``demo_success_10``, where it is not the row's name with ``w/ 2 demos``:
-#: the defaults' demo row (``demos=scripted`` at the same defaults, whose ``demos.in_refit`` the no-demo row lacks)
-DEMO_ROWS = {DEFAULT_METHOD: "MoP-RL (w/ 2 demos, independent episode starts)",
-             "MoP-RL (w/o demos, reward members on every label)": "MoP-RL (w/ 2 demos, D-REX pairs in every refit)"}
+#: a no-demo row's demo row for the final line's ``demo_success_10``, where it is not the row's name with ``w/ 2 demos``
+#: (``demos=scripted`` at the same defaults, whose ``demos.in_refit`` the no-demo row's name does not say)
+DEMO_ROWS = {"MoP-RL (w/o demos, reward members on every label)": "MoP-RL (w/ 2 demos, D-REX pairs in every refit)"}
 DEFAULT_CHECKPOINTS = [18, 24, 30]
 DEFAULT_OUT = Path.home() / "runs" / "table1"
 #: Table I of the paper (success rates); a new results file starts with them, the page reads them from the file.

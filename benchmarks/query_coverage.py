@@ -53,8 +53,11 @@ def coverage_of(run_dir: Path, radius: float = DEFAULT_RADIUS) -> dict:
 
     cfg = OmegaConf.load(run_dir / "config.yaml")
     layout = getattr(make_domain(cfg), "layout", None)
-    if layout is None or not hasattr(layout, "room"):
-        raise ValueError(f"{run_dir}: domain {cfg.domain.name!r} has no maze layout; the coverage is the maze's")
+    if layout is None or not hasattr(layout, "room") or OmegaConf.select(cfg, "domain.env.from_pixels", default=False):
+        raise ValueError(f"{run_dir}: domain {cfg.domain.name!r} is not a low-dimensional maze; the coverage reads "
+                         "positions")
+    if not (run_dir / "preferences").is_dir():
+        raise ValueError(f"{run_dir}: no preferences/ folder (not a MoP-RL run folder)")
     pairs = PreferenceDataset(run_dir / "preferences").as_tensordict(sources=["synthetic", "human"],
                                                                       answered_only=True)
     if pairs.batch_size[0] == 0:
@@ -157,7 +160,7 @@ def main(argv: list[str] | None = None) -> None:
         return
     with rio.locked_json(results, {"schema": 1, "radius": args.radius, "runs": []}) as record:
         if not args.add:
-            record.update(runs=[])
+            record.update(runs=[], radius=args.radius)
         if record.get("radius", args.radius) != args.radius:
             parser.error(f"{results.name} holds runs at radius {record['radius']}; this invocation asks {args.radius}")
         old = {r["run_dir"]: r for r in record["runs"]}

@@ -98,13 +98,18 @@ def _matches(key: str, patterns: tuple[str, ...]) -> bool:
     return any(key == p or (p.endswith(".") and key.startswith(p)) for p in patterns)
 
 
+#: optional keys whose value means the same as null ("as before"): left out of the hash like a null
+AS_BEFORE_VALUES: dict[str, Any] = {"train.start_seeds": "offset", "exploration.start_seeds": "offset"}
+
+
 def _kept(flat: dict[str, Any]) -> dict[str, Any]:
     """``flat`` without the keys that leave a run's identity as before: a null key of
-    :data:`NULL_OMITTED_KEYS`, and ``demos.*`` besides ``demos.num`` while it is 0 (they do nothing then; a
-    domain file may set them for its runs with demos, e.g. ``demos.in_refit``, without renaming its runs
-    without)."""
+    :data:`NULL_OMITTED_KEYS` (or one holding its :data:`AS_BEFORE_VALUES` value), and ``demos.*`` besides
+    ``demos.num`` while it is 0 (they do nothing then; a domain file may set them for its runs with demos,
+    e.g. ``demos.in_refit``, without renaming its runs without)."""
     no_demos = flat.get("demos.num") == 0
-    return {k: v for k, v in flat.items() if not (v is None and k in NULL_OMITTED_KEYS)
+    return {k: v for k, v in flat.items()
+            if not (k in NULL_OMITTED_KEYS and (v is None or (k in AS_BEFORE_VALUES and v == AS_BEFORE_VALUES[k])))
             and not (no_demos and k.startswith("demos.") and k != "demos.num")}
 
 

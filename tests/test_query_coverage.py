@@ -38,13 +38,14 @@ def test_coverage_counts_the_starts_in_the_goals_room_and_the_states_near_the_go
     for name in ("config.yaml", "results.json"):
         shutil.copy(run_dir / name, fake / name)
     ds = PreferenceDataset(fake / "preferences")
-    # the paper's goal (0.25, -0.25) is in the right room (x >= 0.15): starts there 2 of 4; near it 1 of 4
-    ds.append(_pairs([(0.2, 0.1), (0.25, -0.2), (-0.2, 0.0), (0.0, 0.0)],
-                     [(0.26, -0.24), (0.2, 0.1), (-0.2, 0.0), (0.0, 0.0)]), "synthetic", "synthetic")
+    # the paper's goal (0.25, -0.25) is in the right room (x >= 0.15): starts there 1 of 4; states near it 2 of 4,
+    # by the RMS over the coordinates (0.09 off on each axis is near; its Euclidean distance, 0.127, is not)
+    ds.append(_pairs([(0.2, 0.1), (-0.2, 0.0), (0.0, 0.0), (-0.25, 0.2)],
+                     [(-0.2, 0.0), (0.24, -0.26), (0.16, -0.16), (0.0, 0.0)]), "synthetic", "synthetic")
     ds.append(_pairs([(0.25, -0.25)], [(0.25, -0.25)]), "drex", "drex")  # not a query: left out
     r = bench.coverage_of(fake)
     assert r["setting"] == "mine" and r["queries"] == 4
-    assert r["goal_room_starts"] == pytest.approx(0.5) and r["near_goal_states"] == pytest.approx(0.25)
+    assert r["goal_room_starts"] == pytest.approx(0.25) and r["near_goal_states"] == pytest.approx(0.5)
     assert r["success"] == json.loads((run_dir / "results.json").read_text())["eval/success_rate"]
 
 

@@ -398,9 +398,12 @@ def test_the_final_line_reads_the_defaults_demo_row(load_benchmark, capsys):
         runs = table_mod.split_runs(table, method, "heldout")
         return statistics.mean(r["success"]["10"] for r in runs)
 
-    table_mod.print_final(table, table_mod.DEFAULT_METHOD, "heldout")
+    mapped = "MoP-RL (w/o demos, reward members on every label)"
+    assert table_mod.DEMO_ROWS[mapped] != mapped.replace("w/o demos", "w/ 2 demos")
+    table_mod.print_final(table, mapped, "heldout")
     line = capsys.readouterr().out
-    assert f"demo_success_10={demo_mean(table_mod.DEMO_ROWS[table_mod.DEFAULT_METHOD]):.3f} " in line
+    assert f"demo_success_10={demo_mean(table_mod.DEMO_ROWS[mapped]):.3f} " in line
+    assert f"demo_success_10={demo_mean(mapped.replace('w/o demos', 'w/ 2 demos')):.3f} " not in line
     # any other no-demo row: its name with "w/ 2 demos"
     table_mod.print_final(table, "MoP-RL (w/o demos, refits until episode 10)", "heldout")
     line = capsys.readouterr().out

@@ -74,9 +74,21 @@ def test_start_seeds_are_checked_up_front(tmp_path):
 
 
 def test_pebble_checks_the_key_and_starts_its_episodes_from_it(tmp_path):
+    from test_pebble import _cfg as _pebble_cfg
+    from test_pebble import _run as _pebble_run
+    from test_pebble_resume import _transitions
+
     from moprl_recipes.pebble.main import validate_pebble
 
-    with initialize_config_dir(config_dir=CONF, version_base="1.3"):
-        cfg = compose("pebble", overrides=["train.start_seeds=shuffled", f"run_dir={tmp_path}"])
     with pytest.raises(F.ConfigError, match="train.start_seeds"):
-        validate_pebble(cfg)
+        validate_pebble(_pebble_cfg(tmp_path / "bad", "train.start_seeds=shuffled"))
+    # the maze's domain file sets `independent`; PEBBLE keeps null (its frozen rows' starts) unless told
+    assert _pebble_cfg(tmp_path / "x").train.start_seeds is None
+    cfg = _pebble_cfg(tmp_path / "run", "train.start_seeds=independent")
+    res = _pebble_run(cfg)
+    horizon = int(cfg.domain.episode_length)
+    starts = _transitions(tmp_path / "run")[keys.OBS][::horizon]
+    base = F.env_seed_base(cfg.seed, "train", "independent")
+    assert starts.shape[0] == cfg.unsup.num_episodes + res["episodes"]
+    for e in range(starts.shape[0]):  # the unsupervised episodes and the training ones
+        assert torch.allclose(starts[e], _first_obs(cfg, base + e).reshape(-1))

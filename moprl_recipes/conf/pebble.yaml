@@ -35,6 +35,13 @@ train:
                             # 100 % at 50, 100 and 200 rollouts, and the true-reward SAC on seed 0 from 0 % to 100 %
                             # at 100 (docs/results/maze_lowdim.md, 2026-12-24)
   reset_updates: 100        # gradient steps right after the critic reset (BPref: reset_update 100)
+  start_seeds: null         # the training episodes' start seeds (docs/recipes.md, "Episode starts"): null/offset (seed + n),
+                            # kept here over domain/maze_lowdim.yaml's `independent`, so the frozen PEBBLE rows keep
+                            # their config; `independent` hashes them from the seed
+
+# unused by PEBBLE: null here over the domain file's value, so that it stays out of PEBBLE's config hash
+exploration:
+  start_seeds: null
 
 feedback:
   strategy: disagreement    # disagreement | entropy | uniform (the first session is always uniform)

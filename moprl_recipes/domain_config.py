@@ -24,7 +24,7 @@ from moprl.envs.episode_seed import EpisodeSeed
 from moprl_recipes.checks import ConfigError, require
 
 __all__ = ["check_domain", "eval_metric", "make_demonstrator", "make_domain", "make_env_fn", "make_seeded_env",
-           "eval_env_fn", "eval_planner_config", "plans_to_episode_end", "env_seed_base", "start_seeds_of",
+           "eval_env_fn", "eval_planner_config", "plans_to_episode_end", "env_seed_base", "env_seed_for",
            "START_SEEDS", "START_SEED_OFFSETS"]
 
 #: ``exploration.start_seeds`` / ``train.start_seeds`` null or ``offset``: the env seed of a use's first episode is the
@@ -59,10 +59,18 @@ def env_seed_base(seed: int, use: str, start_seeds: str | None = None) -> int:
     return int.from_bytes(digest, "little") % (2**31 - 2**20)
 
 
-def start_seeds_of(cfg: DictConfig, group: str) -> str | None:
-    """``<group>.start_seeds`` of the config (``exploration``: the world's episodes; ``train``: the run's own, its
-    training episodes and its demonstrations), ``None`` where the key is absent or null."""
-    return OmegaConf.select(cfg, f"{group}.start_seeds", default=None)
+#: the config group whose ``start_seeds`` draws each use's starts (the world's, or the run's own)
+START_SEEDS_GROUP = {"train": "train", "demos": "train", "exploration": "exploration"}
+
+
+def env_seed_for(cfg: DictConfig, use: str, seed: int | None = None) -> int:
+    """:func:`env_seed_base` of ``seed`` (default the config's ``seed``; the recipe passes the online loop's for
+    ``train``) for ``use``, drawn as the config's ``<group>.start_seeds`` says (:data:`START_SEEDS_GROUP`: the
+    world's ``exploration`` group for the exploration, ``train`` for the run's training episodes and demos)."""
+    if use not in START_SEEDS_GROUP:
+        raise ValueError(f"use must be one of {sorted(START_SEEDS_GROUP)}, got {use!r}")
+    mode = OmegaConf.select(cfg, f"{START_SEEDS_GROUP[use]}.start_seeds", default=None)
+    return env_seed_base(int(cfg.seed if seed is None else seed), use, mode)
 
 
 def make_domain(cfg: DictConfig) -> Domain:

@@ -211,8 +211,7 @@ def coverage(cfg: DictConfig, run_dir: Path) -> dict[str, dict]:
     n, T = cfg.exploration.num_trajectories, cfg.domain.episode_length
     rnd_data, t_rnd = run_exploration_data(cfg, run_dir)
     t0 = time.perf_counter()
-    first = F.env_seed_base(int(cfg.seed), "exploration", F.start_seeds_of(cfg, "exploration"))
-    rand_buf, _ = collect_random(make_env(seed=first), n, max_steps=T, seed=int(cfg.seed))
+    rand_buf, _ = collect_random(make_env(seed=F.env_seed_for(cfg, "exploration")), n, max_steps=T, seed=int(cfg.seed))
     t_rand = time.perf_counter() - t0
     rand_data = rand_buf[:]
 

@@ -19,10 +19,9 @@ from torchrl.data import LazyMemmapStorage, LazyTensorStorage, TensorDictReplayB
 from moprl import keys
 from moprl_recipes.checks import ConfigError  # noqa: F401 (re-exported: the recipes raise F.ConfigError)
 from moprl_recipes.domain_config import (  # noqa: F401 (re-exported: the recipes' factories in one place)
-    START_SEED_OFFSETS,
-    START_SEEDS,
     check_domain,
     env_seed_base,
+    env_seed_for,
     eval_env_fn,
     eval_metric,
     eval_planner_config,
@@ -31,7 +30,6 @@ from moprl_recipes.domain_config import (  # noqa: F401 (re-exported: the recipe
     make_env_fn,
     make_seeded_env,
     plans_to_episode_end,
-    start_seeds_of,
 )
 from moprl_recipes.validation import (  # noqa: F401 (re-exported, as the recipes call F.validate_mop_rl)
     ACTIVATIONS,

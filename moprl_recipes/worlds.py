@@ -201,7 +201,7 @@ def _make(cfg: DictConfig, folder: Path, make_env, transitions, gen, logger, dom
         t_explore = time.perf_counter()
         with _bar(cfg.progress, total=n, desc=f"explore ({cfg.exploration.method})", unit="traj") as bar:
             buffer, env_steps = collect(
-                make_env(seed=F.env_seed_base(cfg.seed, "exploration", F.start_seeds_of(cfg, "exploration"))),
+                make_env(seed=F.env_seed_for(cfg, "exploration")),
                 n,
                 max_steps=cfg.domain.episode_length,
                 storage_dir=str(scratch),

@@ -59,8 +59,7 @@ def pretrain_with_demos(cfg: DictConfig, domain, make_env, algo: MoPRL, model_en
     from moprl.pretrain import collect_demos, ground_truth_pair_accuracy, pretrain_reward_drex
 
     d = cfg.demos
-    first = F.env_seed_base(cfg.seed, "demos", F.start_seeds_of(cfg, "train"))
-    demos = collect_demos(make_env, F.make_demonstrator(cfg), d.num, seed=first)
+    demos = collect_demos(make_env, F.make_demonstrator(cfg), d.num, seed=F.env_seed_for(cfg, "demos"))
     H = cfg.planner.horizon
     demos = demos[:, :H]  # pairs share the planner's horizon with the online queries
     latent = LW.is_latent(cfg)  # on frames: D-REX on the filter's latents, the pairs stored with decoded frames
@@ -169,7 +168,7 @@ def run(cfg: DictConfig) -> dict[str, Any]:
         checkpoint_dir=run_dir / "checkpoints",
         generator=gens["t_keep"],
         success_fn=domain.success_fn,
-        env_seed=F.env_seed_base(loop, "train", F.start_seeds_of(cfg, "train")),
+        env_seed=F.env_seed_for(cfg, "train", loop),
         **F.make_collector_settings(cfg),
         audit=AuditLog(run_dir / "audit"),  # the labeler's ground truth, for diagnostics only
         wait_for_labels=OmegaConf.select(cfg, "labeler.wait", default=True),

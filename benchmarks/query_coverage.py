@@ -92,7 +92,7 @@ def summary(runs: list[dict]) -> dict:
 
 
 def _pct(v: float | None) -> str:
-    return "–" if v is None else f"{100 * v:.1f}"
+    return "–" if v is None else rio.pct(v)  # Table I's rounding: half up
 
 
 def render(record: dict, analysis: str | None = None) -> str:

@@ -48,7 +48,8 @@ def transitions_capacity(cfg: DictConfig) -> int:
 def candidates_capacity(cfg: DictConfig) -> int:
     """Items of the MoP-RL candidates buffer: every kept trajectory of every training episode and worker."""
     t = cfg.train
-    return max(1, t.num_episodes) * cfg.collector.num_workers * t.keep_steps * t.m_keep * cfg.planner.iterations
+    starts = cfg.collector.num_workers * t.keep_steps + (OmegaConf.select(cfg, "query.model_starts") or 0)
+    return max(1, t.num_episodes) * starts * t.m_keep * cfg.planner.iterations
 
 
 def make_transitions_buffer(capacity: int, scratch_dir: str | os.PathLike | None = None) -> TensorDictReplayBuffer:
@@ -267,6 +268,17 @@ def make_query_selector(cfg: DictConfig, reward, generator: torch.Generator, obs
         num_queries=max(1, cfg.train.queries_per_episode),
         generator=generator,
     )
+
+
+def make_model_starts(cfg: DictConfig, planner, generator: torch.Generator):
+    """``query.model_starts``' :class:`~moprl.collectors.model_starts.ModelStartCandidates` (``None``: off)."""
+    from moprl.collectors.model_starts import ModelStartCandidates
+
+    n = OmegaConf.select(cfg, "query.model_starts")
+    if not n:
+        return None
+    return ModelStartCandidates(planner, n, cfg.train.m_keep, generator=generator,
+                                draw=OmegaConf.select(cfg, "query.model_start_draw") or "spread")
 
 
 def make_labeler(cfg: DictConfig, generator: torch.Generator, run_dir: str | os.PathLike | None = None,

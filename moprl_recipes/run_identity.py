@@ -75,7 +75,7 @@ NULL_OMITTED_KEYS: tuple[str, ...] = ("world", "domain.user", "train.dynamics_up
                                       "unsup.random_action_repeat", "reward.label_noise", "reward.bootstrap",
                                       "train.dynamics_refit_from_scratch", "train.dynamics_refit_val_horizon",
                                       "train.dynamics_refit_lr", "train.loop_draw", "train.start_seeds",
-                                      "exploration.start_seeds")
+                                      "exploration.start_seeds", "query.model_starts", "query.model_start_draw")
 
 
 def flat_config(cfg: DictConfig | dict) -> dict[str, Any]:
@@ -99,7 +99,8 @@ def _matches(key: str, patterns: tuple[str, ...]) -> bool:
 
 
 #: optional keys whose value means the same as null ("as before"): left out of the hash like a null
-AS_BEFORE_VALUES: dict[str, Any] = {"train.start_seeds": "offset", "exploration.start_seeds": "offset"}
+AS_BEFORE_VALUES: dict[str, Any] = {"train.start_seeds": "offset", "exploration.start_seeds": "offset",
+                                     "query.model_starts": 0}
 
 
 def _kept(flat: dict[str, Any]) -> dict[str, Any]:

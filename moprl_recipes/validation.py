@@ -171,6 +171,11 @@ def validate_mop_rl(cfg: DictConfig) -> None:
         validate_planner(eval_planner_config(cfg))
     check_choice(cfg, "query.strategy", {"info_gain", "disagreement", "random"})
     check_int(cfg, "query.pool_size", 1)
+    check_optional(check_int, cfg, "query.model_starts", 0)  # null/0: queries from the episode's own states only
+    if OmegaConf.select(cfg, "query.model_start_draw", default=None) is not None:
+        check_choice(cfg, "query.model_start_draw", {"spread", "uniform"})
+    require(not (OmegaConf.select(cfg, "query.model_starts", default=None) and is_latent(cfg)),
+            "query.model_starts plans from stored vector states; a video-model run queries from its episodes only")
     validate_collector(cfg)
     check_int(cfg, "train.num_episodes", 0)
     check_int(cfg, "train.queries_per_episode", 0)

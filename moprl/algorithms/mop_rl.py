@@ -92,6 +92,10 @@ class MoPRL(ResumableLoop):
         m_keep: candidates kept per CEM iteration at ``t_keep``.
         keep_steps: ``t_keep`` steps drawn per episode and worker (the paper:
             1). More steps give the query selector pairs from more start states.
+        model_starts: a :class:`~moprl.collectors.model_starts.ModelStartCandidates`
+            (``None``: off, the paper). Each episode that asks queries also plans,
+            inside the model, from seen states drawn from ``transitions``, and its
+            candidates join the episode's before the pairs are drawn.
         queries_per_episode: ``N``, the pairs asked per episode.
         max_queries: the total query budget (labels asked of ``labeler``).
         reward_update_every: retrain the reward every this many episodes.
@@ -164,6 +168,7 @@ class MoPRL(ResumableLoop):
         dynamics_update_until: int | None = None,
         m_keep: int = 10,
         keep_steps: int = 1,
+        model_starts: Any | None = None,
         queries_per_episode: int = 10,
         max_queries: int = 60,
         reward_update_every: int = 1,
@@ -221,6 +226,7 @@ class MoPRL(ResumableLoop):
         self.m_keep = m_keep
         check_keep_steps(keep_steps, episode_length)  # up front, before any collector is built
         self.keep_steps = keep_steps
+        self.model_starts = model_starts
         self.queries_per_episode = queries_per_episode
         self.max_queries = max_queries
         self.reward_update_every = reward_update_every
@@ -344,6 +350,8 @@ class MoPRL(ResumableLoop):
         budget = min(self.queries_per_episode, self.max_queries - self._queries_asked)
         labelled, t_label = None, None
         if budget > 0:
+            if self.model_starts is not None:
+                self._add_model_start_candidates(int(episode_ids.min()))
             cands = self._episode_candidates(episode_ids)
             self.query_selector.num_queries = budget
             pairs = self.query_selector.select(cands)
@@ -401,6 +409,15 @@ class MoPRL(ResumableLoop):
             self.save_checkpoint()
             metrics["time/checkpoint_s"] = time.perf_counter() - t3
         return metrics
+
+    def _add_model_start_candidates(self, episode_id: int) -> None:
+        """Plans from seen states in the model; their candidates join episode ``episode_id``'s."""
+        extra = self.model_starts(self.transitions[: len(self.transitions)], episode_id=episode_id,
+                                  policy_version=self._collector.recorder.policy_version,
+                                  call=self.episode)  # numbered by the episode: a replayed one draws the same ids
+        if self.backend != "single":  # the sink's items carry the worker; these come from no worker
+            extra.set(keys.WORKER_ID, torch.full(extra.batch_size, -1, dtype=torch.int64))
+        self.candidates.extend(extra)
 
     def _store_labels(self, labelled: TensorDictBase) -> None:
         """Persists the labelled pairs whose query ids the dataset does not hold yet (with their audit rows).

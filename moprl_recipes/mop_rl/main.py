@@ -157,6 +157,7 @@ def run(cfg: DictConfig) -> dict[str, Any]:
         dynamics_update_until=OmegaConf.select(cfg, "train.dynamics_update_until", default=None),
         m_keep=cfg.train.m_keep,
         keep_steps=cfg.train.keep_steps,
+        model_starts=F.make_model_starts(cfg, planner, gens["t_keep"]),
         queries_per_episode=cfg.train.queries_per_episode,
         max_queries=cfg.train.max_queries,
         reward_update_every=cfg.train.reward_update_every,

@@ -10,6 +10,7 @@ from moprl.collectors.distributed import (
     make_planning_collector,
     push_planner_weights,
 )
+from moprl.collectors.model_starts import ModelStartCandidates, spread_indices
 from moprl.collectors.planning import CandidateRecorder, PlanningCollector
 
 __all__ = [
@@ -17,8 +18,10 @@ __all__ = [
     "CandidateRecorder",
     "CandidateSink",
     "EmittingCandidateRecorder",
+    "ModelStartCandidates",
     "PlanningCollector",
     "WorkerIdTransform",
     "make_planning_collector",
     "push_planner_weights",
+    "spread_indices",
 ]

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import contextlib
 from collections.abc import Callable, Iterator
+from typing import Any
 
 import torch
 from tensordict import TensorDictBase
@@ -22,7 +23,7 @@ from torchrl.envs import EnvBase, SerialEnv
 
 from moprl import keys
 
-__all__ = ["evaluate_policy", "kept_num_threads"]
+__all__ = ["evaluate_planner", "evaluate_policy", "kept_num_threads"]
 
 
 @torch.no_grad()
@@ -101,3 +102,74 @@ def evaluate_policy(
     if success_fn is not None:
         out["eval/success_rate"] = float(success_fn(td).float().mean())
     return out, td
+
+
+@torch.no_grad()
+def evaluate_planner(
+    make_env: Callable[..., EnvBase],
+    planner: Any,
+    num_rollouts: int,
+    episode_length: int,
+    seed: int = 10_000,
+    success_fn: Callable[[TensorDictBase], torch.Tensor] | None = None,
+    progress: Callable[[int], None] | None = None,
+    rnd_bonus: bool = True,
+) -> tuple[dict[str, float], TensorDictBase]:
+    """:func:`evaluate_policy` with a planner of a training loop, leaving the loop's streams untouched.
+
+    The planner plans from a fresh warm start on its own generator, seeded ``seed``, under a forked host
+    RNG, and its ``model_steps`` counter is put back afterwards: an evaluation is a function of the
+    weights and ``seed`` alone, and a resumed run goes on exactly as an uninterrupted one.
+    ``rnd_bonus=False`` plans on the reward alone (the model env's ``rnd_weight`` is 0 meanwhile): the
+    exploration bonus serves the queries, not the person who wants the task done.
+
+    Args:
+        make_env: makes one real env; takes a ``seed`` keyword.
+        planner: e.g. a :class:`~moprl.planning.CEMPlanner` on a learned model env.
+        num_rollouts: how many episodes (planned as one batch).
+        episode_length: steps per episode.
+        seed: the first env's seed, and the planner generator's during the evaluation.
+        success_fn: maps the rollout ``[B, T]`` to per-rollout success ``[B]``.
+        progress: see :func:`evaluate_policy`.
+        rnd_bonus: keep the model env's RND bonus in the objective.
+
+    Returns:
+        ``(metrics, rollout)`` as :func:`evaluate_policy`.
+
+    Examples:
+        >>> import torch
+        >>> from moprl.envs import MazeEnv
+        >>> from moprl.planning import CEMPlanner
+        >>> from moprl.testing import make_toy_model_env
+        >>> planner = CEMPlanner(make_toy_model_env(goal=(0.25, -0.25)), 4, 2, 16, 4,
+        ...                      generator=torch.Generator().manual_seed(0))
+        >>> make_env = lambda seed: MazeEnv(stepping="coarse", horizon=5, seed=seed)
+        >>> out, rollout = evaluate_planner(make_env, planner, num_rollouts=2, episode_length=5)
+        >>> rollout.batch_size, sorted(out)
+        (torch.Size([2, 5]), ['eval/return', 'eval/return_std'])
+    """
+    planner.eval()
+    reset_ws = getattr(planner, "reset_warm_start", None)
+    if reset_ws is not None:
+        reset_ws()
+    train_gen = getattr(planner, "generator", None)
+    planned = getattr(planner, "model_steps", None)
+    if train_gen is not None:
+        planner.generator = torch.Generator(device=train_gen.device).manual_seed(seed)
+    model_env = getattr(planner, "env", None)
+    bonus = getattr(model_env, "rnd_weight", None)  # LearnedModelEnv.rnd_weight (λ)
+    if not rnd_bonus and bonus is not None:
+        model_env.rnd_weight = 0.0
+    try:
+        with torch.random.fork_rng(devices=[]):
+            return evaluate_policy(make_env, planner, num_rollouts, episode_length, seed, success_fn,
+                                   progress=progress)
+    finally:
+        if bonus is not None:
+            model_env.rnd_weight = bonus
+        if train_gen is not None:
+            planner.generator = train_gen
+        if planned is not None:
+            planner.model_steps = planned
+        if reset_ws is not None:
+            reset_ws()

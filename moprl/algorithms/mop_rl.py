@@ -44,7 +44,7 @@ from torchrl.envs import EnvBase
 
 from moprl import keys
 from moprl.algorithms.checkpoint import CheckpointDir
-from moprl.algorithms.evaluation import evaluate_policy, kept_num_threads
+from moprl.algorithms.evaluation import evaluate_planner, kept_num_threads
 from moprl.algorithms.resume import ResumableLoop
 from moprl.collectors.distributed import BACKENDS, make_planning_collector, push_planner_weights
 from moprl.collectors.planning import PlanningCollector, check_keep_steps
@@ -412,9 +412,12 @@ class MoPRL(ResumableLoop):
 
     def _add_model_start_candidates(self, episode_id: int) -> None:
         """Plans from seen states in the model; their candidates join episode ``episode_id``'s."""
+        before = getattr(self.planner, "model_steps", None)
         extra = self.model_starts(self.transitions[: len(self.transitions)], episode_id=episode_id,
                                   policy_version=self._collector.recorder.policy_version,
                                   call=self.episode)  # numbered by the episode: a replayed one draws the same ids
+        self.model_steps += (self.planner.model_steps - before if before is not None
+                             else self.model_starts.num_starts * self._model_steps_per_call())
         if self.backend != "single":  # the sink's items carry the worker; these come from no worker
             extra.set(keys.WORKER_ID, torch.full(extra.batch_size, -1, dtype=torch.int64))
         self.candidates.extend(extra)
@@ -470,41 +473,17 @@ class MoPRL(ResumableLoop):
         exploration bonus serves the queries, not the person who wants the task done. ``planner``
         (default: the training planner) plans instead, e.g. one with a longer search on the same
         model env; ``make_env`` (default: the run's) makes its envs. The eval envs are seeded ``seed,
-        seed + 1, ...``, so every evaluation sees the same starts. Success uses ``success_fn``; the
-        true return is the sum of the env's (hidden) reward.
+        seed + 1, ...``, so every evaluation sees the same starts; it draws nothing from the training's
+        streams (:func:`~moprl.algorithms.evaluation.evaluate_planner`). Success uses ``success_fn``;
+        the true return is the sum of the env's (hidden) reward.
 
         Returns:
             ``eval/success_rate`` (if ``success_fn``), ``eval/return`` (mean true
             return) and ``eval/return_std``.
         """
-        planner, make_env = (self.planner if planner is None else planner), (make_env or self.make_env)
-        planner.eval()
-        reset_ws = getattr(planner, "reset_warm_start", None)
-        if reset_ws is not None:
-            reset_ws()
-        # its own planner generator and a forked host RNG: an evaluation draws nothing from the training's
-        # streams (a function of the weights and ``seed`` alone; a resumed run goes on exactly as the other)
-        train_gen = getattr(planner, "generator", None)
-        planned = getattr(planner, "model_steps", None)
-        if train_gen is not None:
-            planner.generator = torch.Generator(device=train_gen.device).manual_seed(seed)
-        model_env = getattr(planner, "env", None)
-        bonus = getattr(model_env, "rnd_weight", None)  # LearnedModelEnv.rnd_weight (λ)
-        if not rnd_bonus and bonus is not None:
-            model_env.rnd_weight = 0.0
-        try:
-            with torch.random.fork_rng(devices=[]):
-                out, td = evaluate_policy(make_env, planner, num_rollouts, self.episode_length, seed,
-                                          self.success_fn, progress=progress)
-        finally:
-            if bonus is not None:
-                model_env.rnd_weight = bonus
-            if train_gen is not None:
-                planner.generator = train_gen
-            if planned is not None:
-                planner.model_steps = planned
-            if reset_ws is not None:
-                reset_ws()
+        out, td = evaluate_planner(make_env or self.make_env, self.planner if planner is None else planner,
+                                   num_rollouts, self.episode_length, seed, self.success_fn, progress=progress,
+                                   rnd_bonus=rnd_bonus)
         self.last_eval_rollout = td
         return out
 

@@ -278,7 +278,8 @@ def make_model_starts(cfg: DictConfig, planner, generator: torch.Generator):
     if not n:
         return None
     return ModelStartCandidates(planner, n, cfg.train.m_keep, generator=generator,
-                                draw=OmegaConf.select(cfg, "query.model_start_draw") or "spread")
+                                draw=OmegaConf.select(cfg, "query.model_start_draw") or "spread",
+                                num_queries=OmegaConf.select(cfg, "query.model_start_queries"))
 
 
 def make_labeler(cfg: DictConfig, generator: torch.Generator, run_dir: str | os.PathLike | None = None,

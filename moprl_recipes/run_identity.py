@@ -75,7 +75,8 @@ NULL_OMITTED_KEYS: tuple[str, ...] = ("world", "domain.user", "train.dynamics_up
                                       "unsup.random_action_repeat", "reward.label_noise", "reward.bootstrap",
                                       "train.dynamics_refit_from_scratch", "train.dynamics_refit_val_horizon",
                                       "train.dynamics_refit_lr", "train.loop_draw", "train.start_seeds",
-                                      "exploration.start_seeds", "query.model_starts", "query.model_start_draw")
+                                      "exploration.start_seeds", "query.model_starts", "query.model_start_draw",
+                                      "query.model_start_queries")
 
 
 def flat_config(cfg: DictConfig | dict) -> dict[str, Any]:

@@ -182,6 +182,13 @@ def validate_mop_rl(cfg: DictConfig) -> None:
     check_int(cfg, "train.max_queries", 0)
     check_int(cfg, "train.m_keep", 1)
     check_int(cfg, "train.keep_steps", 1)
+    if OmegaConf.select(cfg, "query.model_start_queries", default=None) is not None:
+        check_int(cfg, "query.model_start_queries", 1)
+        require(bool(OmegaConf.select(cfg, "query.model_starts", default=None)),
+                "query.model_start_queries caps the pairs asked from model starts; set query.model_starts too")
+        require(cfg.query.model_start_queries <= cfg.train.queries_per_episode,
+                f"query.model_start_queries ({cfg.query.model_start_queries}) must not exceed "
+                f"train.queries_per_episode ({cfg.train.queries_per_episode})")
     require(cfg.train.keep_steps <= cfg.domain.episode_length,
             f"train.keep_steps ({cfg.train.keep_steps}) must not exceed domain.episode_length "
             f"({cfg.domain.episode_length})")

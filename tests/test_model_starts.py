@@ -10,8 +10,9 @@ import torch
 from tensordict import TensorDict
 
 from moprl import keys
-from moprl.collectors.model_starts import ModelStartCandidates, spread_indices
+from moprl.collectors.model_starts import ModelStartCandidates, select_pairs, spread_indices
 from moprl.planning import CEMPlanner
+from moprl.preferences.query import QuerySelector
 from moprl.testing import make_toy_model_env
 from moprl_recipes import factories as F
 from moprl_recipes.run_identity import config_hash
@@ -92,6 +93,8 @@ def test_bad_arguments_are_refused():
         ModelStartCandidates(_planner(), num_starts=0, m_keep=2)
     with pytest.raises(ValueError, match="draw"):
         ModelStartCandidates(_planner(), num_starts=2, m_keep=2, draw="everywhere")
+    with pytest.raises(ValueError, match="num_queries"):
+        ModelStartCandidates(_planner(), num_starts=2, m_keep=2, num_queries=0)
     starts = ModelStartCandidates(_planner(), num_starts=2, m_keep=2)
     with pytest.raises(ValueError, match="no states"):
         starts(TensorDict({keys.OBS: torch.zeros(0, 2)}, batch_size=[0]), episode_id=0, policy_version=0)
@@ -112,10 +115,61 @@ def test_a_run_asks_queries_from_model_starts_and_off_keeps_its_hash(tmp_path):
     assert off.batch_size[0] == 5 and (off.get(keys.START_ID) >= 0).all()
 
 
+class _Spread(torch.nn.Module):
+    """Two members that disagree more the farther a state is from the origin."""
+
+    action_dim = None
+
+    def members(self, obs, action=None):
+        return torch.stack([obs.norm(dim=-1), -obs.norm(dim=-1)], -1)
+
+
+def _mixed(n_own: int, n_model: int, seed: int = 0) -> TensorDict:
+    g = torch.Generator().manual_seed(seed)
+    own = 0.1 * torch.rand(n_own, 3, 2, generator=g)
+    model = 5.0 + torch.rand(n_model, 3, 2, generator=g)  # the selector prefers these pairs by far
+    ids = torch.tensor([0] * n_own + [-1] * (n_model // 2) + [-2] * (n_model - n_model // 2))
+    return TensorDict({keys.OBS: torch.cat([own, model]), keys.START_ID: ids.unsqueeze(-1).expand(-1, 3)},
+                      [n_own + n_model, 3])
+
+
+def test_select_pairs_caps_the_pairs_from_model_starts_and_points_at_their_rows():
+    cands = _mixed(8, 8)
+    pooled = select_pairs(QuerySelector(_Spread(), pool_size=40, num_queries=1, generator=0), cands, 6)
+    assert (pooled.get(keys.START_ID) < 0).all()  # pooled, the model starts crowd the episode's own out
+    sel = QuerySelector(_Spread(), pool_size=40, num_queries=1, generator=0)
+    split = select_pairs(sel, cands, 6, model_queries=2)
+    sid = split.get(keys.START_ID)  # one id per pair member
+    assert split.batch_size[0] == 6 and (sid[:4] == 0).all() and (sid[4:] < 0).all()
+    assert (sid[:, 0] == sid[:, 1]).all()
+    idx = split.get(keys.CANDIDATE_INDEX)
+    assert torch.equal(cands.get(keys.OBS)[idx], split.get(keys.OBS))  # rows of the full candidates
+    # a short own pool (3 candidates: 3 pairs) leaves its share to the model starts rather than unspent
+    short = select_pairs(sel, _mixed(3, 8), 6, model_queries=2)
+    assert (short.get(keys.START_ID)[:, 0] >= 0).sum() == 3 and short.batch_size[0] == 6
+
+
+def test_a_run_asks_at_most_the_capped_pairs_from_model_starts(tmp_path):
+    assert config_hash(_cfg(tmp_path, "query.model_starts=2", "query.model_start_queries=null")) == config_hash(
+        _cfg(tmp_path, "query.model_starts=2"))
+    run_dir = tmp_path / "capped"
+    res = _run(_cfg(run_dir, "query.model_starts=2", "query.model_start_queries=1", "query.pool_size=40"))
+    assert res["num_queries"] == 5
+    pairs = F.make_dataset(run_dir, 5).as_tensordict()
+    episode = pairs.get(keys.QUERY_ID)[:, 0]
+    from_model = pairs.get(keys.START_ID)[:, 0] < 0
+    for e in episode.unique():
+        assert int(from_model[episode == e].sum()) <= 1
+    assert (~from_model).sum() >= 2  # the first two episodes' own candidates give one pair each
+
+
 @pytest.mark.parametrize("override, message", [
     ("query.model_starts=-1", "query.model_starts"),
     ("query.model_start_draw=everywhere", "query.model_start_draw"),
+    ("query.model_start_queries=1", "set query.model_starts too"),
+    ("query.model_starts=2 query.model_start_queries=0", "query.model_start_queries"),
+    ("query.model_starts=2 query.model_start_queries=3", "must not exceed train.queries_per_episode"),
 ])
 def test_bad_model_start_settings_fail_up_front(tmp_path, override, message):
     with pytest.raises(F.ConfigError, match=message):
-        F.validate_mop_rl(_cfg(tmp_path, override))
+        F.validate_mop_rl(_cfg(tmp_path, *override.split()))

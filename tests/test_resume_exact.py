@@ -45,8 +45,9 @@ PATHS = {
     "rnd_bonus": [],  # the defaults: the RND bonus in the planning reward, updated every episode
     "drex": ["demos=scripted", "demos.rollouts_per_level=2", "demos.max_pairs=40"],
     "dynamics_refits": ["train.dynamics_update_every=1"],
-    # query candidates also planned from seen states: their draws come from the checkpointed generators
-    "model_starts": ["query.model_starts=2"],
+    # query candidates also planned from seen states (at most one pair an episode from them): their draws
+    # come from the checkpointed generators
+    "model_starts": ["query.model_starts=2", "query.model_start_queries=1"],
     # refits validated on fixed trajectories: the split's seed travels in the checkpoint
     "dynamics_refits_open_loop": ["train.dynamics_update_every=1", "train.dynamics_refit_val_horizon=3"],
 }

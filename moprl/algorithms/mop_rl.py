@@ -47,6 +47,7 @@ from moprl.algorithms.checkpoint import CheckpointDir
 from moprl.algorithms.evaluation import evaluate_planner, kept_num_threads
 from moprl.algorithms.resume import ResumableLoop
 from moprl.collectors.distributed import BACKENDS, make_planning_collector, push_planner_weights
+from moprl.collectors.model_starts import select_pairs
 from moprl.collectors.planning import PlanningCollector, check_keep_steps
 from moprl.preferences.dataset import SOURCES, PreferenceDataset
 from moprl.preferences.labelers import Labeler
@@ -95,7 +96,9 @@ class MoPRL(ResumableLoop):
         model_starts: a :class:`~moprl.collectors.model_starts.ModelStartCandidates`
             (``None``: off, the paper). Each episode that asks queries also plans,
             inside the model, from seen states drawn from ``transitions``, and its
-            candidates join the episode's before the pairs are drawn.
+            candidates join the episode's before the pairs are drawn (its
+            ``num_queries`` caps the pairs they give, see
+            :func:`~moprl.collectors.model_starts.select_pairs`).
         queries_per_episode: ``N``, the pairs asked per episode.
         max_queries: the total query budget (labels asked of ``labeler``).
         reward_update_every: retrain the reward every this many episodes.
@@ -353,8 +356,7 @@ class MoPRL(ResumableLoop):
             if self.model_starts is not None:
                 self._add_model_start_candidates(int(episode_ids.min()))
             cands = self._episode_candidates(episode_ids)
-            self.query_selector.num_queries = budget
-            pairs = self.query_selector.select(cands)
+            pairs = select_pairs(self.query_selector, cands, budget, getattr(self.model_starts, "num_queries", None))
             n = pairs.batch_size[0]
             pairs.set(keys.QUERY_ID, torch.stack([torch.full((n,), self.episode, dtype=torch.int64),
                                                   torch.arange(n, dtype=torch.int64)], -1))

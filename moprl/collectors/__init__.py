@@ -10,7 +10,7 @@ from moprl.collectors.distributed import (
     make_planning_collector,
     push_planner_weights,
 )
-from moprl.collectors.model_starts import ModelStartCandidates, spread_indices
+from moprl.collectors.model_starts import ModelStartCandidates, select_pairs, spread_indices
 from moprl.collectors.planning import CandidateRecorder, PlanningCollector
 
 __all__ = [
@@ -23,5 +23,6 @@ __all__ = [
     "WorkerIdTransform",
     "make_planning_collector",
     "push_planner_weights",
+    "select_pairs",
     "spread_indices",
 ]

@@ -21,6 +21,12 @@ Draws:
 Model-start candidates carry ``STEP_ID = -1`` (no step of a real episode) and
 negative ``START_ID`` values, ``-(1 + call * num_starts + i)`` for the ``call``-th
 draw, so they never share an id with the recorder's (non-negative) ones.
+
+By default the query selector draws its pool from the episode's and the model
+starts' candidates together, so the model starts can take the whole budget
+(they are several starts against the episode's one). ``num_queries`` caps
+them: :func:`select_pairs` then asks at most that many pairs of the model-start
+candidates and the rest of the episode's own.
 """
 
 from __future__ import annotations
@@ -32,7 +38,7 @@ from tensordict import NestedKey, TensorDictBase
 
 from moprl import keys
 
-__all__ = ["DRAWS", "ModelStartCandidates", "spread_indices"]
+__all__ = ["DRAWS", "ModelStartCandidates", "select_pairs", "spread_indices"]
 
 DRAWS = ("spread", "uniform")
 
@@ -89,6 +95,8 @@ class ModelStartCandidates:
         obs_key: the observation key the planner reads.
         step_count_key: also passed on when the states hold it (a planner that stops at the episode
             end reads it).
+        num_queries: the most pairs per episode drawn from these candidates (the rest come from the
+            episode's own, see :func:`select_pairs`); ``None`` (default) pools them with the episode's.
 
     Examples:
         >>> import torch
@@ -107,8 +115,9 @@ class ModelStartCandidates:
 
     def __init__(self, planner: Any, num_starts: int, m_keep: int, *, draw: Literal["spread", "uniform"] = "spread",
                  generator: torch.Generator | None = None, obs_key: NestedKey = keys.OBS,
-                 step_count_key: NestedKey = "step_count") -> None:
-        for name, value in (("num_starts", num_starts), ("m_keep", m_keep)):
+                 step_count_key: NestedKey = "step_count", num_queries: int | None = None) -> None:
+        for name, value in (("num_starts", num_starts), ("m_keep", m_keep)) + (
+                (("num_queries", num_queries),) if num_queries is not None else ()):
             if not isinstance(value, int) or isinstance(value, bool) or value < 1:
                 raise ValueError(f"{name} must be an int >= 1, got {value!r}")
         if draw not in DRAWS:
@@ -120,6 +129,7 @@ class ModelStartCandidates:
         self.generator = generator
         self.obs_key = obs_key
         self.step_count_key = step_count_key
+        self.num_queries = num_queries
         #: calls so far (checkpointed by the loop through its episode counter, see ``__call__``)
         self.calls = 0
 
@@ -170,4 +180,56 @@ class ModelStartCandidates:
         return cands.reshape(-1).contiguous()
 
     def __repr__(self) -> str:
-        return f"{type(self).__name__}(num_starts={self.num_starts}, m_keep={self.m_keep}, draw={self.draw!r})"
+        return (f"{type(self).__name__}(num_starts={self.num_starts}, m_keep={self.m_keep}, draw={self.draw!r}, "
+                f"num_queries={self.num_queries})")
+
+
+def select_pairs(selector: Any, candidates: TensorDictBase, budget: int, model_queries: int | None = None,
+                 start_key: NestedKey = keys.START_ID) -> TensorDictBase:
+    """The episode's query pairs: one pooled selection, or at most ``model_queries`` from model starts.
+
+    Args:
+        selector: a :class:`~moprl.preferences.query.QuerySelector` (its ``num_queries`` is set here).
+        candidates: the episode's candidates, batch ``[M]`` or ``[M, H]``; model-start ones have a
+            negative ``start_key``.
+        budget: the pairs asked (>= 1).
+        model_queries: ``None``: one selection over all candidates (``budget`` pairs). Otherwise the
+            episode's own candidates give ``budget - model_queries`` pairs first, then the model-start
+            ones fill the rest of the budget: at most ``model_queries`` pairs, more only when the
+            episode's own pool is short of its share.
+        start_key: the start-id key.
+
+    Returns:
+        The pairs, own first, with ``CANDIDATE_INDEX`` pointing at rows of ``candidates``.
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> from moprl import keys
+        >>> from moprl.preferences.query import QuerySelector
+        >>> cands = TensorDict({keys.OBS: torch.rand(8, 3, 2),
+        ...                     keys.START_ID: torch.tensor([0] * 4 + [-1] * 4)}, [8])
+        >>> sel = QuerySelector(None, strategy="random", pool_size=12, num_queries=1, generator=0)
+        >>> pairs = select_pairs(sel, cands, budget=4, model_queries=1)
+        >>> pairs[keys.START_ID][:, 0].tolist()
+        [0, 0, 0, -1]
+    """
+    if model_queries is None:
+        selector.num_queries = budget
+        return selector.select(candidates)
+    ids = candidates.get(start_key)
+    ids = ids[:, 0] if ids.ndim > 1 else ids
+    parts = []
+    for mask, want in ((ids >= 0, budget - model_queries), (ids < 0, None)):
+        want = budget - sum(p.batch_size[0] for p in parts) if want is None else want
+        rows = mask.nonzero().squeeze(-1)
+        if want < 1 or rows.numel() < 2:
+            continue
+        selector.num_queries = want
+        pairs = selector.select(candidates[rows])
+        pairs.set(keys.CANDIDATE_INDEX, rows[pairs.get(keys.CANDIDATE_INDEX)])
+        parts.append(pairs)
+    if not parts:  # nothing to pair: the pooled selection's own answer (an empty batch or an error)
+        selector.num_queries = budget
+        return selector.select(candidates)
+    return torch.cat(parts) if len(parts) > 1 else parts[0]

@@ -99,12 +99,13 @@ def render(record: dict, analysis: str | None = None) -> str:
     """The page, from the results file alone (the dated ``analysis`` appended as it is)."""
     runs = sorted(record["runs"], key=lambda r: (r["setting"], r["seed"], r["loop_draw"]))
     s = summary(runs)
+    name = record.get("file", RESULTS_JSON.name)
     lines = [
-        "# Maze-LowDim: where the queries were asked",
+        "# Maze-LowDim: where the queries were asked" + ("" if name == RESULTS_JSON.name else f" ({name})"),
         "",
-        f"Written by `{SCRIPT}` from `{RESULTS_JSON.name}`, committed beside this page; every figure below is in "
+        f"Written by `{SCRIPT}` from `{name}`, committed beside this page; every figure below is in "
         "that file. For each finished run, its answered online queries placed on its own layout: the share whose "
-        "start state (the state at `t_keep`) lies in the goal's room, and the share of all queried states within "
+        "start state (the state at `t_keep`, or the seen state a model start planned from) lies in the goal's room, and the share of all queried states within "
         f"{record['radius']} (RMS) of the goal; beside them the run's own success. Nothing is trained or planned. "
         "These are tuning seeds' runs. The figures describe; a reward that leads nowhere also keeps the rollouts, "
         "hence the queries, away from the goal, so they do not say which way the cause runs.",
@@ -129,7 +130,8 @@ def render(record: dict, analysis: str | None = None) -> str:
 
 
 def write_page(record: dict, out: Path = RESULTS_JSON) -> None:
-    rio.write_page(record, Path(out), RESULTS_JSON, render)
+    """The page beside ``out``, with the dated analysis named after it (``benchmarks/analysis/<stem>.md``)."""
+    rio.write_page(record, Path(out), Path(out), render)
 
 
 def final_line(record: dict) -> str:
@@ -166,6 +168,8 @@ def main(argv: list[str] | None = None) -> None:
         old = {r["run_dir"]: r for r in record["runs"]}
         old.update({r["run_dir"]: r for r in runs})
         record.update(radius=args.radius, runs=list(old.values()), provenance=rio.provenance())
+        if results.name != RESULTS_JSON.name:
+            record["file"] = results.name
         write_page(record, results)
     print(final_line(record))
 

@@ -50,6 +50,8 @@ PAGES = {
     "maze_eval_planner_round4": ("eval_planner", ("maze_eval_planner_round4",)),
     "maze_eval_planner_round5": ("eval_planner", ("maze_eval_planner_round5",)),
     "maze_query_coverage": ("query_coverage", ("maze_query_coverage", "maze_eval_planner_round4")),
+    "maze_query_coverage_model_starts": ("query_coverage", ("maze_query_coverage_model_starts", "maze_query_coverage",
+                                                             "maze_loop_draws")),
 }
 
 #: Figures an analysis may state that its pages do not show, each with why.
@@ -80,6 +82,7 @@ WHITELIST = {
     "maze_eval_planner_round4": {"16"},  # "one rollout in 16": the rule's tolerance in words
     "maze_eval_planner_round5": set(),
     "maze_query_coverage": set(),
+    "maze_query_coverage_model_starts": set(),
 }
 
 NUMBER = re.compile(r"(?<![\w.])\d[\d,]*(?:\.\d+)?")

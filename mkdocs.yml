@@ -89,6 +89,8 @@ nav:
       - "Maze-LowDim: the evaluation planner on trained runs": results/maze_eval_planner.md
       - "Maze-LowDim: the evaluation planner on the no-bootstrap defaults": results/maze_eval_planner_no_bootstrap.md
       - "Maze-LowDim: offline reward refits": results/maze_reward_refits.md
+      - "Maze-LowDim: where the queries were asked": results/maze_query_coverage.md
+      - "Maze-LowDim: where the model-start variants asked": results/maze_query_coverage_model_starts.md
       - Maze-LowDim with imperfect labelers: results/maze_labelers.md
       - "Maze-LowDim with imperfect labelers (2026-12-24 config)": results/maze_labelers_2026-12-24.md
       - "Maze-LowDim with imperfect labelers (2026-12-23 config)": results/maze_labelers_2026-12-23.md

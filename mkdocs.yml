@@ -92,6 +92,7 @@ nav:
       - "Maze-LowDim: where the queries were asked": results/maze_query_coverage.md
       - "Maze-LowDim: where the model-start variants asked": results/maze_query_coverage_model_starts.md
       - Maze-LowDim with imperfect labelers: results/maze_labelers.md
+      - "Maze-LowDim with imperfect labelers (2026-12-25 morning config)": results/maze_labelers_2026-12-25.md
       - "Maze-LowDim with imperfect labelers (2026-12-24 config)": results/maze_labelers_2026-12-24.md
       - "Maze-LowDim with imperfect labelers (2026-12-23 config)": results/maze_labelers_2026-12-23.md
       - "Maze-LowDim with imperfect labelers (2026-12-17 config)": results/maze_labelers_2026-12-17.md

@@ -150,8 +150,8 @@ def test_select_pairs_caps_the_pairs_from_model_starts_and_points_at_their_rows(
 
 
 def test_a_run_asks_at_most_the_capped_pairs_from_model_starts(tmp_path):
-    assert config_hash(_cfg(tmp_path, "query.model_starts=2", "query.model_start_queries=null")) == config_hash(
-        _cfg(tmp_path, "query.model_starts=2"))
+    pooled = config_hash(_cfg(tmp_path, "query.model_starts=2"))
+    assert config_hash(_cfg(tmp_path, "query.model_starts=2", "query.model_start_queries=1")) != pooled
     run_dir = tmp_path / "capped"
     res = _run(_cfg(run_dir, "query.model_starts=2", "query.model_start_queries=1", "query.pool_size=40"))
     assert res["num_queries"] == 5

@@ -97,6 +97,7 @@ nav:
       - "Maze-LowDim with imperfect labelers (2026-12-23 config)": results/maze_labelers_2026-12-23.md
       - "Maze-LowDim with imperfect labelers (2026-12-17 config)": results/maze_labelers_2026-12-17.md
       - One world, many users: results/many_users.md
+      - "One world, many users (2026-12-24 config)": results/many_users_2026-12-24.md
       - "One world, many users (2026-12-17 config)": results/many_users_2026-12-17.md
       - Maze-Image video model quality: results/video_model_quality.md
       - Maze-Image Table II: results/maze_image.md

@@ -88,6 +88,8 @@ nav:
       - "Maze-LowDim: the world's draw against the loop's draw": results/maze_loop_draws.md
       - "Maze-LowDim: the evaluation planner on trained runs": results/maze_eval_planner.md
       - "Maze-LowDim: the evaluation planner on the no-bootstrap defaults": results/maze_eval_planner_no_bootstrap.md
+      - "Maze-LowDim: the evaluation planner, round four": results/maze_eval_planner_round4.md
+      - "Maze-LowDim: the evaluation planner, round five": results/maze_eval_planner_round5.md
       - "Maze-LowDim: offline reward refits": results/maze_reward_refits.md
       - "Maze-LowDim: where the queries were asked": results/maze_query_coverage.md
       - "Maze-LowDim: where the model-start variants asked": results/maze_query_coverage_model_starts.md

@@ -37,6 +37,7 @@ import torch
 from tensordict import NestedKey, TensorDictBase
 
 from moprl import keys
+from moprl.models.dynamics import check_positive_int
 
 __all__ = ["DRAWS", "ModelStartCandidates", "select_pairs", "spread_indices"]
 
@@ -116,10 +117,10 @@ class ModelStartCandidates:
     def __init__(self, planner: Any, num_starts: int, m_keep: int, *, draw: Literal["spread", "uniform"] = "spread",
                  generator: torch.Generator | None = None, obs_key: NestedKey = keys.OBS,
                  step_count_key: NestedKey = "step_count", num_queries: int | None = None) -> None:
-        for name, value in (("num_starts", num_starts), ("m_keep", m_keep)) + (
-                (("num_queries", num_queries),) if num_queries is not None else ()):
-            if not isinstance(value, int) or isinstance(value, bool) or value < 1:
-                raise ValueError(f"{name} must be an int >= 1, got {value!r}")
+        check_positive_int(num_starts, "num_starts")
+        check_positive_int(m_keep, "m_keep")
+        if num_queries is not None:
+            check_positive_int(num_queries, "num_queries")
         if draw not in DRAWS:
             raise ValueError(f"draw must be one of {DRAWS}, got {draw!r}")
         self.planner = planner
@@ -184,20 +185,19 @@ class ModelStartCandidates:
                 f"num_queries={self.num_queries})")
 
 
-def select_pairs(selector: Any, candidates: TensorDictBase, budget: int, model_queries: int | None = None,
-                 start_key: NestedKey = keys.START_ID) -> TensorDictBase:
+def select_pairs(selector: Any, candidates: TensorDictBase, budget: int,
+                 model_queries: int | None = None) -> TensorDictBase:
     """The episode's query pairs: one pooled selection, or at most ``model_queries`` from model starts.
 
     Args:
         selector: a :class:`~moprl.preferences.query.QuerySelector` (its ``num_queries`` is set here).
         candidates: the episode's candidates, batch ``[M]`` or ``[M, H]``; model-start ones have a
-            negative ``start_key``.
+            negative id under the selector's ``start_key``.
         budget: the pairs asked (>= 1).
         model_queries: ``None``: one selection over all candidates (``budget`` pairs). Otherwise the
             episode's own candidates give ``budget - model_queries`` pairs first, then the model-start
             ones fill the rest of the budget: at most ``model_queries`` pairs, more only when the
             episode's own pool is short of its share.
-        start_key: the start-id key.
 
     Returns:
         The pairs, own first, with ``CANDIDATE_INDEX`` pointing at rows of ``candidates``.
@@ -217,7 +217,7 @@ def select_pairs(selector: Any, candidates: TensorDictBase, budget: int, model_q
     if model_queries is None:
         selector.num_queries = budget
         return selector.select(candidates)
-    ids = candidates.get(start_key)
+    ids = candidates.get(selector.start_key)
     ids = ids[:, 0] if ids.ndim > 1 else ids
     parts = []
     for mask, want in ((ids >= 0, budget - model_queries), (ids < 0, None)):

@@ -76,7 +76,7 @@ NULL_OMITTED_KEYS: tuple[str, ...] = ("world", "domain.user", "train.dynamics_up
                                       "train.dynamics_refit_from_scratch", "train.dynamics_refit_val_horizon",
                                       "train.dynamics_refit_lr", "train.loop_draw", "train.start_seeds",
                                       "exploration.start_seeds", "query.model_starts", "query.model_start_draw",
-                                      "query.model_start_queries")
+                                      "query.model_start_queries", "train.explore_before_fit")
 
 
 def flat_config(cfg: DictConfig | dict) -> dict[str, Any]:

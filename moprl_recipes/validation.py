@@ -199,6 +199,13 @@ def validate_mop_rl(cfg: DictConfig) -> None:
     check_int(cfg, "train.dynamics_update_every", 0)
     check_optional(check_int, cfg, "train.dynamics_update_until", 0)
     check_optional(check_bool, cfg, "train.dynamics_refit_from_scratch")
+    check_optional(check_bool, cfg, "train.explore_before_fit")
+    if OmegaConf.select(cfg, "train.explore_before_fit", default=None):
+        require(cfg.reward.rnd.weight > 0,
+                "train.explore_before_fit plans the first episodes on the RND bonus alone; set reward.rnd.weight > 0")
+        require(cfg.collector.backend == "single",
+                f"train.explore_before_fit needs collector=single (the workers' model envs do not follow the "
+                f"switch), got collector.backend={cfg.collector.backend!r}")
     check_optional(check_int, cfg, "train.dynamics_refit_val_horizon", 1)
     check_optional(check_num, cfg, "train.dynamics_refit_lr", 0.0, strict=True)
     check_optional(check_int, cfg, "train.loop_draw", 1)  # null: the seed's own draw of the online loop

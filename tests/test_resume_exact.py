@@ -48,6 +48,8 @@ PATHS = {
     # query candidates also planned from seen states (at most one pair an episode from them): their draws
     # come from the checkpointed generators
     "model_starts": ["query.model_starts=2", "query.model_start_queries=1"],
+    # the first episode planned on the bonus alone (the switch follows the checkpointed dataset)
+    "explore_before_fit": ["train.explore_before_fit=true"],
     # refits validated on fixed trajectories: the split's seed travels in the checkpoint
     "dynamics_refits_open_loop": ["train.dynamics_update_every=1", "train.dynamics_refit_val_horizon=3"],
 }

@@ -145,6 +145,12 @@ class MoPRL(ResumableLoop):
             arrived, from this or earlier episodes; queries still unanswered
             count against the budget as asked (:attr:`num_queries`). With a
             labeler that answers at once (synthetic) both modes give the same run.
+        explore_before_fit: while the preference dataset is empty (no label and no D-REX pair yet,
+            so the reward has never been fitted), plan the training episodes on the RND bonus alone
+            (the model env's ``reward_weight`` is 0 meanwhile): an unfitted reward carries no
+            information, and the bonus leads to what the exploration data holds least. Off by
+            default (the paper plans on the untrained reward). Needs ``rnd`` and the ``"single"``
+            backend (the workers' model envs do not follow the switch).
 
     Examples:
         See ``moprl_recipes/mop_rl`` for the full set-up; ``tests/test_mop_rl.py``
@@ -190,6 +196,7 @@ class MoPRL(ResumableLoop):
         collector_options: dict[str, Any] | None = None,
         audit: Any | None = None,
         wait_for_labels: bool = True,
+        explore_before_fit: bool = False,
     ) -> None:
         if backend not in BACKENDS:
             raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
@@ -198,7 +205,8 @@ class MoPRL(ResumableLoop):
         if backend == "single" and num_workers != 1:
             raise ValueError(f"backend 'single' runs one worker, got num_workers={num_workers}")
         for name, flag in (("sync", sync), ("wait_for_labels", wait_for_labels),
-                           ("retrain_on_same_labels", retrain_on_same_labels)):
+                           ("retrain_on_same_labels", retrain_on_same_labels),
+                           ("explore_before_fit", explore_before_fit)):
             if not isinstance(flag, bool):
                 raise ValueError(f"{name} must be a bool, got {flag!r}")
         for name, value, low in (
@@ -211,6 +219,15 @@ class MoPRL(ResumableLoop):
                 raise ValueError(f"{name} must be an int >= {low}, got {value!r}")
         if dynamics_update_every > 0 and (dynamics is None or dynamics_trainer is None):
             raise ValueError("dynamics_update_every > 0 needs both dynamics and dynamics_trainer")
+        if explore_before_fit:
+            if rnd is None:
+                raise ValueError("explore_before_fit plans on the RND bonus alone: give rnd")
+            if backend != "single":
+                raise ValueError(f"explore_before_fit needs backend 'single' (the workers' model envs do not "
+                                 f"follow the switch), got {backend!r}")
+            if not hasattr(getattr(planner, "env", None), "reward_weight"):
+                raise ValueError("explore_before_fit needs a planner whose env has a reward_weight "
+                                 "(LearnedModelEnv, LatentModelEnv)")
         self.make_env = make_env
         self.planner = planner
         self.reward_model = reward_model
@@ -254,6 +271,7 @@ class MoPRL(ResumableLoop):
         self.collector_options = dict(collector_options or {})
         self.audit = audit
         self.wait_for_labels = wait_for_labels
+        self.explore_before_fit = explore_before_fit
         #: queries handed to the labeler by the episodes finished (checkpointed): the budget's count, so an
         #: episode replayed after a crash asks as many queries as it did, whatever it had stored before the crash
         self._queries_asked = 0
@@ -332,7 +350,15 @@ class MoPRL(ResumableLoop):
                 self._rng_to_restore = None
         self.planner.eval()
         planned_before = getattr(self.planner, "model_steps", None)
-        batch = self._next_batch()
+        explore = self.explore_before_fit and len(self.dataset) == 0
+        if explore:  # nothing fitted yet: plan this episode on the bonus alone
+            model_env, weight = self.planner.env, self.planner.env.reward_weight
+            model_env.reward_weight = 0.0
+        try:
+            batch = self._next_batch()
+        finally:
+            if explore:
+                model_env.reward_weight = weight
         t_collect = time.perf_counter() - t0
         self.env_steps += batch.numel()
         if planned_before is not None and self.backend == "single":  # counted by the planner itself
@@ -345,6 +371,8 @@ class MoPRL(ResumableLoop):
         self.real_episodes += int(episode_ids.numel())
         metrics: dict[str, float] = {"time/collect_s": t_collect,
                                      "train/real_episodes_in_batch": float(episode_ids.numel())}
+        if self.explore_before_fit:
+            metrics["train/explored_on_bonus"] = float(explore)
         if keys.PLAN_TIME in batch.keys():  # multi-worker backends: planning time per worker episode
             metrics["time/plan_per_worker_s"] = float(batch.get(keys.PLAN_TIME).sum()) / self.num_workers
 

@@ -59,6 +59,7 @@ class _LatentWorld(nn.Module):
         self.reward = reward
         self.rnd = rnd
         self.rnd_weight = float(rnd_weight)
+        self.reward_weight = 1.0  # the learned reward's weight in the planning reward (ModelEnvParts)
 
 
 class LatentModelEnv(ModelEnvParts, ModelBasedEnvBase):
@@ -219,6 +220,8 @@ class LatentModelEnv(ModelEnvParts, ModelBasedEnvBase):
         if reward.shape != inputs.batch_size:
             raise ValueError(f"the reward module's {self.model_reward_key!r} must be [*B, 1] or [*B] with B "
                              f"{tuple(inputs.batch_size)}, got {tuple(reward.shape)}")
+        if self.reward_weight != 1.0:
+            reward = reward * self.reward_weight
         rnd = self.world_model.rnd
         if rnd is not None and self.rnd_weight != 0.0:
             reward = reward + self.rnd_weight * rnd.bonus(inputs.get(self.obs_key)).float()

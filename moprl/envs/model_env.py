@@ -48,6 +48,8 @@ class _WorldModel(nn.Module):
         self.reward = reward
         self.rnd = rnd
         self.rnd_weight = float(rnd_weight)
+        #: the learned reward's weight in the planning reward (1: the paper's objective; 0: the bonus alone)
+        self.reward_weight = 1.0
         self.reward_uses_action = getattr(reward, "action_dim", None) is not None
 
     def forward(
@@ -73,6 +75,8 @@ class _WorldModel(nn.Module):
         """The planning reward ``[...]`` and the per-member rewards ``[..., E]`` of reached states."""
         members = self.reward.members(next_obs, action if self.reward_uses_action else None).float()
         reward = members.mean(-1)
+        if self.reward_weight != 1.0:
+            reward = reward * self.reward_weight
         if self.rnd is not None and self.rnd_weight != 0.0:
             reward = reward + self.rnd_weight * self.rnd.bonus(next_obs).float()
         return reward, members
@@ -102,6 +106,17 @@ class ModelEnvParts:
         if value < 0:
             raise ValueError(f"rnd_weight must be >= 0, got {value}")
         self.world_model.rnd_weight = float(value)
+
+    @property
+    def reward_weight(self) -> float:
+        """The weight of the learned reward in the planning reward (1 by default; 0 plans on the bonus alone)."""
+        return self.world_model.reward_weight
+
+    @reward_weight.setter
+    def reward_weight(self, value: float) -> None:
+        if value < 0:
+            raise ValueError(f"reward_weight must be >= 0, got {value}")
+        self.world_model.reward_weight = float(value)
 
     def _set_seed(self, seed: int | None) -> None:
         if seed is not None:

@@ -41,6 +41,7 @@ train:
   m_keep: 10                # candidates kept per CEM iteration at t_keep
   keep_steps: 1             # t_keep steps drawn per episode (the paper: 1; more spreads queries over start states)
   reward_update_every: 1
+  explore_before_fit: null  # true: while no label (and no D-REX pair) is held, plan on the RND bonus alone (null/false: the paper, the untrained reward)
   retrain_on_same_labels: false   # true: also refit when no new label arrived (authors' loop)
   rnd_update_every: 1
   rnd_update_steps: 50

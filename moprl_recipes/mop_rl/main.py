@@ -173,6 +173,7 @@ def run(cfg: DictConfig) -> dict[str, Any]:
         **F.make_collector_settings(cfg),
         audit=AuditLog(run_dir / "audit"),  # the labeler's ground truth, for diagnostics only
         wait_for_labels=OmegaConf.select(cfg, "labeler.wait", default=True),
+        explore_before_fit=bool(OmegaConf.select(cfg, "train.explore_before_fit", default=None)),
     )
     server = F.make_labeling_server(cfg, labeler, domain, run_dir) if cfg.labeler.kind == "web" else None
     if server is not None:  # a person labels: the page is up before the loop (pending queries show at once)

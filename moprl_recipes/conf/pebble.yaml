@@ -50,7 +50,8 @@ feedback:
   feed_every: 20            # training rollouts between sessions: 6 x 10 labels by rollout 100 (BPref-like 5: all by 25)
   max_queries: 60           # the total label budget
   large_batch: 10           # candidate pairs per query kept (BPref)
-  pool_episodes: null       # segments from the last N episodes only (BPref: 100); null: the whole buffer
+  pool_episodes: 100        # segments from the last N episodes only (BPref's 100; null: the whole buffer). 100 took the
+                            # tuning seeds 0-5 to 100 % at 100 and 200 rollouts (seed 5 from 0 %) (docs/results/maze_lowdim.md, 2026-12-25)
 
 eval:
   episodes: [50, 100, 200]  # training rollouts at which to evaluate (and after the last)

@@ -32,6 +32,7 @@ labeler and :meth:`MoPRL.evaluate` do.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import time
 from collections.abc import Callable, Sequence
@@ -219,15 +220,10 @@ class MoPRL(ResumableLoop):
                 raise ValueError(f"{name} must be an int >= {low}, got {value!r}")
         if dynamics_update_every > 0 and (dynamics is None or dynamics_trainer is None):
             raise ValueError("dynamics_update_every > 0 needs both dynamics and dynamics_trainer")
-        if explore_before_fit:
-            if rnd is None:
-                raise ValueError("explore_before_fit plans on the RND bonus alone: give rnd")
-            if backend != "single":
-                raise ValueError(f"explore_before_fit needs backend 'single' (the workers' model envs do not "
-                                 f"follow the switch), got {backend!r}")
-            if not hasattr(getattr(planner, "env", None), "reward_weight"):
-                raise ValueError("explore_before_fit needs a planner whose env has a reward_weight "
-                                 "(LearnedModelEnv, LatentModelEnv)")
+        if explore_before_fit and (rnd is None or backend != "single"
+                                   or not hasattr(getattr(planner, "env", None), "reward_weighted")):
+            raise ValueError("explore_before_fit needs rnd, backend 'single' (the workers' model envs do not follow "
+                             f"the switch; got {backend!r}) and a planner on a LearnedModelEnv or LatentModelEnv")
         self.make_env = make_env
         self.planner = planner
         self.reward_model = reward_model
@@ -350,15 +346,9 @@ class MoPRL(ResumableLoop):
                 self._rng_to_restore = None
         self.planner.eval()
         planned_before = getattr(self.planner, "model_steps", None)
-        explore = self.explore_before_fit and len(self.dataset) == 0
-        if explore:  # nothing fitted yet: plan this episode on the bonus alone
-            model_env, weight = self.planner.env, self.planner.env.reward_weight
-            model_env.reward_weight = 0.0
-        try:
+        explore = self.explore_before_fit and len(self.dataset) == 0  # nothing fitted yet: the bonus alone
+        with self.planner.env.reward_weighted(0.0) if explore else contextlib.nullcontext():
             batch = self._next_batch()
-        finally:
-            if explore:
-                model_env.reward_weight = weight
         t_collect = time.perf_counter() - t0
         self.env_steps += batch.numel()
         if planned_before is not None and self.backend == "single":  # counted by the planner itself

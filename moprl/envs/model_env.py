@@ -22,6 +22,9 @@ Examples:
 
 from __future__ import annotations
 
+import contextlib
+from collections.abc import Iterator
+
 import torch
 from tensordict import TensorDictBase
 from torch import nn
@@ -117,6 +120,16 @@ class ModelEnvParts:
         if value < 0:
             raise ValueError(f"reward_weight must be >= 0, got {value}")
         self.world_model.reward_weight = float(value)
+
+    @contextlib.contextmanager
+    def reward_weighted(self, weight: float) -> Iterator[None]:
+        """Within the block the learned reward is weighted by ``weight`` (e.g. 0: plan on the bonus alone)."""
+        before = self.reward_weight
+        self.reward_weight = weight
+        try:
+            yield
+        finally:
+            self.reward_weight = before
 
     def _set_seed(self, seed: int | None) -> None:
         if seed is not None:

@@ -38,9 +38,12 @@ def test_reward_weight_scales_the_learned_reward_and_keeps_the_bonus():
     with pytest.raises(ValueError, match="reward_weight must be >= 0"):
         env.reward_weight = -1.0
     env.reward_weight = 1.0
-    with env.reward_weighted(0.0):  # the block plans on the bonus alone, then the weight comes back
+    with env.planning_weights(reward=0.0):  # the block plans on the bonus alone, then the weight comes back
         torch.testing.assert_close(_step_reward(env, obs, action)[0], bonus_only)
     assert env.reward_weight == 1.0
+    with env.planning_weights(rnd=0.0):  # an evaluation's objective: the learned reward alone
+        torch.testing.assert_close(_step_reward(env, obs, action)[0], learned)
+    assert (env.reward_weight, env.rnd_weight) == (1.0, 0.5)
 
 
 def test_a_plan_on_the_bonus_alone_leaves_the_goal_the_reward_holds_it_at():

@@ -156,17 +156,14 @@ def evaluate_planner(
     planned = getattr(planner, "model_steps", None)
     if train_gen is not None:
         planner.generator = torch.Generator(device=train_gen.device).manual_seed(seed)
-    model_env = getattr(planner, "env", None)
-    bonus = getattr(model_env, "rnd_weight", None)  # LearnedModelEnv.rnd_weight (λ)
-    if not rnd_bonus and bonus is not None:
-        model_env.rnd_weight = 0.0
+    model_env = getattr(planner, "env", None)  # a LearnedModelEnv / LatentModelEnv: the bonus is dropped for the block
+    weights = (model_env.planning_weights(rnd=0.0) if not rnd_bonus and hasattr(model_env, "planning_weights")
+               else contextlib.nullcontext())
     try:
-        with torch.random.fork_rng(devices=[]):
+        with torch.random.fork_rng(devices=[]), weights:
             return evaluate_policy(make_env, planner, num_rollouts, episode_length, seed, success_fn,
                                    progress=progress)
     finally:
-        if bonus is not None:
-            model_env.rnd_weight = bonus
         if train_gen is not None:
             planner.generator = train_gen
         if planned is not None:

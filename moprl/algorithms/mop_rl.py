@@ -146,12 +146,9 @@ class MoPRL(ResumableLoop):
             arrived, from this or earlier episodes; queries still unanswered
             count against the budget as asked (:attr:`num_queries`). With a
             labeler that answers at once (synthetic) both modes give the same run.
-        explore_before_fit: while the preference dataset is empty (no label and no D-REX pair yet,
-            so the reward has never been fitted), plan the training episodes on the RND bonus alone
-            (the model env's ``reward_weight`` is 0 meanwhile): an unfitted reward carries no
-            information, and the bonus leads to what the exploration data holds least. Off by
-            default (the paper plans on the untrained reward). Needs ``rnd`` and the ``"single"``
-            backend (the workers' model envs do not follow the switch).
+        explore_before_fit: while the preference dataset is empty (the reward never fitted), plan the
+            training episodes on the RND bonus alone. Off by default (the paper plans on the untrained
+            reward). Needs ``rnd`` and the ``"single"`` backend.
 
     Examples:
         See ``moprl_recipes/mop_rl`` for the full set-up; ``tests/test_mop_rl.py``
@@ -221,7 +218,7 @@ class MoPRL(ResumableLoop):
         if dynamics_update_every > 0 and (dynamics is None or dynamics_trainer is None):
             raise ValueError("dynamics_update_every > 0 needs both dynamics and dynamics_trainer")
         if explore_before_fit and (rnd is None or backend != "single"
-                                   or not hasattr(getattr(planner, "env", None), "reward_weighted")):
+                                   or not hasattr(getattr(planner, "env", None), "planning_weights")):
             raise ValueError("explore_before_fit needs rnd, backend 'single' (the workers' model envs do not follow "
                              f"the switch; got {backend!r}) and a planner on a LearnedModelEnv or LatentModelEnv")
         self.make_env = make_env
@@ -347,7 +344,7 @@ class MoPRL(ResumableLoop):
         self.planner.eval()
         planned_before = getattr(self.planner, "model_steps", None)
         explore = self.explore_before_fit and len(self.dataset) == 0  # nothing fitted yet: the bonus alone
-        with self.planner.env.reward_weighted(0.0) if explore else contextlib.nullcontext():
+        with self.planner.env.planning_weights(reward=0.0) if explore else contextlib.nullcontext():
             batch = self._next_batch()
         t_collect = time.perf_counter() - t0
         self.env_steps += batch.numel()

@@ -122,14 +122,19 @@ class ModelEnvParts:
         self.world_model.reward_weight = float(value)
 
     @contextlib.contextmanager
-    def reward_weighted(self, weight: float) -> Iterator[None]:
-        """Within the block the learned reward is weighted by ``weight`` (e.g. 0: plan on the bonus alone)."""
-        before = self.reward_weight
-        self.reward_weight = weight
+    def planning_weights(self, reward: float | None = None, rnd: float | None = None) -> Iterator[None]:
+        """Within the block the planning reward weighs the learned reward by ``reward`` and the bonus by
+        ``rnd`` (``None``: as set); both come back after it. ``planning_weights(rnd=0.0)`` plans on the
+        reward alone (an evaluation), ``planning_weights(reward=0.0)`` on the bonus alone."""
+        before = self.reward_weight, self.rnd_weight
         try:
+            if reward is not None:
+                self.reward_weight = reward
+            if rnd is not None:
+                self.rnd_weight = rnd
             yield
         finally:
-            self.reward_weight = before
+            self.world_model.reward_weight, self.world_model.rnd_weight = before
 
     def _set_seed(self, seed: int | None) -> None:
         if seed is not None:
